@@ -1,0 +1,5 @@
+import sys
+
+from mavsearch.cli import main
+
+sys.exit(main())

@@ -1,0 +1,77 @@
+"""Geodesy: grid cells <-> WGS-84 latitude/longitude, through pyproj.
+
+The grid is laid on a local azimuthal-equidistant plane centred on the
+scenario's origin (the south-west corner of cell (0, 0)), x east and y north
+in metres.  Over a search area of tens of kilometres this plane is accurate to
+centimetres, and pyproj does the ellipsoid maths.  A leaf module: the drivers
+and the emulator both place vehicles and targets through it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pyproj import Geod, Transformer
+
+from mavsearch.scenario import Area
+
+WGS84 = Geod(ellps="WGS84")
+
+
+@dataclass(frozen=True)
+class GridGeo:
+    """Converts between grid coordinates (cells, fractional allowed) and lat/lon."""
+
+    origin_lat: float
+    origin_lon: float
+    cell_m: float
+    _to_plane: Transformer = field(init=False, repr=False, compare=False)
+    _to_geo: Transformer = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        plane = (
+            f"+proj=aeqd +lat_0={self.origin_lat} +lon_0={self.origin_lon} "
+            "+x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+        )
+        object.__setattr__(self, "_to_plane", Transformer.from_crs("EPSG:4326", plane, always_xy=True))
+        object.__setattr__(self, "_to_geo", Transformer.from_crs(plane, "EPSG:4326", always_xy=True))
+
+    @classmethod
+    def from_area(cls, area: Area) -> GridGeo:
+        return cls(area.origin_lat, area.origin_lon, area.cell_m)
+
+    def metres_to_latlon(self, east_m: float, north_m: float) -> tuple[float, float]:
+        lon, lat = self._to_geo.transform(east_m, north_m)
+        return float(lat), float(lon)
+
+    def latlon_to_metres(self, lat: float, lon: float) -> tuple[float, float]:
+        east, north = self._to_plane.transform(lon, lat)
+        return float(east), float(north)
+
+    def grid_to_latlon(self, gx: float, gy: float) -> tuple[float, float]:
+        """Grid coordinates (in cells; cell centres are at +0.5) to (lat, lon)."""
+        return self.metres_to_latlon(gx * self.cell_m, gy * self.cell_m)
+
+    def cell_center_latlon(self, x: int, y: int) -> tuple[float, float]:
+        return self.grid_to_latlon(x + 0.5, y + 0.5)
+
+    def latlon_to_grid(self, lat: float, lon: float) -> tuple[float, float]:
+        east, north = self.latlon_to_metres(lat, lon)
+        return east / self.cell_m, north / self.cell_m
+
+    def latlon_to_cell(self, lat: float, lon: float) -> tuple[int, int]:
+        gx, gy = self.latlon_to_grid(lat, lon)
+        return math.floor(gx), math.floor(gy)
+
+    def latlon_to_grid_many(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        """Vectorised: arrays of lat/lon to an (n, 2) array of grid coordinates."""
+        east, north = self._to_plane.transform(np.asarray(lon), np.asarray(lat))
+        return np.column_stack([np.asarray(east), np.asarray(north)]) / self.cell_m
+
+
+def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """Geodesic distance on WGS-84."""
+    _, _, dist = WGS84.inv(lon1, lat1, lon2, lat2)
+    return float(dist)
