@@ -35,8 +35,12 @@ class GridGeo:
             f"+proj=aeqd +lat_0={self.origin_lat} +lon_0={self.origin_lon} "
             "+x_0=0 +y_0=0 +ellps=WGS84 +units=m"
         )
-        object.__setattr__(self, "_to_plane", Transformer.from_crs("EPSG:4326", plane, always_xy=True))
-        object.__setattr__(self, "_to_geo", Transformer.from_crs(plane, "EPSG:4326", always_xy=True))
+        object.__setattr__(
+            self, "_to_plane", Transformer.from_crs("EPSG:4326", plane, always_xy=True)
+        )
+        object.__setattr__(
+            self, "_to_geo", Transformer.from_crs(plane, "EPSG:4326", always_xy=True)
+        )
 
     @classmethod
     def from_area(cls, area: Area) -> GridGeo:

@@ -102,15 +102,16 @@ def chunk_message(message_id: int, data: bytes) -> list[bytes]:
 class Reassembler:
     """Puts chunked radio messages back together, per sender.
 
-    Incomplete messages are kept until ``max_pending`` newer ones from the
-    same sender have started, then dropped and counted: a lost chunk loses
-    its message, never the stream.
+    An incomplete message is kept until ``max_pending`` newer messages from
+    the same sender have started, then dropped and counted: a lost chunk
+    loses its message, never the stream.
     """
 
     max_pending: int = 8
     dropped: int = 0
-    _pending: dict[tuple[int, int], dict[int, bytes]] = field(default_factory=dict)
-    _counts: dict[tuple[int, int], int] = field(default_factory=dict)
+    _parts: dict[tuple[int, int], dict[int, bytes]] = field(default_factory=dict)
+    _meta: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)  # count, serial
+    _started: dict[int, int] = field(default_factory=dict)  # messages begun per sender
 
     def add(self, sender: int, payload: bytes) -> bytes | None:
         """Feed one chunk; returns the whole message when its last chunk arrives."""
@@ -120,18 +121,27 @@ class Reassembler:
         if count == 0 or index >= count:
             raise PayloadError(f"radio chunk {index} of {count} is inconsistent")
         key = (sender, mid)
-        if self._counts.setdefault(key, count) != count:
+        if key not in self._meta:
+            serial = self._started.get(sender, 0) + 1
+            self._started[sender] = serial
+            self._meta[key] = (count, serial)
+            self._parts[key] = {}
+            self._expire(sender, serial)
+        elif self._meta[key][0] != count:
             raise PayloadError("radio chunk count changed within one message")
-        parts = self._pending.setdefault(key, {})
+        parts = self._parts[key]
         parts[index] = payload[_CHUNK_HEAD.size :]
-        if len(parts) == count:
-            del self._pending[key], self._counts[key]
-            return b"".join(parts[i] for i in range(count))
-        self._expire(sender)
-        return None
+        if len(parts) < count:
+            return None
+        del self._parts[key], self._meta[key]
+        return b"".join(parts[i] for i in range(count))
 
-    def _expire(self, sender: int) -> None:
-        mine = [k for k in self._pending if k[0] == sender]
-        for key in mine[: max(0, len(mine) - self.max_pending)]:
-            del self._pending[key], self._counts[key]
+    def _expire(self, sender: int, newest: int) -> None:
+        stale = [
+            k
+            for k, (_, serial) in self._meta.items()
+            if k[0] == sender and serial <= newest - self.max_pending
+        ]
+        for key in stale:
+            del self._parts[key], self._meta[key]
             self.dropped += 1

@@ -182,7 +182,9 @@ class Scenario:
 
     def failure_time(self, vehicle: int) -> float | None:
         """Vehicle time at which 1-based ``vehicle`` dies, or None."""
-        times = [f.start_s for f in self.faults if f.kind == "vehicle_failure" and f.vehicle == vehicle]
+        times = [
+            f.start_s for f in self.faults if f.kind == "vehicle_failure" and f.vehicle == vehicle
+        ]
         return min(times) if times else None
 
     def with_range(self, range_m: float) -> Scenario:
@@ -243,7 +245,9 @@ class _Reader:
             raise self.fail(key, f"must be <= {hi:g}, got {value:g}")
         return value
 
-    def integer(self, key: str, default: Any = ..., *, lo: int | None = None, hi: int | None = None) -> int:
+    def integer(
+        self, key: str, default: Any = ..., *, lo: int | None = None, hi: int | None = None
+    ) -> int:
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"must be an integer, got {value!r}")
@@ -253,7 +257,9 @@ class _Reader:
             raise self.fail(key, f"must be <= {hi}, got {value}")
         return value
 
-    def string(self, key: str, default: Any = ..., *, choices: tuple[str, ...] | None = None) -> str:
+    def string(
+        self, key: str, default: Any = ..., *, choices: tuple[str, ...] | None = None
+    ) -> str:
         value = self.raw(key, default)
         if not isinstance(value, str):
             raise self.fail(key, f"must be a string, got {value!r}")
@@ -284,7 +290,9 @@ class _Reader:
         value = self.raw(key, [])
         if not isinstance(value, list):
             raise self.fail(key, "must be a list of tables ([[...]])")
-        return [_Reader(self.source, f"{self._name(key)}[{i}]", item) for i, item in enumerate(value)]
+        return [
+            _Reader(self.source, f"{self._name(key)}[{i}]", item) for i, item in enumerate(value)
+        ]
 
     def done(self) -> None:
         unknown = sorted(set(self.table) - self.used)
@@ -403,7 +411,9 @@ def _sensor(r: _Reader) -> SensorSpec:
     pd = r.number("pd", 0.9, lo=0.0, hi=1.0)
     pf = r.number("pf", 0.05, lo=0.0, hi=1.0)
     if pf >= pd:
-        raise r.fail("pf", f"false-alarm probability {pf:g} must be below detection probability {pd:g}")
+        raise r.fail(
+            "pf", f"false-alarm probability {pf:g} must be below detection probability {pd:g}"
+        )
     spec = SensorSpec(pd=pd, pf=pf, footprint_radius=r.integer("footprint_radius", 0, lo=0, hi=50))
     r.done()
     return spec
@@ -412,14 +422,18 @@ def _sensor(r: _Reader) -> SensorSpec:
 def _cell_pair(r: _Reader, key: str, area: Area, *, integer: bool) -> tuple[float, float]:
     raw = r.raw(key)
     if integer and (
-        not isinstance(raw, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in raw)
+        not isinstance(raw, list)
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in raw)
     ):
         raise r.fail(key, f"must be a cell [x, y] of two integers, got {raw!r}")
     x, y = r.numbers(key, 2)
     limit_x, limit_y = (area.width - 1, area.height - 1) if integer else (area.width, area.height)
     if not (0 <= x <= limit_x and 0 <= y <= limit_y):
-        raise r.fail(key, f"{[x, y] if not integer else [int(x), int(y)]} lies outside the "
-                          f"{area.width}x{area.height} grid")
+        raise r.fail(
+            key,
+            f"{[x, y] if not integer else [int(x), int(y)]} lies outside the "
+            f"{area.width}x{area.height} grid",
+        )
     return x, y
 
 
@@ -523,11 +537,12 @@ def _fault(r: _Reader, n_vehicles: int) -> Fault:
             end,
             direction=r.string("direction", "both", choices=DIRECTIONS),
             rate=num("rate", 0.0, lo=0.0, hi=1.0) if "rate" in allowed else 0.0,
-            latency_ms=num("latency_ms", 0.0, lo=0.0, hi=60_000.0) if "latency_ms" in allowed else 0.0,
+            latency_ms=num("latency_ms", 0.0, lo=0.0, hi=60_000.0)
+            if "latency_ms" in allowed
+            else 0.0,
             jitter_ms=num("jitter_ms", 0.0, lo=0.0, hi=60_000.0) if "jitter_ms" in allowed else 0.0,
         )
         if kind in ("link_loss", "link_corrupt") and "rate" not in r.table:
             raise r.fail("rate", f"is required for a {kind} fault")
     r.done()
     return fault
-
