@@ -232,12 +232,13 @@ class _Reader:
         lo: float | None = None,
         hi: float | None = None,
         lo_open: bool = False,
+        allow_inf: bool = False,
     ) -> float:
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(key, f"must be a number, got {value!r}")
         value = float(value)
-        if not math.isfinite(value):
+        if math.isnan(value) or (math.isinf(value) and not (allow_inf and value > 0)):
             raise self.fail(key, f"must be finite, got {value!r}")
         if lo is not None and (value < lo or (lo_open and value == lo)):
             raise self.fail(key, f"must be {'>' if lo_open else '>='} {lo:g}, got {value:g}")
@@ -490,7 +491,9 @@ def _target(r: _Reader, area: Area) -> TargetSpec:
 def _schedule(r: _Reader) -> tuple[RangeStep, ...]:
     steps = []
     for item in r.items("schedule"):
-        steps.append(RangeStep(item.number("t_s", lo=0.0), item.number("range_m", lo=0.0)))
+        t_s = item.number("t_s", lo=0.0)
+        # range_m = inf (the default schedule) means no distance limit.
+        steps.append(RangeStep(t_s, item.number("range_m", lo=0.0, allow_inf=True)))
         item.done()
     if not steps:
         raise r.fail("schedule", "needs at least one {t_s, range_m} entry")
