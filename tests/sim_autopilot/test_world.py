@@ -1,0 +1,165 @@
+"""The world model: determinism, motion per target class, border exits, sensor statistics."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mavsearch.scenario import Scenario, parse_scenario
+from sim_autopilot.world import World, footprint_cells
+
+CELL = 100.0
+STEP = 10.0
+
+
+def make(targets: list[dict[str, Any]], *, steps: int = 50, width: int = 40, height: int = 30,
+         pd: float = 0.9, pf: float = 0.05) -> Scenario:
+    return parse_scenario(
+        {
+            "name": "t",
+            "area": {"origin_lat": 47.0, "origin_lon": 8.0, "cell_m": CELL,
+                     "width": width, "height": height},
+            "time": {"step_s": STEP, "steps": steps},
+            "sensor": {"pd": pd, "pf": pf},
+            "vehicles": [{"start": [0, 0]}],
+            "targets": targets,
+        }
+    )
+
+
+def test_same_seed_same_world_different_seed_different() -> None:
+    sc = make([{"class": 2, "start": [20.5, 15.5], "sigma0_m": 300.0, "sigma_e_m": 5.0},
+               {"class": 3, "start": [10.5, 10.5], "speed_mps": 2.0}])
+    a, b, c = World(sc, 7), World(sc, 7), World(sc, 8)
+    np.testing.assert_array_equal(a.tracks, b.tracks)
+    np.testing.assert_array_equal(a.alive, b.alive)
+    assert not np.allclose(a.tracks, c.tracks)
+
+
+def test_observe_is_a_function_of_its_arguments() -> None:
+    sc = make([{"class": 1, "start": [3.5, 3.5]}])
+    w = World(sc, 3)
+    cells = footprint_cells(3, 3, 2, 40, 30)
+    first = w.observe(2, 5, cells)
+    for step in range(10):  # other calls in between must not change the answer
+        w.observe(1, step, cells)
+    again = World(sc, 3).observe(2, 5, cells)
+    np.testing.assert_array_equal(first.detected, w.observe(2, 5, cells).detected)
+    np.testing.assert_array_equal(first.detected, again.detected)
+
+
+def test_class1_moves_straight_when_heading_given_else_still() -> None:
+    sc = make([{"class": 1, "start": [5.5, 5.5], "speed_mps": 1.0, "heading_deg": 90},
+               {"class": 1, "start": [20.5, 20.5], "speed_mps": 1.0}])
+    w = World(sc, 0)
+    k = np.arange(sc.steps + 1)
+    np.testing.assert_allclose(w.tracks[:, 0, 0], 5.5)
+    np.testing.assert_allclose(w.tracks[:, 0, 1], 5.5 + k * STEP * 1.0 / CELL)
+    np.testing.assert_allclose(w.tracks[:, 1], np.broadcast_to([20.5, 20.5], (sc.steps + 1, 2)))
+
+
+def test_class4_straight_line_from_a_drawn_start() -> None:
+    sc = make([{"class": 4, "start": [10.5, 10.5], "speed_mps": 2.0, "heading_deg": 45,
+                "sigma0_m": 200.0}])
+    w = World(sc, 11)
+    step_cells = 2.0 * STEP / CELL
+    d = np.diff(w.tracks[:, 0], axis=0)
+    np.testing.assert_allclose(d, np.broadcast_to([step_cells / math.sqrt(2)] * 2, d.shape))
+    assert not np.allclose(w.tracks[0, 0], [10.5, 10.5])  # the start is drawn, not given
+
+
+def test_class3_heading_drawn_from_seed_at_known_speed() -> None:
+    sc = make([{"class": 3, "start": [20.5, 15.5], "speed_mps": 2.0, "sigma0_m": 100.0}])
+    headings = set()
+    for seed in range(6):
+        d = np.diff(World(sc, seed).tracks[:, 0], axis=0)
+        np.testing.assert_allclose(np.hypot(d[:, 0], d[:, 1]), 2.0 * STEP / CELL)
+        np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape))  # straight
+        headings.add(round(math.degrees(math.atan2(d[0, 1], d[0, 0])), 3))
+    assert len(headings) == 6
+
+
+def test_class2_wiener_variance_and_start_spread() -> None:
+    n, sigma0, sigma_e, steps = 400, 300.0, 10.0, 40
+    sc = make([{"class": 2, "start": [200.5, 200.5], "sigma0_m": sigma0, "sigma_e_m": sigma_e}] * n,
+              steps=steps, width=400, height=400)
+    w = World(sc, 5)
+    start_sd = np.std(w.tracks[0] - 200.5) * CELL
+    assert start_sd == pytest.approx(sigma0, rel=0.1)
+    walk = (w.tracks[-1] - w.tracks[0]) * CELL
+    expected_var = sigma_e**2 * steps * STEP  # Eq. 18: variance grows by sigma_e² per second
+    assert np.var(walk) == pytest.approx(expected_var, rel=0.12)
+
+
+def test_border_crossing_is_final() -> None:
+    sc = make([{"class": 4, "start": [38.5, 5.5], "speed_mps": 5.0, "heading_deg": 0,
+                "sigma0_m": 1.0},
+               {"class": 2, "start": [0.5, 15.5], "sigma0_m": 1.0, "sigma_e_m": 30.0}],
+              steps=200)
+    w = World(sc, 2)
+    gone = np.flatnonzero(~w.alive[:, 0])
+    assert gone.size and gone[0] <= 4  # 5 m/s over 150 m
+    for j in range(2):
+        a = w.alive[:, j]
+        assert not np.any(a[1:] & ~a[:-1]), "a target came back after leaving"
+    assert not w.alive[:, 1].all()  # a random walk starting at the edge leaves within 200 steps
+    _, mask = w.positions(sc.duration_s)
+    assert not mask[0]
+    cells, alive = w.target_cells(10)
+    assert not alive[0]
+    obs = w.observe(1, 10, cells[:1].clip(0, [39, 29]))
+    assert 0 not in obs.target_ids.tolist()
+
+
+def test_positions_interpolate_between_steps() -> None:
+    sc = make([{"class": 4, "start": [10.5, 10.5], "speed_mps": 3.0, "heading_deg": 0}])
+    w = World(sc, 0)
+    pos, alive = w.positions(2.5 * STEP)
+    np.testing.assert_allclose(pos[0], (w.tracks[2, 0] + w.tracks[3, 0]) / 2)
+    assert alive[0]
+
+
+def test_detection_and_false_alarm_rates() -> None:
+    pd, pf = 0.8, 0.1
+    sc = make([{"class": 1, "start": [5.5, 5.5]}], pd=pd, pf=pf, steps=400)
+    w = World(sc, 9)
+    occupied = np.array([[5, 5]])
+    empty = footprint_cells(20, 20, 3, 40, 30)  # 49 empty cells
+    hits = sum(int(w.observe(v, k, occupied).detected[0]) for k in range(400) for v in (1, 2))
+    fa = np.mean([w.observe(1, k, empty).detected.mean() for k in range(400)])
+    n = 800
+    assert abs(hits / n - pd) < 4 * math.sqrt(pd * (1 - pd) / n)
+    assert abs(fa - pf) < 4 * math.sqrt(pf * (1 - pf) / (400 * 49))
+
+
+def test_detections_name_targets_and_false_alarms() -> None:
+    sc = make([{"class": 1, "start": [5.5, 5.5]}], pd=1.0, pf=0.5)
+    w = World(sc, 1)
+    obs = w.observe(1, 0, footprint_cells(5, 5, 1, 40, 30))
+    dets = obs.detections()
+    assert (5, 5, 0) in dets
+    assert all(t == -1 for x, y, t in dets if (x, y) != (5, 5))
+    assert len(dets) == 1 + int(obs.false_alarm.sum())
+    assert not obs.false_alarm[obs.target_cells].any()
+
+
+def test_captures_keep_the_earliest_detection_whatever_the_call_order() -> None:
+    sc = make([{"class": 1, "start": [5.5, 5.5]}], pd=1.0, pf=0.0)
+    w = World(sc, 1)
+    w.observe(2, 9, np.array([[5, 5]]))
+    w.observe(3, 4, np.array([[5, 5]]))
+    w.observe(1, 4, np.array([[5, 5]]))
+    w.observe(1, 2, np.array([[6, 5]]))  # empty cell: no capture
+    (cap,) = w.captures
+    assert (cap.target, cap.target_class, cap.step, cap.vehicle) == (0, 1, 4, 1)
+    assert (cap.x, cap.y) == (5.5, 5.5)
+
+
+def test_footprint_is_clipped_to_the_grid() -> None:
+    assert footprint_cells(0, 0, 0, 4, 3).tolist() == [[0, 0]]
+    cells = footprint_cells(0, 2, 1, 4, 3)
+    assert sorted(map(tuple, cells.tolist())) == [(0, 1), (0, 2), (1, 1), (1, 2)]
+    assert len(footprint_cells(2, 1, 5, 4, 3)) == 12
