@@ -1,0 +1,110 @@
+"""The one handshake helper: send, then await an expected reply, with retries.
+
+"Send this, then expect a message of type T whose fields match these values
+from system S within t seconds, retrying n times" serves mission upload,
+command ACKs and parameter sets alike; there are no ad-hoc polling loops.
+Expectations are asyncio futures resolved by the link's receive path
+(:meth:`Expectations.feed` is a link listener).
+
+Timeouts are wall-clock seconds.  They guard the protocol exchange itself
+(a reply to a datagram), which takes the same wall time whatever the
+vehicle's speed factor; mission timing is in vehicle time elsewhere.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+Message = Any
+Predicate = Callable[[Message], bool]
+
+
+class HandshakeTimeout(TimeoutError):
+    """No matching reply after all retries."""
+
+
+@dataclass
+class _Pending:
+    types: frozenset[str]
+    fields: dict[str, Any]
+    predicate: Predicate | None
+    future: asyncio.Future[Message]
+
+    def matches(self, msg: Message) -> bool:
+        if msg.get_type() not in self.types:
+            return False
+        for name, value in self.fields.items():
+            if getattr(msg, name, None) != value:
+                return False
+        return self.predicate is None or bool(self.predicate(msg))
+
+
+@dataclass
+class Expectations:
+    """Pending expectations on one link (the link has already filtered by system)."""
+
+    _pending: list[_Pending] = field(default_factory=list)
+
+    def expect(
+        self,
+        types: str | Iterable[str],
+        fields: dict[str, Any] | None = None,
+        predicate: Predicate | None = None,
+    ) -> asyncio.Future[Message]:
+        names = frozenset([types] if isinstance(types, str) else types)
+        fut: asyncio.Future[Message] = asyncio.get_running_loop().create_future()
+        self._pending.append(_Pending(names, dict(fields or {}), predicate, fut))
+        return fut
+
+    def feed(self, msg: Message) -> None:
+        """Link listener: resolve every pending expectation this message satisfies."""
+        if not self._pending:
+            return
+        keep = []
+        for p in self._pending:
+            if p.future.done():
+                continue
+            if p.matches(msg):
+                p.future.set_result(msg)
+            else:
+                keep.append(p)
+        self._pending = keep
+
+    def cancel_all(self) -> None:
+        for p in self._pending:
+            p.future.cancel()
+        self._pending = []
+
+
+async def request(
+    expectations: Expectations,
+    send: Callable[[int], None] | None,
+    types: str | Iterable[str],
+    fields: dict[str, Any] | None = None,
+    predicate: Predicate | None = None,
+    *,
+    timeout_s: float = 0.5,
+    retries: int = 3,
+) -> Message:
+    """Send (``send(attempt)``, attempt = 0, 1, ...) and await the matching reply.
+
+    The expectation is registered before sending so that a reply that comes
+    back at once cannot be missed.  ``send=None`` only waits.  Raises
+    :class:`HandshakeTimeout` after ``1 + retries`` attempts.
+    """
+    fut = expectations.expect(types, fields, predicate)
+    try:
+        for attempt in range(retries + 1):
+            if send is not None:
+                send(attempt)
+            done, _ = await asyncio.wait({fut}, timeout=timeout_s)
+            if done:
+                return fut.result()
+        names = "/".join(sorted([types] if isinstance(types, str) else types))
+        raise HandshakeTimeout(f"no {names} after {retries + 1} tries")
+    finally:
+        if not fut.done():
+            fut.cancel()  # pruned from the pending list by the next feed()
