@@ -1,0 +1,248 @@
+"""The headless driver: planner agents against the world model, in-process.
+
+Runs the synchronous step of ``docs/architecture.md`` for k = 0..steps-1:
+observe (world -> each live agent), share (snapshots after step k's
+observations, before any fusion) and fuse within R(k·step_s) (Eq. 26-27 via
+:mod:`mavsearch.core.comm`), decide, move.  A UAV whose failure time is
+<= k·step_s is dead from step k on.  Time is mission time only; the wall clock
+is read just to report ``wall_s``.
+
+Measured here, not by the agents (who each know only their own maps):
+
+- coverage: fraction of cells observed at least once by anyone;
+- the fused uncertainty map: ``eta ** n`` with n the number of times anyone
+  observed the cell (Eq. 23 over all observations, i.e. what a UAV that heard
+  everything would hold);
+- exchanges: one per receiver-sender fusion;
+- the minimum separation between live UAVs (cell centres, metres).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavsearch.core.agent import POLICIES, Agent
+from mavsearch.core.comm import comm_matrix, distances_m
+from mavsearch.report import MapData, TimelineData, build_summary, write_report
+from mavsearch.scenario import Scenario
+from sim_autopilot.world import Capture, World, footprint_cells
+
+__all__ = ["POLICIES", "SimResult", "simulate", "summary_of", "write_outputs"]
+
+Progress = Callable[[int, int], None]  # (steps done, steps total)
+
+
+@dataclass
+class SimResult:
+    """Everything one headless run produced; arrays are indexed by decision step k."""
+
+    scenario: Scenario
+    seed: int
+    policy: str
+    steps: int
+    tracks: np.ndarray  # (K, N, 3) int (x, y, heading) at step k; meaningful where alive
+    alive: np.ndarray  # (K, N) bool
+    coverage_curve: np.ndarray  # (K,) after step k's observations
+    exchanges: np.ndarray  # (K,) fusions at step k
+    range_m: np.ndarray  # (K,) R(k * step_s)
+    observations: np.ndarray  # (W, H) int: how often anyone observed each cell
+    captures: list[Capture]
+    min_separation_m: float | None  # None when never two live UAVs
+    modes: dict[str, int] = field(default_factory=dict)  # decisions per mode
+    wall_s: float = 0.0
+    world: World | None = None
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return np.arange(self.steps) * self.scenario.step_s
+
+    @property
+    def n_uavs(self) -> int:
+        return len(self.scenario.vehicles)
+
+    @property
+    def total_exchanges(self) -> int:
+        return int(self.exchanges.sum())
+
+    def captured_curve(self) -> np.ndarray:
+        """(K, 4) cumulative captures per class 1..4 after step k."""
+        out = np.zeros((self.steps, 4), dtype=np.int64)
+        for c in self.captures:
+            out[c.step:, c.target_class - 1] += 1
+        return out
+
+    def uncertainty(self) -> np.ndarray:
+        """(W, H) fused uncertainty map eta ** n (Eq. 23 over everyone's observations)."""
+        return np.power(self.scenario.planner.eta, self.observations.astype(np.float64))
+
+
+def _alive(scenario: Scenario, t_s: float) -> np.ndarray:
+    times = [scenario.failure_time(i + 1) for i in range(len(scenario.vehicles))]
+    return np.array([ft is None or ft > t_s + 1e-9 for ft in times], dtype=bool)
+
+
+def simulate(
+    scenario: Scenario,
+    seed: int = 0,
+    policy: str = "horizon",
+    steps: int | None = None,
+    progress: Progress | None = None,
+) -> SimResult:
+    """Run ``steps`` (default: the scenario's) decision steps and return what happened."""
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}")
+    wall0 = time.perf_counter()
+    k_total = scenario.steps if steps is None else int(steps)
+    world = World(scenario, seed)
+    area = scenario.area
+    n = len(scenario.vehicles)
+    agents = [Agent(i, scenario, policy=policy, seed=seed) for i in range(n)]
+
+    tracks = np.zeros((k_total, n, 3), dtype=np.int64)
+    alive = np.zeros((k_total, n), dtype=bool)
+    coverage = np.zeros(k_total)
+    exchanges = np.zeros(k_total, dtype=np.int64)
+    ranges = np.zeros(k_total)
+    counts = np.zeros((area.width, area.height), dtype=np.int64)
+    n_cells = area.width * area.height
+    min_sep = np.inf
+    modes: dict[str, int] = {}
+    radius = scenario.sensor.footprint_radius
+
+    for k in range(k_total):
+        t_s = k * scenario.step_s
+        live = _alive(scenario, t_s)
+        alive[k] = live
+        states = [a.state for a in agents]
+        tracks[k] = [(s.x, s.y, s.heading) for s in states]
+        cells = tracks[k, :, :2]
+        idx = np.flatnonzero(live)
+
+        # 1. Observe.
+        for i in idx:
+            x, y = int(cells[i, 0]), int(cells[i, 1])
+            fp = footprint_cells(x, y, radius, area.width, area.height)
+            obs = world.observe(int(i) + 1, k, fp)
+            agents[i].observe(k, fp, obs.detected)
+            counts[fp[:, 0], fp[:, 1]] += 1  # footprint cells are distinct
+        coverage[k] = np.count_nonzero(counts) / n_cells
+
+        # 2. Share: every snapshot is taken before anyone fuses.
+        r = scenario.range_at(t_s)
+        ranges[k] = r
+        links = comm_matrix(cells, r, area.cell_m, live)
+        senders = np.flatnonzero(links.any(axis=0))
+        snaps: dict[int, Any] = {int(j): agents[j].share() for j in senders}
+        for i in idx:
+            for j in np.flatnonzero(links[i]):
+                agents[i].fuse(snaps[int(j)])
+        exchanges[k] = int(links.sum())
+
+        # Separation between live UAVs at step k.
+        if len(idx) > 1:
+            d = distances_m(cells[idx], area.cell_m)
+            min_sep = min(min_sep, float(d[np.triu_indices(len(idx), 1)].min()))
+
+        # 3. Decide and 4. move.
+        for i in idx:
+            decision = agents[i].decide(k, cells[links[i]])
+            mode = str(getattr(decision, "mode", "?"))
+            modes[mode] = modes.get(mode, 0) + 1
+            agents[i].advance(decision)
+        if progress is not None:
+            progress(k + 1, k_total)
+
+    return SimResult(
+        scenario=scenario,
+        seed=int(seed),
+        policy=policy,
+        steps=k_total,
+        tracks=tracks,
+        alive=alive,
+        coverage_curve=coverage,
+        exchanges=exchanges,
+        range_m=ranges,
+        observations=counts,
+        captures=world.captures,
+        min_separation_m=None if not np.isfinite(min_sep) else min_sep,
+        modes=modes,
+        wall_s=time.perf_counter() - wall0,
+        world=world,
+    )
+
+
+# --------------------------------------------------------------------------
+# Result -> report data (the writers take plain data only)
+
+
+def summary_of(result: SimResult) -> dict[str, Any]:
+    """The run summary (``--json`` output, summary.json)."""
+    sc = result.scenario
+    failures = [
+        {"vehicle": i + 1, "time_s": ft}
+        for i in range(result.n_uavs)
+        if (ft := sc.failure_time(i + 1)) is not None and ft < result.steps * sc.step_s
+    ]
+    captures = [
+        {"target": c.target, "class": c.target_class, "step": c.step,
+         "time_s": c.step * sc.step_s, "vehicle": c.vehicle}
+        for c in result.captures
+    ]
+    return build_summary(
+        scenario=sc.name,
+        scenario_file=sc.source,
+        seed=result.seed,
+        policy=result.policy,
+        step_s=sc.step_s,
+        n_uavs=result.n_uavs,
+        n_cells=sc.area.width * sc.area.height,
+        coverage_curve=result.coverage_curve,
+        target_classes=[t.target_class for t in sc.targets],
+        captures=captures,
+        exchanges=result.total_exchanges,
+        min_separation_m=result.min_separation_m,
+        failures=failures,
+        alive_end=int(result.alive[-1].sum()) if result.steps else result.n_uavs,
+        wall_s=result.wall_s,
+        extra={"modes": dict(sorted(result.modes.items()))},
+    )
+
+
+def timeline_of(result: SimResult) -> TimelineData:
+    return TimelineData(
+        time_s=result.time_s,
+        coverage=result.coverage_curve,
+        exchanges=result.exchanges,
+        captured=result.captured_curve(),
+        alive=result.alive.sum(axis=1),
+        range_m=result.range_m,
+    )
+
+
+def map_of(result: SimResult) -> MapData:
+    world = result.world if result.world is not None else World(result.scenario, result.seed)
+    k = result.steps
+    return MapData(
+        width=result.scenario.area.width,
+        height=result.scenario.area.height,
+        uav_tracks=[result.tracks[result.alive[:, i], i, :2] for i in range(result.n_uavs)],
+        target_tracks=world.tracks[:k],
+        target_alive=world.alive[:k],
+        target_classes=world.classes,
+        captures=[(c.x, c.y, c.target_class) for c in result.captures],
+        uncertainty=result.uncertainty(),
+    )
+
+
+def write_outputs(
+    result: SimResult, out_dir: str | Path, summary: dict[str, Any] | None = None
+) -> Path:
+    """summary.json, timeline.csv, map.png, coverage.png into ``out_dir`` (all or nothing)."""
+    return write_report(out_dir, summary or summary_of(result), timeline_of(result),
+                        map_of(result), result.n_uavs)

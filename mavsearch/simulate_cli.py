@@ -1,0 +1,121 @@
+"""``mavsearch simulate SCENARIO``: run a scenario headless on the world model.
+
+Progress on stderr (only when it is a terminal and without ``--json``), a
+summary table on stdout, or with ``--json`` exactly one JSON object on stdout.
+``--out DIR`` writes summary.json, timeline.csv, map.png and coverage.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from mavsearch.errors import UsageError
+from mavsearch.scenario import load_scenario
+from mavsearch.simulate import POLICIES, simulate, summary_of, write_outputs
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _range(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of metres, got {text!r}") from None
+    if math.isnan(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 metres, got {text}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="scenario file (missions/*.toml)")
+    parser.add_argument("--seed", type=_seed, default=0, help="world and planner seed (default 0)")
+    parser.add_argument("--policy", choices=POLICIES, default="horizon",
+                        help="decision policy (default horizon: exhaustive q-step search)")
+    parser.add_argument("--steps", type=_positive_int, default=None,
+                        help="decision steps to run (default: the scenario's)")
+    parser.add_argument("--range-m", type=_range, default=None, dest="range_m",
+                        help="constant communication distance R in metres (one point of a sweep)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="write summary.json, timeline.csv, map.png, coverage.png here")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out: {args.out} exists and is not a directory")
+    if args.range_m is not None:
+        scenario = scenario.with_range(args.range_m)
+    if args.steps is not None:
+        scenario = dataclasses.replace(scenario, steps=args.steps)
+
+    show_progress = not args.json and sys.stderr.isatty()
+    if show_progress:
+        from rich.progress import Progress
+
+        with Progress(transient=True) as bar:
+            task = bar.add_task(f"{scenario.name} [{args.policy}]", total=scenario.steps)
+            result = simulate(scenario, args.seed, args.policy,
+                              progress=lambda done, _total: bar.update(task, completed=done))
+    else:
+        result = simulate(scenario, args.seed, args.policy)
+
+    summary = summary_of(result)
+    if args.out is not None:
+        write_outputs(result, args.out, summary)
+    if args.json:
+        sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
+    else:
+        _print_table(summary, args.out)
+    return 0
+
+
+def _print_table(s: dict[str, Any], out: Path | None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"simulate {s['scenario']}", show_header=False)
+    table.add_column("field", style="bold")
+    table.add_column("value")
+    sep = s["min_separation_m"]
+    rows = [
+        ("seed / policy", f"{s['seed']} / {s['policy']}"),
+        ("steps", f"{s['steps']} x {s['step_s']:g} s"),
+        ("coverage", f"{s['coverage']:.1%}"),
+        *[(f"captured class {c}", f"{n} / {s['targets'][c]}") for c, n in s["captured"].items()],
+        ("exchanges", str(s["exchanges"])),
+        ("min separation", "-" if sep is None else f"{sep:.0f} m"),
+        ("failures", ", ".join(f"UAV {f['vehicle']} at {f['time_s']:g} s" for f in s["failures"])
+         or "none"),
+        ("alive at end", f"{s['alive_end']} / {s['uavs']}"),
+        ("wall time", f"{s['wall_s']:.2f} s"),
+    ]
+    if out is not None:
+        rows.append(("written to", str(out)))
+    for k, v in rows:
+        table.add_row(k, v)
+    Console(file=sys.stdout).print(table)
