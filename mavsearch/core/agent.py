@@ -1,0 +1,236 @@
+"""One UAV's planner: own maps, what neighbours share, decisions (Algorithm 1, per UAV).
+
+The API is the seam of ``docs/architecture.md``; both drivers call, for each
+step k: ``observe`` (own footprint), ``share`` / ``fuse`` (snapshots of the
+UAVs in range), ``decide`` (with the neighbours' step-k cells), ``advance``.
+
+Each agent owns its :class:`~mavsearch.core.maps.BeliefMaps`; nothing is
+global, so UAVs that never meet never share anything.  The target map for a
+step is predicted for mission time ``step * step_s`` from the priors and the
+agent's evidence (:mod:`mavsearch.core.maps`).
+
+Policies: ``horizon`` (exhaustive over all sequences, exact), ``de`` (the
+paper's differential evolution, seeded), ``greedy`` (exhaustive with q = 1),
+``lawnmower`` and ``random`` baselines.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavsearch.core import solvers
+from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
+from mavsearch.core.maps import BeliefMaps
+from mavsearch.core.objective import HorizonProblem
+from mavsearch.core.priors import prior_model
+from mavsearch.scenario import Scenario
+
+__all__ = ["POLICIES", "Agent", "Decision", "SharedState", "SharedStateError"]
+
+POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
+
+
+class SharedStateError(ValueError):
+    """Bytes that are not a SharedState (the radio driver drops and counts these)."""
+
+
+@dataclass(frozen=True)
+class Decision:
+    u: int                          # the turn flown now (first of the sequence)
+    next_state: UavState
+    sequence: tuple[int, ...]       # the planned moves (q for horizon/de, 1 for baselines)
+    mode: str                       # "autonomous" or "interactive"
+    score: float = 0.0              # the objective of the chosen sequence (-inf: fallback)
+    fallback: bool = False          # no legal sequence; the fallback rule chose
+
+
+_MAGIC = b"MSS1"
+_HEADER = struct.Struct("<4sHIhhHHB")  # magic, index, step, x, y, W, H, flags
+_HAS_EVIDENCE = 1
+
+
+@dataclass(frozen=True)
+class SharedState:
+    """A snapshot one UAV shares: who, when, where, its observation counts and evidence.
+
+    ``counts`` (W, H) uint16 carry psi (psi = eta**count); ``llr`` (W, H)
+    float32 is the evidence, present only when ``planner.share_evidence``.
+    ``index`` is 0-based like the agents; ``step`` is the decision step.
+    """
+
+    index: int
+    step: int
+    cell: tuple[int, int]
+    counts: np.ndarray
+    llr: np.ndarray | None = None
+
+    def to_bytes(self) -> bytes:
+        w, h = self.counts.shape
+        flags = _HAS_EVIDENCE if self.llr is not None else 0
+        head = _HEADER.pack(_MAGIC, self.index, self.step, self.cell[0], self.cell[1], w, h, flags)
+        body = self.counts.astype("<u2").tobytes()
+        if self.llr is not None:
+            body += self.llr.astype("<f4").tobytes()
+        return head + zlib.compress(body, 6)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> SharedState:
+        if len(data) < _HEADER.size:
+            raise SharedStateError(f"shared state too short ({len(data)} bytes)")
+        magic, index, step, x, y, w, h, flags = _HEADER.unpack_from(data)
+        if magic != _MAGIC:
+            raise SharedStateError("not a shared state (bad magic)")
+        expect = w * h * (2 + (4 if flags & _HAS_EVIDENCE else 0))
+        try:
+            # Bound the output so a crafted zlib bomb cannot blow up memory.
+            dec = zlib.decompressobj()
+            body = dec.decompress(data[_HEADER.size:], expect + 1)
+        except zlib.error as exc:
+            raise SharedStateError(f"shared state body does not decompress ({exc})") from None
+        if len(body) != expect or not dec.eof:
+            raise SharedStateError(f"shared state body has {len(body)} bytes, expected {expect}")
+        counts = np.frombuffer(body, dtype="<u2", count=w * h).reshape(w, h).astype(np.uint16)
+        llr = None
+        if flags & _HAS_EVIDENCE:
+            raw = np.frombuffer(body, dtype="<f4", offset=2 * w * h)
+            llr = raw.reshape(w, h).astype(np.float32)
+            if not np.isfinite(llr).all():
+                raise SharedStateError("shared state evidence is not finite")
+        return cls(int(index), int(step), (int(x), int(y)), counts, llr)
+
+
+class Agent:
+    """One UAV's planner (see the module docstring for the call sequence)."""
+
+    def __init__(self, index: int, scenario: Scenario, policy: str = "horizon",
+                 seed: int = 0) -> None:
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+        if not 0 <= index < len(scenario.vehicles):
+            raise ValueError(f"agent index {index} outside 0..{len(scenario.vehicles) - 1}")
+        self.index = index
+        self.scenario = scenario
+        self.policy = policy
+        v = scenario.vehicles[index]
+        self.state = UavState(v.start[0], v.start[1], v.heading)
+        self.m = v.max_turn_steps
+        self.q = 1 if policy in ("greedy", "lawnmower", "random") else scenario.planner.horizon
+        area = scenario.area
+        self.maps = BeliefMaps.for_scenario(scenario)
+        self.priors = prior_model(scenario)
+        self.offsets = footprint_offsets(scenario.sensor.footprint_radius)
+        self.viable = _viable(area.width, area.height, self.m)
+        self.rng = np.random.default_rng([seed, 2, index])
+        self.lawnmower = (solvers.Lawnmower(index, len(scenario.vehicles), area.width, area.height,
+                                            scenario.sensor.footprint_radius)
+                          if policy == "lawnmower" else None)
+        self.step = 0
+        self.fusions = 0
+
+    # -- maps -------------------------------------------------------------
+
+    def time_of(self, step: int) -> float:
+        return step * self.scenario.step_s
+
+    def p_map(self, step: int | None = None) -> np.ndarray:
+        """Predicted target-existence map p for ``step`` (default: the last step seen)."""
+        t = self.time_of(self.step if step is None else step)
+        return self.maps.p(self.priors.existence(t), t)
+
+    def psi_map(self) -> np.ndarray:
+        """Uncertainty map psi (Eq. 22-23), fused with what neighbours shared."""
+        return self.maps.psi()
+
+    # -- the synchronous step ----------------------------------------------
+
+    def observe(self, step: int, cells: np.ndarray, detected: np.ndarray) -> None:
+        """Step 1: the Bayesian update and Eq. 23 for the footprint seen at ``step``."""
+        self.step = step
+        self.maps.observe(self.time_of(step), cells, detected)
+
+    def share(self) -> SharedState:
+        """Step 2: a snapshot of this agent's shareable state (copies, safe to keep)."""
+        llr = self.maps.llr.astype(np.float32) if self.scenario.planner.share_evidence else None
+        return SharedState(self.index, self.step, (self.state.x, self.state.y),
+                           self.maps.counts.copy(), llr)
+
+    def fuse(self, other: SharedState) -> None:
+        """Step 2: fuse a neighbour's snapshot (Eq. 25: min psi; evidence if switched on)."""
+        if other.index == self.index:
+            return
+        if other.counts.shape != self.maps.shape:
+            raise ValueError(f"shared map shape {other.counts.shape} != {self.maps.shape}")
+        llr = other.llr if self.scenario.planner.share_evidence else None
+        self.maps.fuse(other.counts, llr, self.time_of(other.step))
+        self.fusions += 1
+
+    def decide(self, step: int, neighbours: np.ndarray) -> Decision:
+        """Step 3: choose the move (Eq. 10 autonomous / Eq. 14 interactive)."""
+        self.step = step
+        nb = np.asarray(neighbours, dtype=np.int64).reshape(-1, 2)
+        interactive = len(nb) > 0
+        pl = self.scenario.planner
+        weights = pl.interactive_weights if interactive else pl.autonomous_weights
+        needs_maps = self.policy in ("horizon", "de", "greedy")
+        w, h = self.maps.shape
+        problem = HorizonProblem(
+            state=self.state,
+            p=self.p_map(step) if needs_maps else np.zeros((w, h)),
+            psi=self.maps.psi() if needs_maps else np.ones((w, h)),
+            eta=pl.eta,
+            offsets=self.offsets,
+            cell_m=self.scenario.area.cell_m,
+            weights=tuple(weights),
+            neighbours=nb,
+            min_safe_m=pl.min_safe_distance_m,
+            viable=self.viable,
+        )
+        if self.policy == "de":
+            sol = solvers.differential_evolution(problem, self.m, self.q, self.rng)
+        elif self.policy == "random":
+            sol = solvers.random_move(problem, self.m, self.rng)
+        elif self.policy == "lawnmower":
+            assert self.lawnmower is not None
+            sol = self.lawnmower.decide(problem, self.m)
+        else:
+            sol = solvers.exhaustive(problem, self.m, self.q)
+        u = sol.sequence[0]
+        nxt = self.state.step(u)
+        if not (0 <= nxt.x < w and 0 <= nxt.y < h):
+            nxt, u = self._emergency()
+        return Decision(u, nxt, sol.sequence, "interactive" if interactive else "autonomous",
+                        sol.score, sol.fallback)
+
+    def advance(self, decision: Decision) -> None:
+        """Step 4: fly the decided move."""
+        self.state = decision.next_state
+
+    def _emergency(self) -> tuple[UavState, int]:
+        """Only from a start state with no legal move: turn further than the limit, least first.
+
+        Viability keeps a UAV that started in a viable state out of such
+        traps, so this is reached only from a scenario's own start state.
+        """
+        w, h = self.maps.shape
+        for turn in (0, 1, -1, 2, -2, 3, -3, 4):
+            hd = (self.state.heading + turn) % 8
+            x, y = self.state.x + int(DX[hd]), self.state.y + int(DY[hd])
+            if 0 <= x < w and 0 <= y < h:
+                return UavState(x, y, hd), turn
+        return self.state, 0  # a 1x1 grid: nowhere to go
+
+
+_VIABLE: dict[tuple[int, int, int], np.ndarray] = {}
+
+
+def _viable(width: int, height: int, m: int) -> np.ndarray:
+    key = (width, height, m)
+    if key not in _VIABLE:
+        v = viable_states(width, height, m)
+        v.setflags(write=False)
+        _VIABLE[key] = v
+    return _VIABLE[key]

@@ -1,0 +1,153 @@
+"""One UAV's cognitive maps: evidence, Bayesian update, uncertainty, fusion (paper §3, Eq. 22-25).
+
+Evidence model.  The target map p(t) is never stored; it is the prior p0(t)
+of :mod:`mavsearch.core.priors` corrected by the evidence, kept as a per-cell
+log-likelihood ratio L::
+
+    logit p(t) = logit p0(t) + L(t)
+
+A single Bayesian update (SPEC §1) is exactly ``L += log(pd/pf)`` on a
+detection and ``L += log((1-pd)/(1-pf))`` on a miss, so updates compose by
+addition and in any order, and the prediction (the prior's drift) and the
+update compose because the prior is recomputed for the step's time.
+
+Decay.  Evidence about a cell goes stale as targets move: a miss at a cell
+says nothing once a target could have entered it since.  We let L decay
+exponentially toward 0 (i.e. p toward the prior) with time constant
+``tau = cell_m / v`` where v is the fastest target speed the priors know of
+(class-2 targets count with their Wiener spread per step, sigma_e·sqrt(step)
+per step): tau is the time a target needs to cross one cell.  Static targets
+(all speeds 0) keep their evidence for ever.  This keeps the history in one
+array instead of a list of past observations, and loses mass correctly:
+without evidence p equals the prior, including the mass the prior has lost
+across the border.
+
+Uncertainty (Eq. 22-23): psi = eta**n where n counts a cell's observations,
+so ``psi <- eta**n * psi`` for n observations in a step.  We store the counts
+(uint16, saturating) rather than psi: they are exact, small on the wire, and
+fusion by the element-wise minimum of psi (SPEC on Eq. 25) is the element-wise
+maximum of the counts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mavsearch.scenario import Scenario
+
+__all__ = ["BeliefMaps", "bayes_update", "evidence_tau", "fuse_evidence", "posterior"]
+
+COUNT_MAX = np.iinfo(np.uint16).max
+_EPS = 1e-12
+LLR_MAX = 60.0  # |logit| beyond which p is 0 or 1 in float64 anyway
+
+
+def bayes_update(p: np.ndarray | float, detected: np.ndarray | bool, pd: float,
+                 pf: float) -> np.ndarray:
+    """The two Bayesian updates of SPEC §1, written directly (used as the reference in tests)."""
+    p = np.asarray(p, dtype=float)
+    det = np.asarray(detected, dtype=bool)
+    hit = pd * p / (pd * p + pf * (1 - p))
+    miss = (1 - pd) * p / ((1 - pd) * p + (1 - pf) * (1 - p))
+    return np.where(det, hit, miss)
+
+
+def posterior(prior: np.ndarray, llr: np.ndarray) -> np.ndarray:
+    """p = sigmoid(logit(prior) + L), with p = 0 / 1 kept where the prior is 0 / 1."""
+    pr = np.clip(prior, _EPS, 1 - _EPS)
+    z = np.log(pr) - np.log1p(-pr) + llr
+    p = 1.0 / (1.0 + np.exp(-z))
+    return np.where(prior <= 0.0, 0.0, np.where(prior >= 1.0, 1.0, p))
+
+
+def evidence_tau(scenario: Scenario) -> float:
+    """Decay time constant of the evidence (seconds; inf = no decay), see the module doc."""
+    speeds = [t.speed_mps for t in scenario.targets if t.target_class != 2]
+    # Wiener spread expressed as an equivalent speed over one decision step.
+    speeds += [t.sigma_e_m / math.sqrt(scenario.step_s)
+               for t in scenario.targets if t.target_class == 2]
+    v = max(speeds, default=0.0)
+    return math.inf if v <= 0.0 else scenario.area.cell_m / v
+
+
+def fuse_evidence(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Commutative, idempotent evidence fusion: per cell, the stronger of the two.
+
+    Summing would count an observation again each time two UAVs meet; taking
+    the larger |L| (ties: the larger value, so the result does not depend on
+    the order) keeps each piece of evidence at most once.
+    """
+    pick_b = (np.abs(b) > np.abs(a)) | ((np.abs(b) == np.abs(a)) & (b > a))
+    return np.where(pick_b, b, a)
+
+
+class BeliefMaps:
+    """Counts (psi), evidence L and the mission time L refers to."""
+
+    def __init__(self, width: int, height: int, eta: float, pd: float, pf: float,
+                 tau_s: float) -> None:
+        self.shape = (width, height)
+        self.eta = eta
+        self.tau_s = tau_s
+        # pd = 1 or pf = 0 make one outcome certain; a large finite ratio keeps
+        # the arithmetic free of inf - inf.
+        self.log_hit = math.log(max(pd, _EPS) / max(pf, _EPS))
+        self.log_miss = math.log(max(1 - pd, _EPS) / max(1 - pf, _EPS))
+        self.counts = np.zeros(self.shape, dtype=np.uint16)
+        self.llr = np.zeros(self.shape, dtype=float)
+        self.t_s = 0.0
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> BeliefMaps:
+        s = scenario.sensor
+        return cls(scenario.area.width, scenario.area.height, scenario.planner.eta, s.pd, s.pf,
+                   evidence_tau(scenario))
+
+    def decay_to(self, t_s: float) -> None:
+        """Let the evidence relax toward the prior from its time to t (no-op backwards)."""
+        dt = t_s - self.t_s
+        if dt <= 0:
+            return
+        if math.isfinite(self.tau_s):
+            self.llr *= math.exp(-dt / self.tau_s)
+        self.t_s = t_s
+
+    def observe(self, t_s: float, cells: np.ndarray, detected: np.ndarray) -> None:
+        """Bayesian update and Eq. 23 for the cells seen at time t (duplicates count n times)."""
+        self.decay_to(t_s)
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        det = np.asarray(detected, dtype=bool).reshape(-1)
+        if len(cells) == 0:
+            return
+        w, h = self.shape
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        cells, det = cells[ok], det[ok]
+        flat = cells[:, 0] * h + cells[:, 1]
+        n = np.bincount(flat, minlength=w * h).reshape(self.shape)
+        self.counts = np.minimum(self.counts.astype(np.int64) + n, COUNT_MAX).astype(np.uint16)
+        gain = np.where(det, self.log_hit, self.log_miss)
+        np.add.at(self.llr.reshape(-1), flat, gain)
+        np.clip(self.llr, -LLR_MAX, LLR_MAX, out=self.llr)
+
+    def psi(self) -> np.ndarray:
+        """Uncertainty map of Eq. 22-23: eta ** (observation count)."""
+        return np.power(self.eta, self.counts.astype(float))
+
+    def p(self, prior: np.ndarray, t_s: float) -> np.ndarray:
+        """Target map at time t: the prior for t corrected by the (decayed) evidence."""
+        self.decay_to(t_s)
+        return posterior(prior, self.llr)
+
+    def fuse(self, counts: np.ndarray, llr: np.ndarray | None, t_s: float) -> None:
+        """Eq. 25 as SPEC fixes it: min of psi = max of counts; evidence too when given."""
+        self.counts = np.maximum(self.counts, counts.astype(np.uint16))
+        if llr is not None:
+            other = np.asarray(llr, dtype=float)
+            # Bring both to the later time before comparing strengths.
+            t = max(t_s, self.t_s)
+            self.decay_to(t)
+            if math.isfinite(self.tau_s) and t > t_s:
+                other = other * math.exp(-(t - t_s) / self.tau_s)
+            self.llr = fuse_evidence(self.llr, other)

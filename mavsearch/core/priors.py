@@ -1,0 +1,134 @@
+"""Prior target maps of the four prior classes and their prediction (paper §3.1, Eq. 15-21).
+
+Units: positions come in cells (centres at +0.5, scenario convention), all
+spreads in metres; internally everything is in metres, cell (x, y) spanning
+``[x*c, (x+1)*c) x [y*c, (y+1)*c)`` with c = ``area.cell_m``.
+
+Each target's density is integrated over every cell (the Gaussians are
+separable, so a cell's mass is the product of two differences of erf at the
+cell edges).  Mass that lies outside the area is simply not in any cell:
+a target whose prior drifts across the border takes that much probability
+with it, as the world removes targets that leave.
+
+The per-target cell masses m_j are combined into the probability that the
+cell holds at least one target, ``p = 1 - prod_j (1 - m_j)`` (targets
+independent), which is the map p of Eq. 15.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import erf
+
+from mavsearch.scenario import Area, Scenario, TargetSpec
+
+__all__ = ["PriorModel", "gaussian_cell_mass", "prior_model", "ring_headings"]
+
+_SQRT2 = math.sqrt(2.0)
+
+
+def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
+    """(k, n) mass of N(mu_k, sigma²) in each of the n intervals between ``edges``."""
+    z = erf((edges[None, :] - mu[:, None]) / (sigma * _SQRT2))
+    return 0.5 * np.diff(z, axis=1)
+
+
+def gaussian_cell_mass(area: Area, centres_m: np.ndarray, sigma_m: float) -> np.ndarray:
+    """(W, H) mass of the equal-weight mixture of isotropic Gaussians at ``centres_m`` (k, 2).
+
+    Eq. 17/18 with the normalised 2-D Gaussian; a mixture of k components is
+    how Eq. 19-20's ring integral is done numerically (equal weights 1/k).
+    """
+    centres_m = np.atleast_2d(np.asarray(centres_m, dtype=float))
+    ex = np.arange(area.width + 1, dtype=float) * area.cell_m
+    ey = np.arange(area.height + 1, dtype=float) * area.cell_m
+    mx = _axis_mass(ex, centres_m[:, 0], sigma_m)
+    my = _axis_mass(ey, centres_m[:, 1], sigma_m)
+    # Separable: sum_k mx[k, w] * my[k, h] / k, one matrix product.
+    return (mx.T @ my) / len(centres_m)
+
+
+def ring_headings(radius_m: float, sigma_m: float) -> int:
+    """Number of headings for the ring integral of Eq. 19-20.
+
+    Neighbouring ring points are at most sigma/2 apart, so the mixture of
+    Gaussians is indistinguishable from the continuous ring at cell scale.
+    """
+    n = math.ceil(2.0 * math.pi * radius_m / (0.5 * sigma_m))
+    return int(min(max(n, 8), 720))
+
+
+class PriorModel:
+    """Prior maps for mission time t from the targets' prior classes.
+
+    What does not depend on t (the class-1 uniform map, start positions in
+    metres) is computed once; ``existence(t)`` results are cached per t
+    because every agent of a run asks for the same times.
+    """
+
+    def __init__(self, area: Area, targets: Sequence[TargetSpec]) -> None:
+        self.area = area
+        self.targets = tuple(targets)
+        self.shape = (area.width, area.height)
+        # Eq. 16: density 1/(W*H) per cell-area over the whole area.
+        self._uniform = np.full(self.shape, 1.0 / (area.width * area.height))
+        self._cache: dict[float, np.ndarray] = {}
+
+    def target_mass(self, j: int, t_s: float) -> np.ndarray:
+        """(W, H) probability that target j is in each cell at mission time t."""
+        tgt = self.targets[j]
+        if tgt.target_class == 1:
+            return self._uniform
+        c = self.area.cell_m
+        x0 = np.array([tgt.start[0] * c, tgt.start[1] * c])
+        # Eq. 18 with SPEC's fix: variance sigma0² + sigma_e²·t.
+        sigma = math.sqrt(tgt.sigma0_m**2 + tgt.sigma_e_m**2 * max(t_s, 0.0))
+        if tgt.target_class == 2:
+            return gaussian_cell_mass(self.area, x0[None, :], sigma)
+        r = tgt.speed_mps * max(t_s, 0.0)
+        if tgt.target_class == 4:
+            # Eq. 21: the Gaussian translated along the known heading.
+            th = math.radians(tgt.heading_deg or 0.0)
+            centre = x0 + r * np.array([math.cos(th), math.sin(th)])
+            return gaussian_cell_mass(self.area, centre[None, :], sigma)
+        # Class 3, Eq. 19-20: heading unknown, uniform over the ring of radius v·t.
+        if r == 0.0:
+            return gaussian_cell_mass(self.area, x0[None, :], sigma)
+        k = ring_headings(r, sigma)
+        th = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
+        centres = x0[None, :] + r * np.stack([np.cos(th), np.sin(th)], axis=1)
+        return gaussian_cell_mass(self.area, centres, sigma)
+
+    def masses(self, t_s: float) -> np.ndarray:
+        """(n_targets, W, H) per-target cell masses at time t."""
+        if not self.targets:
+            return np.zeros((0, *self.shape))
+        return np.stack([self.target_mass(j, t_s) for j in range(len(self.targets))])
+
+    def existence(self, t_s: float) -> np.ndarray:
+        """(W, H) prior probability that a cell holds at least one target (Eq. 15)."""
+        key = float(t_s)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        m = np.clip(self.masses(t_s), 0.0, 1.0)
+        p = 1.0 - np.prod(1.0 - m, axis=0) if len(m) else np.zeros(self.shape)
+        p.setflags(write=False)
+        if len(self._cache) > 64:  # agents ask for the same few recent times
+            self._cache.clear()
+        self._cache[key] = p
+        return p
+
+
+@lru_cache(maxsize=16)
+def _model(area: Area, targets: tuple[TargetSpec, ...]) -> PriorModel:
+    return PriorModel(area, targets)
+
+
+def prior_model(scenario: Scenario) -> PriorModel:
+    """The (shared, cached) prior model of a scenario: agents of one run share it."""
+    return _model(scenario.area, scenario.targets)
