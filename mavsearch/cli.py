@@ -32,7 +32,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mavsearch", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            # A sub-command not built yet must not take the others down with it;
+            # a broken import inside an existing module still raises.
+            if exc.name != module_name:
+                raise
+            continue
         cmd = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(cmd)
         cmd.set_defaults(_run=module.run)
