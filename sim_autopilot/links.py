@@ -85,6 +85,7 @@ class Window:
     jitter_s: float = 0.0
     corrupt: float = 0.0
     cut: bool = False
+    tag: str = ""  # who installed it ("schedule", "control"), so it can be removed
 
     def active(self, now: float) -> bool:
         return self.start_s <= now and (self.end_s is None or now < self.end_s)
@@ -165,6 +166,10 @@ class LinkFaults:
         self.up.reset()
         self.down.reset()
 
+    def remove_windows(self, tag: str) -> None:
+        for d in (self.up, self.down):
+            d.windows[:] = [w for w in d.windows if w.tag != tag]
+
 
 @dataclass
 class LinkCounters:
@@ -188,6 +193,7 @@ class LinkCounters:
     bad_signature: int = 0  # signed, but not with our key
     stale: int = 0  # right key, timestamp replayed or too old
     unknown: int = 0  # a well-formed message our dialect does not know
+    dropped_dead: int = 0  # datagrams either way after the vehicle died
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -219,6 +225,7 @@ class Link:
         self._inbound: list[tuple[float, int, bytes]] = []  # delayed datagrams from the ground
         self._inbound_seq = 0
         self._reject_reason: str | None = None
+        self.closed = False
         self.signing_key = signing_key
         if signing_key is not None:
             if len(signing_key) != 32:
@@ -247,12 +254,20 @@ class Link:
 
             self.mav.check_signature = check_signature  # type: ignore[method-assign]
 
+    def close(self) -> None:
+        """The vehicle died: nothing passes either way from now on, for good."""
+        self.closed = True
+        self._inbound.clear()
+
     # ------------------------------------------------------------------ inbound
 
     def receive(self, data: bytes, now: float) -> list[MAVLink_message]:
         """One datagram from the ground side -> the messages the vehicle should handle."""
         self.counters.rx_datagrams += 1
         self.counters.rx_bytes += len(data)
+        if self.closed:
+            self.counters.dropped_dead += 1
+            return []
         eff = self.faults.down.at(now)
         rng = self._rng["down"]
         if eff.cut:
@@ -351,6 +366,9 @@ class Link:
 
     def send_bytes(self, data: bytes, now: float) -> list[tuple[float, bytes]]:
         """Apply the outbound faults to an already packed datagram."""
+        if self.closed:
+            self.counters.dropped_dead += 1
+            return []
         eff = self.faults.up.at(now)
         rng = self._rng["up"]
         if eff.cut:

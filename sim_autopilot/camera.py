@@ -1,0 +1,162 @@
+"""Each vehicle's camera: MAV_CMD_IMAGE_START_CAPTURE -> TUNNEL CAMERA_FRAME every interval.
+
+``MAV_CMD_IMAGE_START_CAPTURE`` (2000; param2 = interval s, param3 = count,
+0 = until stopped) starts capturing and ``MAV_CMD_IMAGE_STOP_CAPTURE`` (2001)
+stops it; both arrive through the vehicle's ``command_hooks`` and the vehicle
+sends the COMMAND_ACK.  Frame n (n = 0, 1, ...) is taken at vehicle time
+``start + n * interval`` (frame 0 at once): the camera finds the cell the
+vehicle is in (``GridGeo.latlon_to_cell``), asks the world what the sensor sees
+over its footprint there (``World.observe(sysid, n, footprint)``: frame n is
+decision step n) and sends a ``CameraFrame`` (``mavsearch/protocol.py``) to
+the ground side through the vehicle's link.  The first camera to start starts
+the mission clock (R(t) and the fault schedule count from it).
+
+An interval that is missing (NaN, as MAVSDK sends unused params) or not
+positive means the scenario's decision step ``step_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavsearch.geo import GridGeo
+from mavsearch.protocol import CAMERA_FRAME, MAX_DETECTIONS, CameraFrame, Detection
+from sim_autopilot.mission_clock import MissionClock
+from sim_autopilot.tunnel import Emit, tunnel
+from sim_autopilot.world import footprint_cells
+
+MAV_CMD_IMAGE_START_CAPTURE = mavlink2.MAV_CMD_IMAGE_START_CAPTURE  # 2000
+MAV_CMD_IMAGE_STOP_CAPTURE = mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE  # 2001
+
+
+
+class VehicleFacts(Protocol):
+    alive: bool
+    lat: float
+    lon: float
+    command_hooks: dict[int, Callable[[Any, float], int]]
+
+
+class WorldLike(Protocol):
+    def observe(self, vehicle: int, step: int, cells: Any) -> Any: ...
+
+
+@dataclass
+class CameraCounters:
+    frames: int = 0  # frames taken
+    frames_lost: int = 0  # of those, dropped by the link's faults
+    detections: int = 0
+    detections_truncated: int = 0  # more than fit one TUNNEL
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class Camera:
+    """One vehicle's camera (see the module docstring)."""
+
+    def __init__(
+        self,
+        sysid: int,
+        vehicle: VehicleFacts,
+        emit: Emit,
+        *,
+        geo: GridGeo,
+        grid_size: tuple[int, int],
+        footprint_radius: int = 0,
+        world: WorldLike | None = None,
+        default_interval_s: float = 1.0,
+        mission_clock: MissionClock | None = None,
+    ) -> None:
+        self.sysid = sysid
+        self.vehicle = vehicle
+        self.emit = emit
+        self.geo = geo
+        self.width, self.height = grid_size
+        self.radius = footprint_radius
+        self.world = world
+        self.default_interval_s = default_interval_s
+        self.clock = mission_clock if mission_clock is not None else MissionClock()
+        self.counters = CameraCounters()
+        self.running = False
+        self.interval_s = default_interval_s
+        self.count = 0  # 0 = until stopped
+        self.start_s = 0.0
+        self.next_frame = 0
+
+    def install(self) -> None:
+        self.vehicle.command_hooks[MAV_CMD_IMAGE_START_CAPTURE] = self.start_command
+        self.vehicle.command_hooks[MAV_CMD_IMAGE_STOP_CAPTURE] = self.stop_command
+
+    # ---------------------------------------------------------------- commands
+
+    def start_command(self, msg: Any, now: float) -> int:
+        interval, count = float(msg.param2), float(msg.param3)
+        if math.isnan(count):
+            count = 0.0
+        if count < 0 or not math.isfinite(count) or count != int(count):
+            return mavlink2.MAV_RESULT_DENIED
+        if not math.isfinite(interval) or interval <= 0:
+            interval = self.default_interval_s
+        self.start(now, interval, int(count))
+        return mavlink2.MAV_RESULT_ACCEPTED
+
+    def stop_command(self, msg: Any, now: float) -> int:
+        self.running = False
+        return mavlink2.MAV_RESULT_ACCEPTED
+
+    def start(self, now: float, interval_s: float, count: int = 0) -> None:
+        self.clock.start(now)
+        self.running = True
+        self.interval_s = interval_s
+        self.count = count
+        self.start_s = now
+        self.next_frame = 0
+        self.on_tick(now)  # frame 0 at once
+
+    # ------------------------------------------------------------------ frames
+
+    def next_due(self) -> float | None:
+        """Vehicle time of the next frame, None when not capturing."""
+        return self.start_s + self.next_frame * self.interval_s if self.running else None
+
+    def on_tick(self, now: float) -> None:
+        # A late tick (high --speed) takes every frame that fell due, in order.
+        while self.running and self.vehicle.alive:
+            due = self.start_s + self.next_frame * self.interval_s
+            if due > now + 1e-9:
+                break
+            self.shoot(self.next_frame, due)
+            self.next_frame += 1
+            if self.count and self.next_frame >= self.count:
+                self.running = False
+
+    def frame(self, n: int, at_s: float) -> CameraFrame:
+        """Frame n as seen from where the vehicle is now, stamped with its due time."""
+        x, y = self.geo.latlon_to_cell(self.vehicle.lat, self.vehicle.lon)
+        detections: list[tuple[int, int, int]] = []
+        if self.world is not None:
+            cells = footprint_cells(x, y, self.radius, self.width, self.height)
+            detections = self.world.observe(self.sysid, n, cells).detections()
+        if len(detections) > MAX_DETECTIONS:
+            self.counters.detections_truncated += len(detections) - MAX_DETECTIONS
+            detections = detections[:MAX_DETECTIONS]
+        self.counters.detections += len(detections)
+        return CameraFrame(
+            frame=n,
+            time_boot_ms=round(at_s * 1000),
+            x=x,
+            y=y,
+            detections=tuple(Detection(*d) for d in detections),
+        )
+
+    def shoot(self, n: int, at_s: float) -> None:
+        frame = self.frame(n, at_s)
+        self.counters.frames += 1
+        if not self.emit(self.sysid, tunnel(CAMERA_FRAME, frame.encode()), at_s):
+            self.counters.frames_lost += 1
