@@ -55,11 +55,15 @@ def bayes_update(p: np.ndarray | float, detected: np.ndarray | bool, pd: float,
 
 
 def posterior(prior: np.ndarray, llr: np.ndarray) -> np.ndarray:
-    """p = sigmoid(logit(prior) + L), with p = 0 / 1 kept where the prior is 0 / 1."""
-    pr = np.clip(prior, _EPS, 1 - _EPS)
-    z = np.log(pr) - np.log1p(-pr) + llr
-    p = 1.0 / (1.0 + np.exp(-z))
-    return np.where(prior <= 0.0, 0.0, np.where(prior >= 1.0, 1.0, p))
+    """p with odds(p) = odds(prior) * exp(L); exact at L = 0 and for priors of 0 or 1.
+
+    Written as ``prior*r / (prior*r + 1 - prior)`` rather than via logits so
+    that tiny priors (far tails of a Gaussian) are not clipped; |L| <= LLR_MAX
+    keeps exp(L) finite.
+    """
+    r = np.exp(llr)
+    num = prior * r
+    return np.where(llr == 0.0, prior, num / (num + (1.0 - prior)))
 
 
 def evidence_tau(scenario: Scenario) -> float:
