@@ -1,0 +1,162 @@
+"""The headless driver and its CLI: determinism, coverage bound, outputs, failures, radio range."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from mavsearch import cli
+from mavsearch.report import plots
+from mavsearch.scenario import Fault, load_scenario
+from mavsearch.simulate import simulate
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO = REPO / "missions" / "demo.toml"
+PAPER = REPO / "missions" / "paper-5.2-moving-targets.toml"
+SWEEP = REPO / "missions" / "paper-5.5-comm-sweep.toml"
+
+
+def cli_json(*argv: str) -> dict[str, Any]:
+    proc = subprocess.run([sys.executable, "-m", "mavsearch", "simulate", *argv, "--json"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120, check=True)
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 1, "--json prints exactly one object"
+    return json.loads(lines[0])
+
+
+def test_same_seed_same_output_up_to_wall_time() -> None:
+    a = cli_json(str(DEMO), "--seed", "4", "--steps", "40")
+    b = cli_json(str(DEMO), "--seed", "4", "--steps", "40")
+    c = cli_json(str(DEMO), "--seed", "5", "--steps", "40")
+    assert a.pop("wall_s") >= 0 and b.pop("wall_s") >= 0
+    c.pop("wall_s")
+    assert a == b
+    assert a != c
+    for key in ("scenario", "seed", "policy", "steps", "coverage", "coverage_curve", "captured",
+                "targets", "exchanges", "min_separation_m"):
+        assert key in a
+    assert set(a["captured"]) == set(a["targets"]) == {"1", "2", "3", "4"}
+    assert a["steps"] == len(a["coverage_curve"]) == 40
+
+
+@pytest.mark.parametrize("policy", ["horizon", "greedy", "random", "lawnmower"])
+def test_coverage_monotone_and_under_the_physical_bound(policy: str) -> None:
+    sc = load_scenario(DEMO)
+    r = simulate(sc, seed=1, policy=policy, steps=80)
+    k = np.arange(r.steps)
+    n, cells = len(sc.vehicles), sc.area.width * sc.area.height
+    assert np.all(r.coverage_curve <= n * (k + 1) / cells + 1e-12)  # N·(k+1) cells at most
+    assert np.all(np.diff(r.coverage_curve) >= 0)
+    assert r.coverage_curve[0] == pytest.approx(n / cells)  # distinct start cells
+    assert r.coverage_curve[-1] == pytest.approx(np.count_nonzero(r.observations) / cells)
+    # Tracks are one legal move per step and stay inside the area.
+    step = np.abs(np.diff(r.tracks[:, :, :2], axis=0)).max(axis=2)
+    assert np.all(step == 1)
+    assert r.tracks[..., 0].min() >= 0 and r.tracks[..., 0].max() < sc.area.width
+
+
+def test_out_writes_the_four_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert cli.main(["simulate", str(DEMO), "--steps", "30", "--seed", "2", "--out", str(out),
+                     "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert sorted(p.name for p in out.iterdir()) == [
+        "coverage.png", "map.png", "summary.json", "timeline.csv"]
+    assert json.loads((out / "summary.json").read_text()) == printed
+    for png in ("map.png", "coverage.png"):
+        img = matplotlib.image.imread(out / png)
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+        assert img[..., :3].std() > 0.05  # not a blank canvas
+    with (out / "timeline.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 30
+    assert [float(r["coverage"]) for r in rows] == pytest.approx(printed["coverage_curve"],
+                                                                 abs=1e-6)
+    assert sum(int(r["exchanges"]) for r in rows) == printed["exchanges"]
+    last = rows[-1]
+    assert {c: int(last[f"captured_{c}"]) for c in "1234"} == printed["captured"]
+    assert {int(r["alive"]) for r in rows} == {3}
+    assert float(rows[0]["range_m"]) == 600.0
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]  # no temporary left behind
+
+
+def test_a_failing_writer_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    def broken(*_: object) -> None:
+        raise OSError("disk full")
+
+    monkeypatch.setattr(plots, "plot_coverage", broken)
+    with pytest.raises(OSError):
+        cli.main(["simulate", str(DEMO), "--steps", "5", "--out", str(tmp_path / "run")])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_human_output_is_a_table(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["simulate", str(DEMO), "--steps", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "coverage" in out and "captured class 4" in out and "exchanges" in out
+
+
+def test_failed_uav_stops_observing_sharing_and_moving() -> None:
+    sc = load_scenario(DEMO)
+    sc = dataclasses.replace(sc, faults=(Fault("vehicle_failure", 2, 50.0),))
+    r = simulate(sc, seed=3, steps=60)
+    dead_from = 10  # 50 s / 5 s
+    assert r.alive[:dead_from, 1].all() and not r.alive[dead_from:, 1].any()
+    assert r.alive[:, [0, 2]].all()
+    assert (r.tracks[dead_from:, 1] == r.tracks[dead_from, 1]).all()  # it no longer moves
+    cells = sc.area.width * sc.area.height
+    assert np.all(np.diff(r.coverage_curve[dead_from - 1:]) <= 2 / cells + 1e-12)
+    # Only two agents talk after the failure: at most one pair, two fusions.
+    assert r.exchanges[dead_from:].max() <= 2
+    assert r.captures == [c for c in r.captures if c.vehicle != 2 or c.step < dead_from]
+    from mavsearch.simulate import summary_of
+
+    s = summary_of(r)
+    assert s["failures"] == [{"vehicle": 2, "time_s": 50.0}] and s["alive_end"] == 2
+
+
+def test_no_exchanges_without_radio_and_all_pairs_with_unlimited_range() -> None:
+    zero = cli_json(str(DEMO), "--steps", "30", "--range-m", "0")
+    assert zero["exchanges"] == 0
+    assert zero["modes"].get("interactive", 0) == 0
+    sc = load_scenario(DEMO).with_range(float("inf"))
+    r = simulate(sc, seed=0, steps=30)
+    n = len(sc.vehicles)
+    assert (r.exchanges == n * (n - 1)).all()
+
+
+def test_the_demo_blackout_shows_in_the_timeline() -> None:
+    sc = load_scenario(DEMO)  # R = 0 from 300 s to 360 s
+    r = simulate(sc, seed=0, steps=80)
+    blackout = (r.time_s >= 300) & (r.time_s < 360)
+    assert (r.range_m[blackout] == 0).all() and (r.range_m[~blackout] == 600).all()
+    assert r.exchanges[blackout].sum() == 0
+
+
+SEEDS = range(4)
+
+
+def test_horizon_captures_more_targets_than_random() -> None:
+    # The paper's target-driven weights (Tables 3-4) on the §5.2 setup, trimmed to 1500 s.
+    sc = load_scenario(PAPER)
+    caught = {p: sum(len(simulate(sc, s, p, steps=150).captures) for s in SEEDS)
+              for p in ("horizon", "random")}
+    assert caught["horizon"] > caught["random"], caught
+
+
+def test_horizon_covers_more_than_random() -> None:
+    # The paper's coverage-driven weights (Tables 5-6, §5.5) at R = 10 km, trimmed to 1500 s.
+    sc = load_scenario(SWEEP).with_range(10_000.0)
+    cover = {p: [simulate(sc, s, p, steps=150).coverage_curve[-1] for s in SEEDS]
+             for p in ("horizon", "random")}
+    assert np.mean(cover["horizon"]) > np.mean(cover["random"]), cover
