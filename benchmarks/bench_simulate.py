@@ -1,0 +1,64 @@
+"""Whole-run wall time of ``simulate`` on the paper §5.2 setup (600 steps, 4 UAVs), per policy.
+
+Not a test: prints a rich table (and with ``--markdown`` the rows for
+docs/performance.md, section "Headless simulation").
+
+    python benchmarks/bench_simulate.py [--seeds 1] [--steps 600] [--policies horizon,de,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mavsearch.scenario import load_scenario  # noqa: E402
+from mavsearch.simulate import POLICIES, simulate  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(ROOT / "missions" / "paper-5.2-moving-targets.toml"))
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--policies", default=",".join(POLICIES))
+    ap.add_argument("--markdown", action="store_true")
+    args = ap.parse_args()
+    sc = load_scenario(args.scenario)
+    steps = args.steps or sc.steps
+    table = Table(title=f"simulate {sc.name}: {steps} steps, {len(sc.vehicles)} UAVs, "
+                        f"q = {sc.planner.horizon}, {args.seeds} seed(s)")
+    for col in ("policy", "wall s / run", "ms / step", "coverage", "captured", "exchanges"):
+        table.add_column(col, justify="left" if col == "policy" else "right")
+    md = []
+    for policy in args.policies.split(","):
+        runs = [simulate(sc, seed, policy, steps=steps) for seed in range(args.seeds)]
+        wall = statistics.mean(r.wall_s for r in runs)
+        row = (policy, f"{wall:.2f}", f"{1000 * wall / steps:.2f}",
+               f"{statistics.mean(float(r.coverage_curve[-1]) for r in runs):.3f}",
+               f"{statistics.mean(len(r.captures) for r in runs):.1f} / {len(sc.targets)}",
+               f"{statistics.mean(r.total_exchanges for r in runs):.0f}")
+        table.add_row(*row)
+        md.append("| " + " | ".join(row) + " |")
+    console = Console()
+    console.print(table)
+    console.print(f"machine: {platform.processor() or platform.machine()}, "
+                  f"{os.cpu_count()} cores, Python {platform.python_version()}")
+    if args.markdown:
+        print("| policy | wall s / run | ms / step | coverage | captured | exchanges |")
+        print("|---|---:|---:|---:|---:|---:|")
+        print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
