@@ -18,7 +18,7 @@ CLASS_COLOURS = {1: "tab:red", 2: "tab:orange", 3: "tab:purple", 4: "tab:green"}
 def plot_map(path: Path, d: MapData) -> None:
     """UAV tracks and true target tracks over the final fused uncertainty map."""
     aspect = d.height / max(d.width, 1)
-    fig, ax = plt.subplots(figsize=(10, 7 * aspect + 1.2), dpi=100, layout="constrained")
+    fig, ax = plt.subplots(figsize=(9, 7.5 * aspect + 2.2), dpi=100, layout="constrained")
     im = ax.imshow(d.uncertainty.T, origin="lower", extent=(0, d.width, 0, d.height),
                    cmap="Greys", vmin=0.0, vmax=1.0, interpolation="nearest")
     fig.colorbar(im, ax=ax, fraction=0.035, label="uncertainty ψ (Eq. 23)")
@@ -27,7 +27,8 @@ def plot_map(path: Path, d: MapData) -> None:
         if live.any():
             tr = d.target_tracks[live, j]
             colour = CLASS_COLOURS[int(d.target_classes[j])]
-            ax.plot(tr[:, 0], tr[:, 1], ls="--", lw=1, color=colour)
+            ax.plot(tr[:, 0], tr[:, 1], ls="--", lw=1.8, color=colour)
+            ax.plot(*tr[0], "x", ms=7, color=colour)
     cmap = plt.get_cmap("tab10")
     for i, tr in enumerate(d.uav_tracks):
         if len(tr):
@@ -45,8 +46,8 @@ def plot_map(path: Path, d: MapData) -> None:
     ax.set_ylim(0, d.height)
     ax.set_xlabel("x (cells, east)")
     ax.set_ylabel("y (cells, north)")
-    ax.set_title("tracks (dashed: true targets), captures, final uncertainty")
-    ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(1.22, 1.0))
+    ax.set_title("UAV tracks (o start, ■ end), true targets (dashed, x start), captures (*)")
+    ax.legend(loc="upper center", fontsize=8, bbox_to_anchor=(0.5, -0.09), ncol=4)
     fig.savefig(path, format="png")
     plt.close(fig)
 
