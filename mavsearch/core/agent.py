@@ -123,7 +123,10 @@ class Agent:
         self.maps = BeliefMaps.for_scenario(scenario)
         self.priors = prior_model(scenario)
         self.offsets = footprint_offsets(scenario.sensor.footprint_radius)
-        self.viable = _viable(area.width, area.height, self.m)
+        viable = _viable(area.width, area.height, self.m)
+        # A grid too small to turn around in has no viable state: then only
+        # "stay in the area over the horizon" is asked of a sequence.
+        self.viable: np.ndarray | None = viable if viable.any() else None
         self.rng = np.random.default_rng([seed, 2, index])
         self.lawnmower = (solvers.Lawnmower(index, len(scenario.vehicles), area.width, area.height,
                                             scenario.sensor.footprint_radius)

@@ -80,7 +80,8 @@ class Evaluation:
     terms: np.ndarray          # (n, 4): J1, J2, J3, J4 (J4 = 0 without neighbours)
     legal: np.ndarray          # (n,) in area, viable, safe
     area_ok: np.ndarray        # (n,) in area and viable over the horizon
-    inside_steps: np.ndarray   # (n,) leading horizon steps in area and viable
+    inside_steps: np.ndarray   # (n,) leading horizon steps in the area
+    viable_steps: np.ndarray   # (n,) leading horizon steps in the area and viable
     separation_m: np.ndarray   # (n,) first-step distance to the nearest neighbour (inf: none)
 
 
@@ -105,11 +106,13 @@ class HorizonProblem:
         w, h = self.p.shape
         x, y, hd = rollout(self.state, seqs)
         inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        inside_steps = np.cumprod(inside, axis=1).sum(axis=1)
         if self.viable is not None:
             xc, yc = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
-            inside &= self.viable[xc, yc, hd]
-        inside_steps = np.cumprod(inside, axis=1).sum(axis=1)
-        area_ok = inside_steps == q
+            viable_steps = np.cumprod(inside & self.viable[xc, yc, hd], axis=1).sum(axis=1)
+        else:
+            viable_steps = inside_steps
+        area_ok = viable_steps == q
 
         # Footprint cells of every horizon position: (n, q*f) flat indices, -1 outside.
         fx = (x[:, :, None] + self.offsets[None, None, :, 0]).reshape(n, -1)
@@ -138,7 +141,7 @@ class HorizonProblem:
             terms[:, 3] = np.log10(mean_d).mean(axis=1)       # Eq. 11
             sep = d[:, 0, :].min(axis=1)
             legal &= sep >= self.min_safe_m
-        return Evaluation(seqs, terms, legal, area_ok, inside_steps, sep)
+        return Evaluation(seqs, terms, legal, area_ok, inside_steps, viable_steps, sep)
 
     def scores(self, ev: Evaluation,
                bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
@@ -150,13 +153,14 @@ class HorizonProblem:
         return np.where(ev.legal, s, -np.inf)
 
     def fallback_index(self, ev: Evaluation) -> int:
-        """When no sequence is legal: stay in the area longest, then keep the largest separation.
+        """When no sequence is legal: stay viable, then in the area, longest; then keep apart.
 
         SPEC hands the too-close case to a separate rule; ours is "among the
         sequences that stay in the area, maximise the first-step separation".
         Ties go to the earliest row (the solver's table order).
         """
-        best_inside = ev.inside_steps.max()
-        cand = ev.inside_steps == best_inside
+        q = ev.seqs.shape[1]
+        key = ev.viable_steps * (q + 1) + ev.inside_steps
+        cand = key == key.max()
         sep = np.where(cand, ev.separation_m, -np.inf)
         return int(np.argmax(sep))
