@@ -19,6 +19,7 @@ Measured here, not by the agents (who each know only their own maps):
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -98,7 +99,10 @@ def simulate(
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}")
     wall0 = time.perf_counter()
-    k_total = scenario.steps if steps is None else int(steps)
+    if steps is not None and steps != scenario.steps:
+        # The world precomputes target tracks for scenario.steps: make it cover the run.
+        scenario = dataclasses.replace(scenario, steps=int(steps))
+    k_total = scenario.steps
     world = World(scenario, seed)
     area = scenario.area
     n = len(scenario.vehicles)

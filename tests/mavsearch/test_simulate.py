@@ -89,6 +89,22 @@ def test_out_writes_the_four_files(tmp_path: Path, capsys: pytest.CaptureFixture
     assert [p.name for p in tmp_path.iterdir()] == ["run"]  # no temporary left behind
 
 
+def test_out_into_an_existing_directory_replaces_only_our_files(tmp_path: Path) -> None:
+    from mavsearch.simulate import summary_of, write_outputs
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "summary.json").write_text("old")
+    r = simulate(load_scenario(DEMO), seed=0, steps=200)  # beyond the scenario's 120 steps
+    write_outputs(r, out)
+    assert (out / "notes.txt").read_text() == "mine"
+    assert json.loads((out / "summary.json").read_text())["steps"] == 200
+    assert summary_of(r)["coverage_curve"][-1] == r.coverage_curve[-1]
+    assert r.world is not None and r.world.tracks.shape[0] == 201  # targets keep moving
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
 def test_a_failing_writer_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     def broken(*_: object) -> None:
