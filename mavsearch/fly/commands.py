@@ -89,3 +89,34 @@ async def param_set(
         retries=retries,
     )
     return float(reply.param_value)
+
+
+async def command_int(
+    link: VehicleLink,
+    expectations: Expectations,
+    command: int,
+    params: Sequence[float],
+    lat: float,
+    lon: float,
+    alt: float,
+    *,
+    frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    timeout_s: float = 0.5,
+    retries: int = 4,
+    check: bool = True,
+) -> int:
+    """COMMAND_INT (lat/lon as 1e-7 degrees, no float32 rounding) and its COMMAND_ACK."""
+    p = _params(params)[:4]
+    target = link.sysid or 0
+    x, y = round(lat * 1e7), round(lon * 1e7)
+
+    def send(_attempt: int) -> None:
+        link.send(link.mav.command_int_encode(target, AUTOPILOT_COMPID, frame, command, 0, 0,
+                                              *p, x, y, alt))
+
+    ack = await request(expectations, send, "COMMAND_ACK", {"command": command},
+                        lambda m: m.result != mavlink.MAV_RESULT_IN_PROGRESS,
+                        timeout_s=timeout_s, retries=retries)
+    if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
+        raise CommandFailed(command, ack.result, link.url)
+    return int(ack.result)

@@ -1,0 +1,172 @@
+"""``mavsearch fly``: fly a scenario's search with real or emulated vehicles over MAVLink.
+
+    mavsearch fly --vehicles udp:14550,udp:14560,udp:14570 --mission missions/demo.toml
+                  [--radio mesh|local] [--dispatch mission|reposition]
+                  [--signing-key-file F] [--out DIR] [--json] [--seed N]
+                  [--link-timeout S] [--steps K] [--on-exit loiter|rtl]
+
+Exit status: 0 done (also after Ctrl-C, with the report written), 1 the
+flight could not be started (no takeoff, start cell never reached), 2 bad
+input or an unreachable vehicle (the message names the connection string).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from mavsearch.errors import UsageError
+from mavsearch.fly.flightlog import FlightLog
+from mavsearch.fly.link import load_signing_key, parse_vehicles
+from mavsearch.fly.radio import MODES
+from mavsearch.fly.runner import FlyError, FlyOptions, Runner
+from mavsearch.scenario import load_scenario
+
+POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
+
+
+def add_common(parser: argparse.ArgumentParser) -> None:
+    """Flags ``fly`` and ``demo`` share."""
+    parser.add_argument("--out", metavar="DIR", help="write summary.json, timeline.csv, map.png, "
+                        "coverage.png and flight.jsonl into DIR")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--seed", type=int, default=0, help="planner/world seed (default 0)")
+    parser.add_argument("--policy", default="horizon", choices=POLICIES)
+    parser.add_argument("--radio", default="mesh", choices=MODES,
+                        help="mesh: share maps through the vehicles' radios (default); local: "
+                             "gate sharing by reported positions inside the planner")
+    parser.add_argument("--dispatch", default="mission", choices=("mission", "reposition"),
+                        help="rolling mission upload (default) or DO_REPOSITION per step")
+    parser.add_argument("--link-timeout", type=float, default=3.0, metavar="S",
+                        help="seconds of heartbeat silence before a vehicle is lost (default 3)")
+    parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+                        help="seconds to wait for each vehicle's heartbeat (default 15)")
+    parser.add_argument("--steps", type=int, help="fly only the first K decision steps")
+    parser.add_argument("--on-exit", default="loiter", choices=("loiter", "rtl"),
+                        help="what vehicles are told at the end or on Ctrl-C")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicles", required=True, metavar="URL[,URL...]",
+                        help="pymavlink connection strings, one per scenario vehicle, in order")
+    parser.add_argument("--mission", required=True, metavar="SCENARIO", help="scenario TOML file")
+    parser.add_argument("--signing-key-file", metavar="F",
+                        help="MAVLink 2 signing key: 32 bytes, 64 hex digits or a passphrase")
+    add_common(parser)
+
+
+def check_common(args: argparse.Namespace) -> None:
+    if args.link_timeout <= 0:
+        raise UsageError(f"--link-timeout must be > 0, got {args.link_timeout:g}")
+    if args.connect_timeout <= 0:
+        raise UsageError(f"--connect-timeout must be > 0, got {args.connect_timeout:g}")
+    if args.steps is not None and args.steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a directory")
+
+
+def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
+                 key: bytes | None) -> FlyOptions:
+    return FlyOptions(scenario=scenario, endpoints=endpoints, seed=args.seed, policy=args.policy,
+                      radio=args.radio, dispatch=args.dispatch, signing_key=key,
+                      link_timeout_s=args.link_timeout, connect_timeout_s=args.connect_timeout,
+                      steps=args.steps, on_exit=args.on_exit)
+
+
+async def fly(options: FlyOptions, out: str | None, show: bool) -> tuple[Runner, dict[str, Any]]:
+    """Fly, then write the report; Ctrl-C ends the search cleanly (report still written)."""
+    from mavsearch.fly.report import fly_summary, write_fly_outputs
+
+    log = FlightLog(Path(out) / "flight.jsonl" if out else None)
+    live_cm: Any = contextlib.nullcontext()
+    view = None
+    say = (lambda m: print(m, file=sys.stderr)) if not show else None
+    runner = Runner(options, log, say=say)
+    if show:
+        from rich.console import Console
+        from rich.live import Live
+
+        from mavsearch.fly.view import LiveView
+
+        view = LiveView(runner)
+        console = Console(stderr=True)
+        runner.say = lambda m: console.log(m)
+        live_cm = Live(view, console=console, refresh_per_second=4, transient=False)
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    presses = 0
+
+    def on_sigint() -> None:
+        nonlocal presses
+        presses += 1
+        if presses == 1:
+            runner.stop()  # finish the step, tell the vehicles to loiter, write the report
+        elif task is not None:
+            task.cancel()
+
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGINT, on_sigint)
+    try:
+        with live_cm:
+            await runner.run()
+    finally:
+        with contextlib.suppress(Exception):
+            loop.remove_signal_handler(signal.SIGINT)
+        log.close()
+    summary = fly_summary(runner)
+    if out and runner.result.records:
+        write_fly_outputs(runner, out)
+    return runner, summary
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"mavsearch fly: {summary['scenario']}")
+    t.add_column("what")
+    t.add_column("value")
+    fly_part = summary["fly"]
+    t.add_row("steps flown", str(summary["steps"]))
+    t.add_row("mission time", f"{fly_part['mission_s']:.0f} s at x{fly_part['speed_factor']:.1f}")
+    t.add_row("coverage", f"{100 * summary['coverage']:.1f} %")
+    caps = ", ".join(f"class {k}: {summary['captured'][k]}/{summary['targets'][k]}"
+                     for k in summary["targets"] if summary["targets"][k])
+    t.add_row("captured", caps or "-")
+    t.add_row("exchanges", f"{summary['exchanges']} (radio {fly_part['radio']})")
+    t.add_row("failures", str(len(summary["failures"])))
+    t.add_row("uploads", str(sum(v["uploads"] for v in fly_part["vehicles"])))
+    for note in fly_part["notes"]:
+        t.add_row("note", note)
+    Console().print(t)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_common(args)
+    endpoints = parse_vehicles(args.vehicles)
+    scenario = load_scenario(args.mission)
+    key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
+    options = options_from(args, scenario, endpoints, key)
+    if len(endpoints) != len(scenario.vehicles):
+        raise UsageError(f"--vehicles gives {len(endpoints)} connection(s) but {args.mission} "
+                         f"has {len(scenario.vehicles)} vehicles")
+    show = not args.json and sys.stderr.isatty()
+    try:
+        _runner, summary = asyncio.run(fly(options, args.out, show))
+    except FlyError as exc:
+        print(f"mavsearch fly: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print_summary(summary)
+    return 0

@@ -1,0 +1,108 @@
+"""What the ground side knows about one vehicle: its link, its agent, its telemetry.
+
+A :class:`Craft` is fed by its link (a listener): heartbeat (mode, armed,
+last heard), GLOBAL_POSITION_INT, MISSION_CURRENT, and TUNNEL payloads
+(camera frames for this vehicle, radio snapshots from its neighbours).  It
+holds no policy: the runner decides what to do with it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from mavsearch.core.agent import Agent, Decision
+from mavsearch.fly.autopilots import Autopilot
+from mavsearch.fly.handshake import Expectations
+from mavsearch.fly.link import Message, VehicleLink
+from mavsearch.protocol import CAMERA_FRAME, CameraFrame, PayloadError
+
+# Link states shown to the operator.
+CONNECTING, READY, SEARCHING, LOST, DONE = "connecting", "ready", "searching", "lost", "done"
+
+
+@dataclass
+class Position:
+    lat: float
+    lon: float
+    rel_alt_m: float
+    alt_amsl_m: float
+    heading_deg: float
+    time_s: float  # vehicle time of the sample
+
+
+@dataclass
+class Craft:
+    index: int  # 0-based, as the agents
+    link: VehicleLink
+    agent: Agent
+    dialect: Autopilot = field(default_factory=Autopilot)
+    expectations: Expectations = field(default_factory=Expectations)
+    status: str = CONNECTING
+    position: Position | None = None
+    mode: str = "?"
+    armed: bool = False
+    mission_current: int = -1
+    frames: dict[int, CameraFrame] = field(default_factory=dict)
+    frame_garbage: int = 0
+    last_decision: Decision | None = None
+    neighbours: int = 0
+    uploads: int = 0
+    upload_retries: int = 0
+    upload_failures: int = 0
+    lost_count: int = 0
+    rejoined_count: int = 0
+    lost_since_step: int | None = None
+    simulated_camera: bool = False
+    on_radio: Callable[[int, Message], None] | None = None
+    on_frame: Callable[[Craft, CameraFrame], None] | None = None
+    got_position: asyncio.Event = field(default_factory=asyncio.Event)
+    new_frame: asyncio.Event = field(default_factory=asyncio.Event)
+    # The dispatcher (one per craft) takes the newest plan; older ones are dropped.
+    pending_plan: object = None
+    plan_ready: asyncio.Event = field(default_factory=asyncio.Event)
+
+    @property
+    def number(self) -> int:
+        return self.index + 1
+
+    def attach(self) -> None:
+        self.link.listeners.append(self.expectations.feed)
+        self.link.listeners.append(self._on_message)
+
+    def _on_message(self, msg: Message) -> None:
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            self.mode = self.dialect.mode_name(msg.base_mode, msg.custom_mode)
+            self.armed = self.dialect.is_armed(msg.base_mode)
+        elif mtype == "GLOBAL_POSITION_INT":
+            if msg.lat == 0 and msg.lon == 0 and self.dialect.position_zero_until_fix:
+                return  # ArduPilot before its EKF has a fix
+            hdg = msg.hdg / 100.0 if msg.hdg != 65535 else float("nan")
+            self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
+                                     msg.alt / 1000.0, hdg, msg.time_boot_ms / 1000.0)
+            self.got_position.set()
+        elif mtype == "MISSION_CURRENT":
+            self.mission_current = int(msg.seq)
+        elif mtype == "TUNNEL":
+            if msg.payload_type == CAMERA_FRAME:
+                try:
+                    frame = CameraFrame.decode(bytes(msg.payload[: msg.payload_length]))
+                except PayloadError:
+                    self.frame_garbage += 1
+                    return
+                self.add_frame(frame)
+            elif self.on_radio is not None:
+                self.on_radio(self.index, msg)
+
+    def add_frame(self, frame: CameraFrame) -> None:
+        if frame.frame not in self.frames:
+            self.frames[frame.frame] = frame
+            if self.on_frame is not None:
+                self.on_frame(self, frame)
+            self.new_frame.set()
+
+    @property
+    def dropped(self) -> int:
+        return self.link.counters.dropped + self.frame_garbage

@@ -1,0 +1,111 @@
+"""``mavsearch demo [SCENARIO]``: the bundled emulator, flown by ``fly``, in one command.
+
+Starts ``python -m sim_autopilot SCENARIO --gcs-port-base P --speed F`` as a
+subprocess on free loopback ports, flies the scenario on it with the same
+runner as ``mavsearch fly`` (live view on a terminal), writes the report and
+stops the emulator, whatever happened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from mavsearch.errors import UsageError
+from mavsearch.fly.cli import add_common, check_common, fly, options_from, print_summary
+from mavsearch.fly.link import parse_url
+from mavsearch.fly.runner import FlyError
+from mavsearch.scenario import load_scenario
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "missions" / "demo.toml"
+DEFAULT_SPEED = 30.0
+PORT_STEP = 10
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port_base(n: int, step: int = PORT_STEP, start: int | None = None) -> int:
+    """A base port B with B, B+step, ... B+step*(n-1) all free on UDP 127.0.0.1."""
+    base = start or 20000 + (os.getpid() * 37) % 20000
+    for _ in range(2000):
+        if base + step * n < 65000 and all(_udp_free(base + step * i) for i in range(n)):
+            return base
+        base = 20000 + (base + 7 * step - 20000) % 40000
+    raise UsageError("no free UDP ports found for the emulator")
+
+
+@contextlib.contextmanager
+def emulator(scenario: str, n: int, speed: float, seed: int, extra: list[str] | None = None,
+             port_base: int | None = None) -> Iterator[tuple[list[int], subprocess.Popen[bytes]]]:
+    """Run the bundled emulator as a subprocess; yields the ground-side ports and the process."""
+    base = port_base or free_port_base(n)
+    ports = [base + PORT_STEP * i for i in range(n)]
+    cmd = [sys.executable, "-m", "sim_autopilot", scenario, "--gcs-port-base", str(base),
+           "--port-step", str(PORT_STEP), "--speed", f"{speed:g}", "--seed", str(seed),
+           *(extra or [])]
+    log = tempfile.TemporaryFile()  # noqa: SIM115 (closed in the finally below)
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                            cwd=Path(__file__).resolve().parents[2])
+    try:
+        yield ports, proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        log.close()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
+                        help="scenario TOML (default missions/demo.toml)")
+    parser.add_argument("--speed", type=float, default=DEFAULT_SPEED,
+                        help=f"emulator speed factor (default {DEFAULT_SPEED:g})")
+    add_common(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_common(args)
+    if not 0 < args.speed <= 1000:
+        raise UsageError(f"--speed must be in (0, 1000], got {args.speed:g}")
+    scenario = load_scenario(args.scenario)
+    n = len(scenario.vehicles)
+    extra = ["--radio-off"] if args.radio == "local" else []
+    show = not args.json and sys.stderr.isatty()
+    with emulator(args.scenario, n, args.speed, args.seed, extra) as (ports, proc):
+        endpoints = [parse_url(f"udpin:127.0.0.1:{p}") for p in ports]
+        options = options_from(args, scenario, endpoints, None)
+        try:
+            _runner, summary = asyncio.run(fly(options, args.out, show))
+        except FlyError as exc:
+            print(f"mavsearch demo: error: {exc}", file=sys.stderr)
+            return 1
+        except UsageError as exc:
+            if proc.poll() is not None:
+                raise UsageError(f"the emulator exited with status {proc.returncode}") from None
+            raise exc
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print_summary(summary)
+    return 0
