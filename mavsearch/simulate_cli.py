@@ -86,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
 
     summary = summary_of(result)
     if args.out is not None:
-        write_outputs(result, args.out, summary)
+        try:
+            write_outputs(result, args.out, summary)
+        except OSError as exc:
+            raise UsageError(f"--out: cannot write {args.out} ({exc.strerror or exc})") from None
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
     else:

@@ -111,9 +111,18 @@ def test_a_failing_writer_leaves_nothing(tmp_path: Path, monkeypatch: pytest.Mon
         raise OSError("disk full")
 
     monkeypatch.setattr(plots, "plot_coverage", broken)
-    with pytest.raises(OSError):
-        cli.main(["simulate", str(DEMO), "--steps", "5", "--out", str(tmp_path / "run")])
+    assert cli.main(["simulate", str(DEMO), "--steps", "5", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and "disk full" in err[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_out_that_is_a_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    target = tmp_path / "taken"
+    target.write_text("x")
+    assert cli.main(["simulate", str(DEMO), "--steps", "5", "--out", str(target)]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert target.read_text() == "x"
 
 
 def test_human_output_is_a_table(capsys: pytest.CaptureFixture[str]) -> None:
