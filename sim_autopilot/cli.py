@@ -1,0 +1,279 @@
+"""``sim-autopilot``: run N emulated PX4 vehicles (and their world) in one process.
+
+    sim-autopilot [SCENARIO] [--vehicles N] [--gcs-port-base 14550] [--port-step 10]
+                  [--vehicle-port-base P] [--speed FACTOR] [--vehicle-type fixed-wing|multicopter]
+                  [--signing-key-file F] [--log FILE] [--seed N] [--control-port P]
+
+With a SCENARIO the vehicles start on the ground at the centres of their start
+cells (mavsearch.geo.GridGeo), headed as the scenario says, with its cruise
+speed and altitude; the camera, radio and fault schedule follow it.  Without
+one they line up 20 m apart eastwards from PX4 SITL's default home.  Bad flags
+or a bad scenario: one line on stderr, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import hashlib
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from mavsearch.errors import USAGE_EXIT, UsageError
+from mavsearch.geo import GridGeo
+from mavsearch.scenario import Scenario, ScenarioError, load_scenario
+from sim_autopilot.clock import SimClock
+from sim_autopilot.fleet import Fleet, run_fleet
+from sim_autopilot.links import Link
+from sim_autopilot.vehicle import FIXED_WING, VEHICLE_TYPES, Vehicle, VehicleConfig
+
+PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat, lon, AMSL m)
+DEFAULT_SPACING_M = 20.0
+MAX_VEHICLES = 250  # system ids 1..250
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.exit(USAGE_EXIT, f"{self.prog}: error: {message}\n")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", help="scenario TOML (missions/*.toml)")
+    p.add_argument(
+        "--vehicles", type=int, help="number of vehicles (default: the scenario's, else 1)"
+    )
+    p.add_argument("--gcs-host", default="127.0.0.1", help="where the ground sides are (127.0.0.1)")
+    p.add_argument(
+        "--gcs-port-base", type=int, default=14550, help="vehicle 1's ground port (14550)"
+    )
+    p.add_argument("--port-step", type=int, default=10, help="ground port step per vehicle (10)")
+    p.add_argument(
+        "--vehicle-port-base", type=int, help="vehicle 1's own UDP port (default: ephemeral)"
+    )
+    p.add_argument(
+        "--speed", type=float, default=1.0, help="vehicle time per wall time (1 = real time)"
+    )
+    p.add_argument("--vehicle-type", choices=VEHICLE_TYPES, default=FIXED_WING)
+    p.add_argument(
+        "--signing-key-file",
+        type=Path,
+        help="MAVLink 2 signing key: 64 hex digits, 32 raw bytes, or a passphrase (SHA-256)",
+    )
+    p.add_argument("--log", type=Path, help="write an event log here")
+    p.add_argument("--seed", type=int, default=0, help="seed of the world and the link faults")
+    p.add_argument(
+        "--control-port", type=int, help="UDP/JSON runtime control on this port (0 = any)"
+    )
+    p.add_argument("--duration", type=float, help="stop after this many wall seconds")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="sim-autopilot", description=(__doc__ or "").splitlines()[0])
+    add_arguments(parser)
+    return parser
+
+
+def read_signing_key(path: Path) -> bytes:
+    """64 hex digits, exactly 32 raw bytes, or a passphrase hashed with SHA-256 (MAVProxy)."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise UsageError(f"--signing-key-file {path}: cannot be read ({exc.strerror})") from None
+    text = raw.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(raw) == 32:
+        return raw
+    if not text:
+        raise UsageError(f"--signing-key-file {path}: is empty")
+    return hashlib.sha256(text).digest()
+
+
+def compass_from_psi_deg(heading_deg: float) -> float:
+    """Scenario heading (degrees counter-clockwise from east) -> compass (clockwise from north)."""
+    return (90.0 - heading_deg) % 360.0
+
+
+def vehicle_configs(
+    scenario: Scenario | None,
+    n: int | None,
+    vehicle_type: str = FIXED_WING,
+    *,
+    signing: bool = False,
+    unix_epoch_s: float | None = None,
+) -> list[VehicleConfig]:
+    """Where and how each vehicle starts; raises UsageError on a bad count."""
+    epoch = time.time() if unix_epoch_s is None else unix_epoch_s
+    if scenario is not None:
+        count = len(scenario.vehicles)
+        if n is not None and n != count:
+            raise UsageError(f"--vehicles {n}: the scenario has {count} vehicles")
+        area = scenario.area
+        geo = GridGeo.from_area(area)
+        out = []
+        for i, spec in enumerate(scenario.vehicles, start=1):
+            lat, lon = geo.cell_center_latlon(*spec.start)
+            out.append(
+                VehicleConfig(
+                    i,
+                    lat,
+                    lon,
+                    area.origin_alt_m,
+                    compass_from_psi_deg(spec.heading_deg),
+                    vehicle_type,
+                    spec.speed_mps,
+                    spec.altitude_m,
+                    signing=signing,
+                    geo=geo,
+                    unix_epoch_s=epoch,
+                )
+            )
+        return out
+    n = 1 if n is None else n
+    if not 1 <= n <= MAX_VEHICLES:
+        raise UsageError(f"--vehicles {n}: must be 1..{MAX_VEHICLES}")
+    lat0, lon0, alt0 = PX4_HOME
+    geo = GridGeo(lat0, lon0, 1.0)
+    speed = 20.0 if vehicle_type == FIXED_WING else 5.0
+    out = []
+    for i in range(1, n + 1):
+        lat, lon = geo.metres_to_latlon(DEFAULT_SPACING_M * (i - 1), 0.0)
+        out.append(
+            VehicleConfig(
+                i,
+                lat,
+                lon,
+                alt0,
+                0.0,
+                vehicle_type,
+                speed,
+                100.0 if vehicle_type == FIXED_WING else 20.0,
+                signing=signing,
+                geo=geo,
+                unix_epoch_s=epoch,
+            )
+        )
+    return out
+
+
+def _check_port(name: str, port: int | None, span: int = 0, *, zero_ok: bool = False) -> None:
+    if port is None:
+        return
+    lo = 0 if zero_ok else 1
+    if not lo <= port or port + span > 65535:
+        raise UsageError(f"{name} {port}: ports must lie in {lo}..65535 (for all vehicles)")
+
+
+def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
+    """Vehicles, links, clock and fleet from parsed arguments (raises UsageError/ScenarioError)."""
+    if not args.speed > 0 or args.speed > 100_000:
+        raise UsageError(f"--speed {args.speed:g}: must be > 0 and <= 100000")
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
+    epoch = time.time()
+    configs = vehicle_configs(
+        scenario, args.vehicles, args.vehicle_type, signing=key is not None, unix_epoch_s=epoch
+    )
+    n = len(configs)
+    if args.port_step < 1 and n > 1:
+        raise UsageError(f"--port-step {args.port_step}: must be >= 1")
+    _check_port("--gcs-port-base", args.gcs_port_base, args.port_step * (n - 1))
+    _check_port("--vehicle-port-base", args.vehicle_port_base, n - 1)
+    _check_port("--control-port", args.control_port, zero_ok=True)
+    clock = SimClock(args.speed)
+    now = clock.now()
+    vehicles = [Vehicle(c, now) for c in configs]
+    links = [
+        Link(c.sysid, c.compid, signing_key=key, seed=args.seed, signing_epoch_s=epoch)
+        for c in configs
+    ]
+    fleet = Fleet(
+        vehicles,
+        links,
+        gcs_host=args.gcs_host,
+        gcs_port_base=args.gcs_port_base,
+        port_step=args.port_step,
+        vehicle_port_base=args.vehicle_port_base,
+        clock=clock,
+    )
+    return fleet, scenario
+
+
+def install_extensions(fleet: Fleet, scenario: Scenario | None, seed: int) -> object | None:
+    """Camera, radio and fault schedule (the links engineer's sim_autopilot.control)."""
+    try:
+        from sim_autopilot.control import Extensions
+    except ImportError:  # an emulator without them still flies
+        return None
+    ext = Extensions(
+        fleet.vehicles_by_sysid,
+        fleet.links_by_sysid,
+        fleet.emit,
+        fleet.kill,
+        fleet.now,
+        scenario=scenario,
+        seed=seed,
+    )
+    fleet.add_extension(ext)
+    return ext
+
+
+async def _main(args: argparse.Namespace) -> int:
+    fleet, scenario = build(args)
+    ext = install_extensions(fleet, scenario, args.seed)
+    server = None
+    if args.control_port is not None and ext is not None:
+        from sim_autopilot.control import ControlServer
+
+        try:
+            server = await ControlServer.start(ext.control, args.control_port)  # type: ignore[attr-defined]
+        except OSError as exc:
+            raise UsageError(f"--control-port {args.control_port}: {exc.strerror}") from None
+
+    def announce(line: str) -> None:
+        if line.startswith("ready") and server is not None:
+            print(f"control: udp 127.0.0.1:{server.port}", flush=True)
+        print(line, flush=True)
+
+    try:
+        await run_fleet(fleet, announce=announce, duration_s=args.duration)
+    except OSError as exc:
+        raise UsageError(f"cannot open the vehicles' UDP ports: {exc.strerror}") from None
+    finally:
+        if server is not None:
+            server.close()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.log is not None:
+        try:
+            handler = logging.FileHandler(args.log, encoding="utf-8")
+        except OSError as exc:
+            raise UsageError(f"--log {args.log}: cannot be written ({exc.strerror})") from None
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
+        root = logging.getLogger("sim_autopilot")
+        root.addHandler(handler)
+        root.setLevel(logging.INFO)
+    return asyncio.run(_main(args))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except (ScenarioError, UsageError) as exc:
+        print(f"sim-autopilot: error: {exc}", file=sys.stderr)
+        return USAGE_EXIT
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,310 @@
+"""N vehicles on one asyncio event loop, each on its own UDP socket.
+
+Vehicle i (1-based) binds ``vehicle_port_base + i - 1`` (or an ephemeral port)
+and sends to its ground side at ``gcs_host:gcs_port_base + port_step*(i-1)``,
+the way PX4 SITL sends to a GCS on 14550; once someone talks to it, it answers
+whoever talked last.  The data path is sans-IO around one socket per vehicle::
+
+    datagram -> Link.receive -> Vehicle.handle -> Link.send -> socket (now or later)
+
+A tick loop advances every vehicle to ``clock.now()`` (vehicle time) every
+``tick_s`` of wall time, or sooner when an extension (camera frame, scheduled
+fault) or a delayed datagram falls due.  No threads: one loop does all I/O.
+
+Extensions (the links engineer's camera, radio, fault schedule) are objects
+with ``on_tick(now)`` and optionally ``next_due() -> float | None`` and
+``install()``; they talk to the fleet through :meth:`Fleet.emit`,
+:meth:`Fleet.kill` and :meth:`Fleet.now`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import heapq
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, cast
+
+from pymavlink.dialects.v20 import common as M
+
+from sim_autopilot.clock import SimClock
+from sim_autopilot.links import Link
+from sim_autopilot.vehicle import Vehicle
+
+log = logging.getLogger("sim_autopilot.fleet")
+
+MAX_VEHICLE_STEP_S = 0.5  # the tick loop never lets vehicle time jump more than this
+MIN_TICK_WALL_S = 0.002
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    sysid: int
+    host: str
+    port: int  # the vehicle's own UDP port
+    gcs_host: str
+    gcs_port: int  # where it sends until someone talks to it
+
+    def describe(self) -> str:
+        return (
+            f"vehicle {self.sysid}: sysid {self.sysid} udp {self.host}:{self.port} "
+            f"-> gcs udp {self.gcs_host}:{self.gcs_port}"
+        )
+
+
+@dataclass
+class FleetStats:
+    ticks: int = 0
+    datagrams_in: int = 0
+    datagrams_out: int = 0
+    socket_errors: int = 0  # e.g. ICMP port unreachable while no GCS listens
+    silent_drops: int = 0  # datagrams a dead vehicle would have sent
+
+
+class _VehicleSocket(asyncio.DatagramProtocol):
+    def __init__(self, fleet: Fleet, index: int) -> None:
+        self.fleet = fleet
+        self.index = index
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.fleet._on_datagram(self.index, data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        self.fleet.stats.socket_errors += 1
+
+
+class Fleet:
+    """See the module docstring.  ``vehicles[i]`` and ``links[i]`` belong together."""
+
+    def __init__(
+        self,
+        vehicles: Sequence[Vehicle],
+        links: Sequence[Link],
+        *,
+        gcs_host: str = "127.0.0.1",
+        gcs_port_base: int = 14550,
+        port_step: int = 10,
+        vehicle_port_base: int | None = None,
+        clock: SimClock,
+        bind_host: str | None = None,
+        tick_s: float = 0.02,
+    ) -> None:
+        if len(vehicles) != len(links):
+            raise ValueError("one link per vehicle")
+        self.vehicles = list(vehicles)
+        self.links = list(links)
+        self.clock = clock
+        self.gcs_host = gcs_host
+        self.gcs_ports = [gcs_port_base + port_step * i for i in range(len(vehicles))]
+        self.vehicle_port_base = vehicle_port_base
+        self.bind_host = bind_host or ("127.0.0.1" if gcs_host.startswith("127.") else "0.0.0.0")
+        self.tick_s = tick_s
+        self.peers: list[tuple[str, int]] = [(gcs_host, p) for p in self.gcs_ports]
+        self.extensions: list[Any] = []
+        self.stats = FleetStats()
+        self._by_sysid = {v.sysid: i for i, v in enumerate(self.vehicles)}
+        self._sockets: list[_VehicleSocket] = []
+        self._delayed: list[tuple[float, int, int, bytes]] = []  # (due, seq, index, datagram)
+        self._delayed_seq = 0
+        self._task: asyncio.Task[None] | None = None
+        self._running = False
+
+    # ------------------------------------------------------------ API for extensions and tests
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def vehicle(self, sysid: int) -> Vehicle:
+        return self.vehicles[self._by_sysid[sysid]]
+
+    def link(self, sysid: int) -> Link:
+        return self.links[self._by_sysid[sysid]]
+
+    @property
+    def vehicles_by_sysid(self) -> dict[int, Vehicle]:
+        return {v.sysid: v for v in self.vehicles}
+
+    @property
+    def links_by_sysid(self) -> dict[int, Link]:
+        return {v.sysid: link for v, link in zip(self.vehicles, self.links, strict=True)}
+
+    def add_extension(self, ext: Any) -> None:
+        self.extensions.append(ext)
+        install = getattr(ext, "install", None)
+        if install is not None:
+            install()
+
+    def emit(self, sysid: int, msg: M.MAVLink_message, now: float) -> int:
+        """Send ``msg`` from vehicle ``sysid`` to its ground side; datagrams scheduled."""
+        return self._send(self._by_sysid[sysid], msg, now)
+
+    def kill(self, sysid: int, now: float | None = None) -> None:
+        """Vehicle failure: it falls and its socket goes silent for good."""
+        i = self._by_sysid[sysid]
+        self.vehicles[i].kill(self.clock.now() if now is None else now)
+        # What it had in flight (latency faults) never leaves either.
+        self._delayed = [d for d in self._delayed if d[2] != i]
+        heapq.heapify(self._delayed)
+
+    def endpoints(self) -> list[Endpoint]:
+        out = []
+        for i, v in enumerate(self.vehicles):
+            sock = self._sockets[i] if i < len(self._sockets) else None
+            port = sock.transport.get_extra_info("sockname")[1] if sock and sock.transport else 0
+            out.append(
+                Endpoint(v.sysid, self.bind_host, int(port), self.gcs_host, self.gcs_ports[i])
+            )
+        return out
+
+    # ------------------------------------------------------------ life cycle
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        for i in range(len(self.vehicles)):
+            port = 0 if self.vehicle_port_base is None else self.vehicle_port_base + i
+            _, proto = await loop.create_datagram_endpoint(
+                lambda i=i: _VehicleSocket(self, i), local_addr=(self.bind_host, port)
+            )
+            self._sockets.append(proto)
+        self._running = True
+        self._task = asyncio.create_task(self._run(), name="sim_autopilot.fleet")
+
+    async def stop(self) -> None:
+        self._running = False
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        for s in self._sockets:
+            if s.transport is not None:
+                s.transport.close()
+        self._sockets = []
+
+    async def _run(self) -> None:
+        while self._running:
+            now = self.clock.now()
+            self.step(now)
+            await asyncio.sleep(self._sleep_wall(now))
+
+    def _sleep_wall(self, now: float) -> float:
+        speed = self.clock.speed
+        wall = min(self.tick_s, MAX_VEHICLE_STEP_S / speed)
+        due = self._next_due()
+        if due is not None:
+            wall = min(wall, (due - now) / speed)
+        return max(MIN_TICK_WALL_S, wall)
+
+    def _next_due(self) -> float | None:
+        times = [self._delayed[0][0]] if self._delayed else []
+        for ext in self.extensions:
+            nd = getattr(ext, "next_due", None)
+            t = nd() if nd is not None else None
+            if t is not None:
+                times.append(t)
+        for link in self.links:
+            t = link.next_inbound_due()
+            if t is not None:
+                times.append(t)
+        return min(times) if times else None
+
+    # ------------------------------------------------------------ the data path
+
+    def step(self, now: float) -> None:
+        """Advance everything to vehicle time ``now`` (the tick loop calls this)."""
+        self.stats.ticks += 1
+        for i, (v, link) in enumerate(zip(self.vehicles, self.links, strict=True)):
+            if link._inbound:  # latency held some ground datagrams back
+                for msg in link.poll(now):
+                    self._send_all(i, v.handle(msg, now), now)
+            self._send_all(i, v.tick(now), now)
+        for ext in self.extensions:
+            ext.on_tick(now)
+        self._flush(now)
+
+    def _on_datagram(self, index: int, data: bytes, addr: tuple[str, int]) -> None:
+        self.stats.datagrams_in += 1
+        v = self.vehicles[index]
+        if not v.alive:
+            return  # a dead vehicle hears nothing
+        self.peers[index] = addr  # PX4 answers whoever talked to it last
+        now = self.clock.now()
+        for msg in self.links[index].receive(data, now):
+            self._send_all(index, v.handle(msg, now), now)
+
+    def _send_all(self, index: int, msgs: list[M.MAVLink_message], now: float) -> None:
+        for msg in msgs:
+            self._send(index, msg, now)
+
+    def _send(self, index: int, msg: M.MAVLink_message, now: float) -> int:
+        if not self.vehicles[index].alive:
+            self.stats.silent_drops += 1
+            return 0
+        sent = 0
+        for due, data in self.links[index].send(msg, now):
+            if due <= now:
+                self._sendto(index, data)
+            else:
+                heapq.heappush(self._delayed, (due, self._delayed_seq, index, data))
+                self._delayed_seq += 1
+            sent += 1
+        return sent
+
+    def _flush(self, now: float) -> None:
+        delayed = self._delayed
+        while delayed and delayed[0][0] <= now:
+            _, _, index, data = heapq.heappop(delayed)
+            if self.vehicles[index].alive:
+                self._sendto(index, data)
+
+    def _sendto(self, index: int, data: bytes) -> None:
+        if index >= len(self._sockets):
+            return
+        transport = self._sockets[index].transport
+        if transport is None or transport.is_closing():
+            return
+        try:
+            transport.sendto(data, self.peers[index])
+        except OSError:
+            self.stats.socket_errors += 1
+            return
+        self.stats.datagrams_out += 1
+
+
+async def run_fleet(
+    fleet: Fleet,
+    *,
+    stop: asyncio.Event | None = None,
+    announce: Any = print,
+    duration_s: float | None = None,
+) -> None:
+    """Run until SIGINT/SIGTERM, ``stop`` is set or ``duration_s`` of wall time passed."""
+    import signal
+
+    stop = stop or asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    await fleet.start()
+    try:
+        for ep in fleet.endpoints():
+            announce(ep.describe())
+        announce(f"ready: {len(fleet.vehicles)} vehicles at {fleet.clock.speed:g}x")
+        if duration_s is not None and math.isfinite(duration_s):
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), duration_s)
+        else:
+            await stop.wait()
+    finally:
+        await fleet.stop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.remove_signal_handler(sig)

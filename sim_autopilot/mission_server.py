@@ -1,0 +1,348 @@
+"""The MAVLink mission protocol, vehicle side (sans-IO, vehicle time).
+
+Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) per item -> MISSION_ITEM_INT
+-> ... -> MISSION_ACK.  Like PX4 the vehicle drives the transfer: it asks with
+MISSION_REQUEST_INT (MAVSDK refuses the legacy request), switches to the legacy
+MISSION_REQUEST for the rest of a transfer if the client answers with the
+legacy MISSION_ITEM (PX4's ``_int_mode``), re-requests after ``retry_s``
+without the item and cancels after ``timeout_s`` without progress.  Items out
+of order and duplicates are ignored; an invalid item ends the transfer with an
+error ACK and the old mission stays.  If the final ACK is lost and the client
+repeats the last item, the ACK is repeated.
+
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT ->
+MISSION_ITEM_INT, legacy MISSION_REQUEST -> MISSION_ITEM (answered whenever
+asked: the download is stateless here).  Seq 0 is the first item (PX4: home
+is not item 0).  Fence and rally: lists download as empty, uploads other than
+"clear" are refused with MAV_MISSION_UNSUPPORTED for that mission_type.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+M = mavlink2
+MISSION = M.MAV_MISSION_TYPE_MISSION
+MAX_ITEMS = 2000
+
+GLOBAL_FRAMES = frozenset(
+    {
+        M.MAV_FRAME_GLOBAL,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        M.MAV_FRAME_GLOBAL_INT,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+        M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+)
+RELATIVE_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+NAV_COMMANDS = frozenset(
+    {
+        M.MAV_CMD_NAV_WAYPOINT,
+        M.MAV_CMD_NAV_LOITER_UNLIM,
+        M.MAV_CMD_NAV_LOITER_TURNS,
+        M.MAV_CMD_NAV_LOITER_TIME,
+        M.MAV_CMD_NAV_LOITER_TO_ALT,
+        M.MAV_CMD_NAV_TAKEOFF,
+        M.MAV_CMD_NAV_LAND,
+    }
+)
+# Items that need no position.
+FREE_COMMANDS = frozenset(
+    {
+        M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        M.MAV_CMD_DO_CHANGE_SPEED,
+        M.MAV_CMD_IMAGE_START_CAPTURE,
+        M.MAV_CMD_IMAGE_STOP_CAPTURE,
+    }
+)
+SUPPORTED_COMMANDS = NAV_COMMANDS | FREE_COMMANDS
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One stored item; x/y are degrees * 1e7 for global frames (as MISSION_ITEM_INT)."""
+
+    seq: int
+    frame: int
+    command: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+
+    @property
+    def lat(self) -> float:
+        return self.x / 1e7
+
+    @property
+    def lon(self) -> float:
+        return self.y / 1e7
+
+    @property
+    def has_position(self) -> bool:
+        return self.command in NAV_COMMANDS and not (self.x == 0 and self.y == 0)
+
+    @classmethod
+    def from_message(cls, msg: M.MAVLink_message) -> MissionItem:
+        if msg.get_type() == "MISSION_ITEM":  # legacy: float degrees
+            x = _deg_to_int(msg.x) if msg.frame in GLOBAL_FRAMES else int(msg.x)
+            y = _deg_to_int(msg.y) if msg.frame in GLOBAL_FRAMES else int(msg.y)
+        else:
+            x, y = int(msg.x), int(msg.y)
+        return cls(
+            int(msg.seq),
+            int(msg.frame),
+            int(msg.command),
+            int(msg.autocontinue),
+            float(msg.param1),
+            float(msg.param2),
+            float(msg.param3),
+            float(msg.param4),
+            x,
+            y,
+            float(msg.z),
+        )
+
+    def to_int_message(
+        self, target: tuple[int, int], current: bool
+    ) -> M.MAVLink_mission_item_int_message:
+        return M.MAVLink_mission_item_int_message(
+            target[0],
+            target[1],
+            self.seq,
+            self.frame,
+            self.command,
+            int(current),
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            MISSION,
+        )
+
+    def to_float_message(
+        self, target: tuple[int, int], current: bool
+    ) -> M.MAVLink_mission_item_message:
+        glob = self.frame in GLOBAL_FRAMES
+        return M.MAVLink_mission_item_message(
+            target[0],
+            target[1],
+            self.seq,
+            self.frame,
+            self.command,
+            int(current),
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x / 1e7 if glob else float(self.x),
+            self.y / 1e7 if glob else float(self.y),
+            self.z,
+            MISSION,
+        )
+
+
+def _deg_to_int(v: float) -> int:
+    return round(v * 1e7) if math.isfinite(v) else 0
+
+
+def validate(item: MissionItem) -> int:
+    """MAV_MISSION_ACCEPTED or the MAV_MISSION_RESULT naming what is wrong (PX4's checks)."""
+    if item.command not in SUPPORTED_COMMANDS:
+        return M.MAV_MISSION_UNSUPPORTED
+    if item.command in NAV_COMMANDS:
+        if item.frame not in GLOBAL_FRAMES:
+            return M.MAV_MISSION_UNSUPPORTED_FRAME
+        if not -90.0 <= item.lat <= 90.0:
+            return M.MAV_MISSION_INVALID_PARAM5_X
+        if not -180.0 <= item.lon <= 180.0:
+            return M.MAV_MISSION_INVALID_PARAM6_Y
+        if not math.isfinite(item.z):
+            return M.MAV_MISSION_INVALID_PARAM7
+    return M.MAV_MISSION_ACCEPTED
+
+
+@dataclass
+class _Upload:
+    partner: tuple[int, int]
+    count: int
+    mission_type: int
+    next_seq: int
+    last_progress: float
+    last_request: float
+    use_int: bool = True
+    retries: int = 0
+
+
+class MissionServer:
+    """Upload/download/clear/set-current; the vehicle executes what it stores.
+
+    ``on_new_mission(items)`` is called when an upload (or clear) is accepted,
+    ``on_set_current(seq)`` for MISSION_SET_CURRENT; both are the vehicle's.
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int = 1,
+        *,
+        retry_s: float = 0.25,
+        timeout_s: float = 5.0,
+        on_new_mission: Callable[[list[MissionItem]], None] | None = None,
+        on_set_current: Callable[[int], list[M.MAVLink_message]] | None = None,
+    ) -> None:
+        self.sysid = sysid
+        self.compid = compid
+        self.retry_s = retry_s
+        self.timeout_s = timeout_s
+        self.items: list[MissionItem] = []
+        self.current = 0
+        self.on_new_mission = on_new_mission
+        self.on_set_current = on_set_current
+        self._upload: _Upload | None = None
+        self._done: tuple[tuple[int, int], int, int] | None = None  # partner, count, type
+        self.retries_sent = 0  # counters for tests and logs
+        self.uploads_accepted = 0
+        self.uploads_failed = 0
+
+    @property
+    def busy(self) -> bool:
+        return self._upload is not None
+
+    # ------------------------------------------------------------ inbound
+
+    def handle(self, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_message]:
+        kind = msg.get_type()
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "MISSION_COUNT":
+            return self._count(msg, partner, now)
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            return self._item(msg, partner, now)
+        if kind == "MISSION_REQUEST_LIST":
+            mtype = getattr(msg, "mission_type", MISSION)
+            n = len(self.items) if mtype == MISSION else 0
+            return [M.MAVLink_mission_count_message(partner[0], partner[1], n, mtype)]
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            mtype = getattr(msg, "mission_type", MISSION)
+            if mtype != MISSION or not 0 <= msg.seq < len(self.items):
+                return [self._ack(partner, M.MAV_MISSION_INVALID_SEQUENCE, mtype)]
+            item = self.items[msg.seq]
+            cur = msg.seq == self.current
+            if kind == "MISSION_REQUEST_INT":
+                return [item.to_int_message(partner, cur)]
+            return [item.to_float_message(partner, cur)]
+        if kind == "MISSION_CLEAR_ALL":
+            mtype = getattr(msg, "mission_type", MISSION)
+            if mtype in (MISSION, M.MAV_MISSION_TYPE_ALL):
+                self._commit([])
+            return [self._ack(partner, M.MAV_MISSION_ACCEPTED, mtype)]
+        if kind == "MISSION_SET_CURRENT":
+            if not 0 <= msg.seq < len(self.items):
+                return [self._ack(partner, M.MAV_MISSION_INVALID_SEQUENCE, MISSION)]
+            return self.set_current(msg.seq)
+        return []  # MISSION_ACK from a downloading client: nothing to do
+
+    def set_current(self, seq: int) -> list[M.MAVLink_message]:
+        self.current = seq
+        return self.on_set_current(seq) if self.on_set_current else []
+
+    def _count(
+        self, msg: M.MAVLink_message, partner: tuple[int, int], now: float
+    ) -> list[M.MAVLink_message]:
+        mtype = getattr(msg, "mission_type", MISSION)
+        count = int(msg.count)
+        self._upload = None
+        if mtype != MISSION and count > 0:
+            return [self._ack(partner, M.MAV_MISSION_UNSUPPORTED, mtype)]
+        if count > MAX_ITEMS:
+            return [self._ack(partner, M.MAV_MISSION_NO_SPACE, mtype)]
+        if count == 0:
+            if mtype == MISSION:
+                self._commit([])
+            return [self._ack(partner, M.MAV_MISSION_ACCEPTED, mtype)]
+        self._done = None
+        self._upload = _Upload(partner, count, mtype, 0, now, now)
+        self._buffer: list[MissionItem] = []
+        return [self._request(self._upload)]
+
+    def _item(
+        self, msg: M.MAVLink_message, partner: tuple[int, int], now: float
+    ) -> list[M.MAVLink_message]:
+        up = self._upload
+        if up is None or up.partner != partner:
+            done = self._done
+            if done is not None and done[0] == partner and msg.seq == done[1] - 1:
+                return [self._ack(partner, M.MAV_MISSION_ACCEPTED, done[2])]  # our ACK was lost
+            return []
+        if msg.seq != up.next_seq:
+            return []  # duplicate or out of order: the retry timer asks again
+        # PX4 answers a legacy client in kind for the rest of the transfer.
+        up.use_int = msg.get_type() == "MISSION_ITEM_INT"
+        item = MissionItem.from_message(msg)
+        result = validate(item)
+        if result != M.MAV_MISSION_ACCEPTED:
+            self._upload = None
+            self.uploads_failed += 1
+            return [self._ack(partner, result, up.mission_type)]
+        self._buffer.append(item)
+        up.next_seq += 1
+        up.last_progress = now
+        up.retries = 0
+        if up.next_seq < up.count:
+            up.last_request = now
+            return [self._request(up)]
+        self._upload = None
+        self._done = (partner, up.count, up.mission_type)
+        self.uploads_accepted += 1
+        self._commit(self._buffer)
+        return [self._ack(partner, M.MAV_MISSION_ACCEPTED, up.mission_type)]
+
+    def _commit(self, items: list[MissionItem]) -> None:
+        self.items = list(items)
+        self.current = 0
+        if self.on_new_mission:
+            self.on_new_mission(self.items)
+
+    # ------------------------------------------------------------ timers
+
+    def tick(self, now: float) -> list[M.MAVLink_message]:
+        up = self._upload
+        if up is None:
+            return []
+        if now - up.last_progress >= self.timeout_s:
+            self._upload = None
+            self.uploads_failed += 1
+            return [self._ack(up.partner, M.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)]
+        if now - up.last_request >= self.retry_s:
+            up.last_request = now
+            up.retries += 1
+            self.retries_sent += 1
+            return [self._request(up)]
+        return []
+
+    # ------------------------------------------------------------ outbound
+
+    def _request(self, up: _Upload) -> M.MAVLink_message:
+        cls = (
+            M.MAVLink_mission_request_int_message
+            if up.use_int
+            else M.MAVLink_mission_request_message
+        )
+        return cls(up.partner[0], up.partner[1], up.next_seq, up.mission_type)
+
+    def _ack(self, partner: tuple[int, int], result: int, mtype: int) -> M.MAVLink_message:
+        return M.MAVLink_mission_ack_message(partner[0], partner[1], result, mtype)
