@@ -55,7 +55,7 @@ class SimResult:
     observations: np.ndarray  # (W, H) int: how often anyone observed each cell
     captures: list[Capture]
     min_separation_m: float | None  # None when never two live UAVs
-    modes: dict[str, int] = field(default_factory=dict)  # decisions per mode
+    modes: dict[str, int] = field(default_factory=dict)  # decisions per mode, and fallbacks
     wall_s: float = 0.0
     world: World | None = None
 
@@ -158,6 +158,8 @@ def simulate(
             decision = agents[i].decide(k, cells[links[i]])
             mode = str(getattr(decision, "mode", "?"))
             modes[mode] = modes.get(mode, 0) + 1
+            if getattr(decision, "fallback", False):  # no legal sequence: the fallback rule chose
+                modes["fallback"] = modes.get("fallback", 0) + 1
             agents[i].advance(decision)
         if progress is not None:
             progress(k + 1, k_total)
