@@ -25,7 +25,7 @@ import numpy as np
 from mavsearch.core import solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
 from mavsearch.core.maps import BeliefMaps
-from mavsearch.core.objective import HorizonProblem
+from mavsearch.core.objective import HorizonProblem, reach_cells
 from mavsearch.core.priors import prior_model
 from mavsearch.scenario import Scenario
 
@@ -49,7 +49,7 @@ class Decision:
 
 
 _MAGIC = b"MSS1"
-_HEADER = struct.Struct("<4sHIhhHHB")  # magic, index, step, x, y, W, H, flags
+_HEADER = struct.Struct("<4sHIhhBHHB")  # magic, index, step, x, y, heading, W, H, flags
 _HAS_EVIDENCE = 1
 
 
@@ -57,8 +57,10 @@ _HAS_EVIDENCE = 1
 class SharedState:
     """A snapshot one UAV shares: who, when, where, its observation counts and evidence.
 
-    ``counts`` (W, H) uint16 carry psi (psi = eta**count); ``llr`` (W, H)
-    float32 is the evidence, present only when ``planner.share_evidence``.
+    ``heading`` (0..7) lets receivers know which cells the sender can reach
+    next (collision avoidance).  ``counts`` (W, H) uint16 carry psi
+    (psi = eta**count); ``llr`` (W, H) float32 is the evidence, present only
+    when ``planner.share_evidence``.
     ``index`` is 0-based like the agents; ``step`` is the decision step.
     """
 
@@ -67,11 +69,13 @@ class SharedState:
     cell: tuple[int, int]
     counts: np.ndarray
     llr: np.ndarray | None = None
+    heading: int = 0
 
     def to_bytes(self) -> bytes:
         w, h = self.counts.shape
         flags = _HAS_EVIDENCE if self.llr is not None else 0
-        head = _HEADER.pack(_MAGIC, self.index, self.step, self.cell[0], self.cell[1], w, h, flags)
+        head = _HEADER.pack(_MAGIC, self.index, self.step, self.cell[0], self.cell[1],
+                            self.heading, w, h, flags)
         body = self.counts.astype("<u2").tobytes()
         if self.llr is not None:
             body += self.llr.astype("<f4").tobytes()
@@ -81,9 +85,11 @@ class SharedState:
     def from_bytes(cls, data: bytes) -> SharedState:
         if len(data) < _HEADER.size:
             raise SharedStateError(f"shared state too short ({len(data)} bytes)")
-        magic, index, step, x, y, w, h, flags = _HEADER.unpack_from(data)
+        magic, index, step, x, y, heading, w, h, flags = _HEADER.unpack_from(data)
         if magic != _MAGIC:
             raise SharedStateError("not a shared state (bad magic)")
+        if heading > 7 or flags & ~_HAS_EVIDENCE:
+            raise SharedStateError("shared state header out of range")
         expect = w * h * (2 + (4 if flags & _HAS_EVIDENCE else 0))
         try:
             # Bound the output so a crafted zlib bomb cannot blow up memory.
@@ -100,7 +106,7 @@ class SharedState:
             llr = raw.reshape(w, h).astype(np.float32)
             if not np.isfinite(llr).all():
                 raise SharedStateError("shared state evidence is not finite")
-        return cls(int(index), int(step), (int(x), int(y)), counts, llr)
+        return cls(int(index), int(step), (int(x), int(y)), counts, llr, int(heading))
 
 
 class Agent:
@@ -133,6 +139,7 @@ class Agent:
                           if policy == "lawnmower" else None)
         self.step = 0
         self.fusions = 0
+        self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
 
     # -- maps -------------------------------------------------------------
 
@@ -159,7 +166,7 @@ class Agent:
         """Step 2: a snapshot of this agent's shareable state (copies, safe to keep)."""
         llr = self.maps.llr.astype(np.float32) if self.scenario.planner.share_evidence else None
         return SharedState(self.index, self.step, (self.state.x, self.state.y),
-                           self.maps.counts.copy(), llr)
+                           self.maps.counts.copy(), llr, self.state.heading)
 
     def fuse(self, other: SharedState) -> None:
         """Step 2: fuse a neighbour's snapshot (Eq. 25: min psi; evidence if switched on)."""
@@ -170,6 +177,11 @@ class Agent:
         llr = other.llr if self.scenario.planner.share_evidence else None
         self.maps.fuse(other.counts, llr, self.time_of(other.step))
         self.fusions += 1
+        # Remember where it is heading: decide() at this step uses it to know
+        # which cells the sender can reach next.
+        turn = (self.scenario.vehicles[other.index].max_turn_steps
+                if other.index < len(self.scenario.vehicles) else 4)
+        self._heard[(other.step, other.cell)] = (other.heading, turn)
 
     def decide(self, step: int, neighbours: np.ndarray) -> Decision:
         """Step 3: choose the move (Eq. 10 autonomous / Eq. 14 interactive)."""
@@ -189,6 +201,7 @@ class Agent:
             cell_m=self.scenario.area.cell_m,
             weights=tuple(weights),
             neighbours=nb,
+            reach=self._reach(step, nb),
             min_safe_m=pl.min_safe_distance_m,
             viable=self.viable,
         )
@@ -211,6 +224,14 @@ class Agent:
     def advance(self, decision: Decision) -> None:
         """Step 4: fly the decided move."""
         self.state = decision.next_state
+        self._heard.clear()
+
+    def _reach(self, step: int, nb: np.ndarray) -> np.ndarray:
+        """Cells each neighbour may occupy next: heading-aware if it shared this step."""
+        heard = [self._heard.get((step, (int(x), int(y)))) for x, y in nb]
+        headings = np.array([-1 if h is None else h[0] for h in heard], dtype=np.int64)
+        turns = np.array([1 if h is None else h[1] for h in heard], dtype=np.int64)
+        return reach_cells(nb, headings, turns)
 
     def _emergency(self) -> tuple[UavState, int]:
         """Only from a start state with no legal move: turn further than the limit, least first.

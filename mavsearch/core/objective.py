@@ -21,7 +21,13 @@ once counts once (SPEC §1).  Over those cells, with the agent's current maps
 Legality: every state along the sequence must lie in the area and be viable
 (:func:`mavsearch.core.grid.viable_states`, so the UAV never flies into a
 corner it cannot turn out of); the first cell (the move that is flown) must
-be at least ``min_safe_distance_m`` from every neighbour's current cell.
+be at least ``min_safe_distance_m`` from every cell each neighbour occupies
+now or may occupy after the same step (``reach``).  Neighbours move
+simultaneously, so comparing with their current cells alone would let two
+UAVs step into the same cell.  When a neighbour's heading is known (the
+agent learns it from the neighbour's shared snapshot) its reach is its cell
+and the 2m+1 cells its turn limit allows; otherwise the 3 x 3 block around
+it (:func:`reach_cells`).
 Only the first move is flown (receding horizon) and the rest is re-planned,
 so safety is enforced where it matters now.
 
@@ -39,9 +45,36 @@ import numpy as np
 
 from mavsearch.core.grid import DX, DY, UavState
 
-__all__ = ["Evaluation", "HorizonProblem", "normalise", "rollout"]
+__all__ = ["Evaluation", "HorizonProblem", "normalise", "reach_cells", "rollout"]
 
 _MIN_DIST_M = 1.0
+_BLOCK = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+
+
+def reach_cells(cells: np.ndarray, headings: np.ndarray | None = None,
+                max_turn_steps: np.ndarray | int = 1) -> np.ndarray:
+    """(m, k, 2): the cells each neighbour is in now or may be in after one step.
+
+    ``headings`` (m,) with -1 for unknown; a known heading h with turn limit
+    m_j gives the current cell plus the moves along h-m_j..h+m_j (the rest
+    padded with the current cell); unknown gives the 3 x 3 block.
+    """
+    c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    block = np.repeat(c[:, None, :], len(_BLOCK), axis=1) + _BLOCK[None, :, :]
+    if headings is None:
+        return block
+    hd = np.asarray(headings, dtype=np.int64).reshape(-1)
+    mt = np.broadcast_to(np.asarray(max_turn_steps, dtype=np.int64), hd.shape)
+    k = max(len(_BLOCK), 2 * int(mt.max(initial=0)) + 2)
+    out = np.repeat(c[:, None, :], k, axis=1)
+    out[:, : len(_BLOCK)] = block
+    for j in np.flatnonzero(hd >= 0):
+        row = np.repeat(c[j][None, :], k, axis=0)
+        for i, u in enumerate(range(-int(mt[j]), int(mt[j]) + 1)):
+            h2 = (hd[j] + u) % 8
+            row[i + 1] = c[j] + (DX[h2], DY[h2])
+        out[j] = row
+    return out
 
 
 def rollout(state: UavState, seqs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -83,6 +116,7 @@ class Evaluation:
     inside_steps: np.ndarray   # (n,) leading horizon steps in the area
     viable_steps: np.ndarray   # (n,) leading horizon steps in the area and viable
     separation_m: np.ndarray   # (n,) first-step distance to the nearest neighbour (inf: none)
+    reach_m: np.ndarray        # (n,) first-step distance to the nearest cell a neighbour can reach
 
 
 @dataclass
@@ -97,6 +131,7 @@ class HorizonProblem:
     cell_m: float
     weights: tuple[float, ...]          # 3 (autonomous) or 4 (interactive)
     neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    reach: np.ndarray | None = None     # (m, k, 2) from reach_cells; None: 3 x 3 blocks
     min_safe_m: float = 0.0
     viable: np.ndarray | None = None    # (W, H, 8) or None: in-area only
 
@@ -132,6 +167,7 @@ class HorizonProblem:
 
         nb = np.asarray(self.neighbours, dtype=float).reshape(-1, 2)
         sep = np.full(n, np.inf)
+        reach = np.full(n, np.inf)
         legal = area_ok.copy()
         if len(nb):
             dx = x[:, :, None] - nb[None, None, :, 0]
@@ -140,8 +176,11 @@ class HorizonProblem:
             mean_d = np.maximum(d.mean(axis=2), _MIN_DIST_M)  # sum_j l_ij / N_comu
             terms[:, 3] = np.log10(mean_d).mean(axis=1)       # Eq. 11
             sep = d[:, 0, :].min(axis=1)
-            legal &= sep >= self.min_safe_m
-        return Evaluation(seqs, terms, legal, area_ok, inside_steps, viable_steps, sep)
+            rc = (reach_cells(nb) if self.reach is None else self.reach).reshape(-1, 2)
+            rd = np.hypot(x[:, :1] - rc[None, :, 0], y[:, :1] - rc[None, :, 1])
+            reach = rd.min(axis=1) * self.cell_m
+            legal &= reach >= self.min_safe_m
+        return Evaluation(seqs, terms, legal, area_ok, inside_steps, viable_steps, sep, reach)
 
     def scores(self, ev: Evaluation,
                bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
@@ -156,11 +195,10 @@ class HorizonProblem:
         """When no sequence is legal: stay viable, then in the area, longest; then keep apart.
 
         SPEC hands the too-close case to a separate rule; ours is "among the
-        sequences that stay in the area, maximise the first-step separation".
-        Ties go to the earliest row (the solver's table order).
+        sequences that stay in the area, maximise the first-step separation"
+        (from the neighbours' reach, then from their current cells).  Ties go
+        to the earliest row (the solver's table order).
         """
-        q = ev.seqs.shape[1]
-        key = ev.viable_steps * (q + 1) + ev.inside_steps
-        cand = key == key.max()
-        sep = np.where(cand, ev.separation_m, -np.inf)
-        return int(np.argmax(sep))
+        order = np.lexsort((-np.arange(len(ev.seqs)), ev.separation_m, ev.reach_m,
+                            ev.inside_steps, ev.viable_steps))
+        return int(order[-1])

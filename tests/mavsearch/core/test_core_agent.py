@@ -47,8 +47,13 @@ def test_every_policy_flies_legal_moves_deterministically(policy: str) -> None:
         for d in ds:
             assert abs(d.u) <= 1 and d.u == d.sequence[0]
             assert 0 <= d.next_state.x < 12 and 0 <= d.next_state.y < 10
-            assert not d.fallback, (policy, k, d)
+            # Only a neighbour too close leaves no legal move; alone, viability
+            # always leaves one.
+            assert not d.fallback or d.mode == "interactive", (policy, k, d)
             assert len(d.sequence) == (3 if policy in ("horizon", "de") else 1)
+        # UAVs that hear each other never step into one cell.
+        a, b = ds[0].next_state, ds[1].next_state
+        assert (a.x, a.y) != (b.x, b.y) or ds[0].mode == "autonomous"
     assert agents[0].psi_map().shape == (12, 10)
 
 

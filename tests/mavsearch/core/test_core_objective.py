@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mavsearch.core.grid import UavState, footprint_offsets, viable_states
-from mavsearch.core.objective import HorizonProblem, normalise, rollout
+from mavsearch.core.objective import HorizonProblem, normalise, reach_cells, rollout
 
 # 4 x 3 grid, maps indexed [x, y].
 P = np.array([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6], [0.05, 0.15, 0.25], [0.7, 0.8, 0.9]])
@@ -63,17 +63,23 @@ def test_j4_eq11_12_by_hand() -> None:
 
 def test_min_safe_distance_makes_sequences_illegal() -> None:
     seqs = np.array([[0, 0], [1, -1], [-1, 1]])
-    pr = problem(neighbours=np.array([[1, 1]]), min_safe_m=50.0)
+    # A neighbour at (2, 2) may be anywhere in x 1..3, y 1..3 next step: the
+    # first cells (1, 1) and (1, 2) could collide, (1, 0) is 100 m from its reach.
+    pr = problem(neighbours=np.array([[2, 2]]), min_safe_m=50.0)
     ev = pr.evaluate(seqs)
-    assert ev.legal.tolist() == [False, True, True]  # straight enters the neighbour's cell
+    assert ev.legal.tolist() == [False, False, True]
     assert ev.area_ok.all()
-    assert np.isneginf(pr.scores(ev)[0])
+    assert ev.reach_m.tolist() == [0.0, 0.0, 100.0]
+    assert ev.separation_m[2] == pytest.approx(math.sqrt(5) * 100)
+    assert np.isneginf(pr.scores(ev)[:2]).all()
+    # 100 m from the reach is not enough for 150 m of safety.
+    assert not problem(neighbours=np.array([[2, 2]]), min_safe_m=150.0).evaluate(seqs).legal.any()
 
 
 def test_fallback_when_everything_is_illegal_maximises_separation() -> None:
     seqs = np.array([[0, 0], [1, -1], [-1, 1]])
-    # Neighbours at (1,1) and (1,2): (1,0) is the only first cell 100 m away from both... and
-    # safety of 150 m forbids every sequence.
+    # Neighbours at (1,1) and (1,2) can reach every first cell: nothing is legal, and
+    # (1, 0) keeps the most distance from their current cells.
     pr = problem(neighbours=np.array([[1, 1], [1, 2]]), min_safe_m=150.0)
     ev = pr.evaluate(seqs)
     assert not ev.legal.any()
@@ -134,3 +140,25 @@ def test_viable_states_invariant() -> None:
                 ok |= bool(0 <= x2 < w and 0 <= y2 < h and v[x2, y2, h2])
             assert ok
     assert not viable_states(4, 3, 1).any()  # too small to turn around at 45 degrees
+
+
+def test_reach_cells_by_heading() -> None:
+    block = reach_cells(np.array([[5, 5]]))
+    assert {tuple(c) for c in block[0].tolist()} == {(x, y) for x in (4, 5, 6) for y in (4, 5, 6)}
+    known = reach_cells(np.array([[5, 5], [2, 2]]), np.array([0, -1]), np.array([1, 1]))
+    assert {tuple(c) for c in known[0].tolist()} == {(5, 5), (6, 4), (6, 5), (6, 6)}
+    assert {tuple(c) for c in known[1].tolist()} == {(x, y) for x in (1, 2, 3) for y in (1, 2, 3)}
+    wide = reach_cells(np.array([[5, 5]]), np.array([2]), np.array([4]))
+    assert len({tuple(c) for c in wide[0].tolist()}) == 9  # all 8 moves and the cell
+
+
+def test_known_heading_frees_cells_behind_the_neighbour() -> None:
+    # Neighbour at (2, 2) heading east: it can reach (3, 1..3) only, so (1, 2)
+    # and (1, 1) become legal; its current cell (2, 2) stays forbidden.
+    seqs = np.array([[0, 0], [1, -1], [-1, 1]])
+    nb = np.array([[2, 2]])
+    pr = problem(neighbours=nb, min_safe_m=50.0, reach=reach_cells(nb, np.array([0]), 1))
+    assert pr.evaluate(seqs).legal.tolist() == [True, True, True]
+    pr = problem(neighbours=np.array([[1, 2]]), min_safe_m=50.0,
+                 reach=reach_cells(np.array([[1, 2]]), np.array([0]), 1))
+    assert pr.evaluate(seqs).legal.tolist() == [True, False, True]

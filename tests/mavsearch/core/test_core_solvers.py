@@ -46,9 +46,13 @@ def brute_force(pr: HorizonProblem, m: int, q: int) -> tuple[float, dict[tuple[i
             for s in path:
                 ds = [math.hypot(s.x - a, s.y - b) * pr.cell_m for a, b in nb]
                 j4 += math.log10(max(sum(ds) / len(ds), 1.0)) / q
+            # A neighbour may reach any cell of the 3 x 3 block around it.
             first = path[0]
-            if min(math.hypot(first.x - a, first.y - b) * pr.cell_m for a, b in nb) < pr.min_safe_m:
-                ok = False
+            for a, b in nb:
+                for ra in (a - 1, a, a + 1):
+                    for rb in (b - 1, b, b + 1):
+                        if math.hypot(first.x - ra, first.y - rb) * pr.cell_m < pr.min_safe_m:
+                            ok = False
         rows.append((seq, ok, [j1, j2, j3, j4][: len(pr.weights)]))
     legal = [r for r in rows if r[1]]
     k = len(pr.weights)
