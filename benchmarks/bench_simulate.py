@@ -32,6 +32,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--policies", default=",".join(POLICIES))
     ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--sweep", action="store_true",
+                    help="also the §5.5 sweep: coverage after the run for each R (horizon)")
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
     steps = args.steps or sc.steps
@@ -57,7 +59,31 @@ def main() -> int:
         print("| policy | wall s / run | ms / step | coverage | captured | exchanges |")
         print("|---|---:|---:|---:|---:|---:|")
         print("\n".join(md))
+    if args.sweep:
+        sweep(console, args.seeds, args.markdown)
     return 0
+
+
+def sweep(console: Console, seeds: int, markdown: bool) -> None:
+    """Paper §5.5 / Fig. 9: coverage after 6000 s against a constant R."""
+    sc = load_scenario(ROOT / "missions" / "paper-5.5-comm-sweep.toml")
+    table = Table(title=f"{sc.name}: coverage after {sc.duration_s:g} s (horizon, {seeds} seed(s))")
+    for col in ("R km", "coverage", "exchanges", "wall s / run"):
+        table.add_column(col, justify="right")
+    md = []
+    for r_m in sc.sweep_range_m:
+        runs = [simulate(sc.with_range(r_m), seed, "horizon") for seed in range(seeds)]
+        row = (f"{r_m / 1000:g}",
+               f"{statistics.mean(float(r.coverage_curve[-1]) for r in runs):.3f}",
+               f"{statistics.mean(r.total_exchanges for r in runs):.0f}",
+               f"{statistics.mean(r.wall_s for r in runs):.2f}")
+        table.add_row(*row)
+        md.append("| " + " | ".join(row) + " |")
+    console.print(table)
+    if markdown:
+        print("| R km | coverage | exchanges | wall s / run |")
+        print("|---:|---:|---:|---:|")
+        print("\n".join(md))
 
 
 if __name__ == "__main__":
