@@ -173,7 +173,9 @@ class Agent:
         if other.index == self.index:
             return
         if other.counts.shape != self.maps.shape:
-            raise ValueError(f"shared map shape {other.counts.shape} != {self.maps.shape}")
+            raise SharedStateError(f"shared map shape {other.counts.shape} != {self.maps.shape}")
+        if other.llr is not None and other.llr.shape != self.maps.shape:
+            raise SharedStateError(f"shared evidence shape {other.llr.shape} != {self.maps.shape}")
         llr = other.llr if self.scenario.planner.share_evidence else None
         self.maps.fuse(other.counts, llr, self.time_of(other.step))
         self.fusions += 1

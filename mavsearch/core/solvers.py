@@ -90,10 +90,13 @@ def differential_evolution(problem: HorizonProblem, m: int, q: int, rng: np.rand
     fit = problem.scores(ev0, bounds)
     evaluated = pop_size
     idx = np.arange(pop_size)
+    # others[i]: every member but i; partners are drawn from these.
+    others = (idx[None, :-1] + (idx[None, :-1] >= idx[:, None])).astype(np.int64)
     for _ in range(generations):
+        if fit.min() == fit.max() and np.isfinite(fit[0]):
+            break  # converged: every member scores the same, selection has nothing to do
         # Three distinct partners per member, none equal to the member itself.
         r = np.argsort(rng.random((pop_size, pop_size - 1)), axis=1)[:, :3]
-        others = np.stack([np.delete(idx, i) for i in idx])
         a, b, c = (others[idx, r[:, j]] for j in range(3))
         mutant = np.clip(pop[a] + f * (pop[b] - pop[c]), lo, hi)
         cross = rng.random((pop_size, q)) < cr
