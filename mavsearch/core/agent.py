@@ -125,6 +125,12 @@ class Agent:
         self.state = UavState(v.start[0], v.start[1], v.heading)
         self.m = v.max_turn_steps
         self.q = 1 if policy in ("greedy", "lawnmower", "random") else scenario.planner.horizon
+        # The exhaustive solver is exact but grows as (2m+1)^q: past
+        # MAX_EXHAUSTIVE sequences the horizon policy solves with DE instead.
+        self.solver = policy
+        if policy in ("horizon", "greedy"):
+            big = solvers.n_sequences(self.m, self.q) > solvers.MAX_EXHAUSTIVE
+            self.solver = "de" if big else "exhaustive"
         area = scenario.area
         self.maps = BeliefMaps.for_scenario(scenario)
         self.priors = prior_model(scenario)
@@ -214,6 +220,9 @@ class Agent:
         elif self.policy == "lawnmower":
             assert self.lawnmower is not None
             sol = self.lawnmower.decide(problem, self.m)
+        elif self.solver == "de":
+            sol = solvers.differential_evolution(problem, self.m, self.q, self.rng,
+                                                 pop_size=40, generations=60)
         else:
             sol = solvers.exhaustive(problem, self.m, self.q)
         u = sol.sequence[0]

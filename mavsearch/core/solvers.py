@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import lru_cache
 
 import numpy as np
@@ -23,8 +23,14 @@ import numpy as np
 from mavsearch.core.grid import DX, DY, UavState, turn_choices
 from mavsearch.core.objective import Evaluation, HorizonProblem
 
-__all__ = ["Lawnmower", "Solution", "differential_evolution", "exhaustive", "random_move",
-           "sequence_table"]
+__all__ = ["MAX_EXHAUSTIVE", "Lawnmower", "Solution", "differential_evolution", "exhaustive",
+           "n_sequences", "random_move", "sequence_table"]
+
+
+# Beyond this many sequences the horizon policy switches to DE (3^9 = 19683
+# takes about 20 ms per decision; 5^7 = 78125 would take several times that).
+MAX_EXHAUSTIVE = 20_000
+CHUNK_CELLS = 1 << 20  # footprint cells evaluated at once (~ 8 MB per float array)
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,9 @@ def _table_order(seqs: np.ndarray) -> np.ndarray:
 @lru_cache(maxsize=64)
 def sequence_table(m: int, q: int) -> np.ndarray:
     """All (2m+1)^q turn sequences, (n, q) int64, ordered by sum|u| then lexicographically."""
+    if n_sequences(m, q) > MAX_EXHAUSTIVE:
+        raise ValueError(f"{2 * m + 1}^{q} sequences are too many to enumerate "
+                         f"(limit {MAX_EXHAUSTIVE}); use differential evolution")
     seqs = np.array(list(itertools.product(turn_choices(m).tolist(), repeat=q)), dtype=np.int64)
     table = seqs[_table_order(seqs)]
     table.setflags(write=False)
@@ -56,10 +65,24 @@ def _pick(problem: HorizonProblem, ev: Evaluation, scores: np.ndarray) -> tuple[
     return problem.fallback_index(ev), True
 
 
+def n_sequences(m: int, q: int) -> int:
+    return (2 * m + 1) ** q
+
+
+def _evaluate_chunked(problem: HorizonProblem, table: np.ndarray) -> Evaluation:
+    """Evaluate in chunks so memory stays bounded (footprint x horizon x sequences)."""
+    rows = max(1, CHUNK_CELLS // (table.shape[1] * len(problem.offsets)))
+    if len(table) <= rows:
+        return problem.evaluate(table)
+    parts = [problem.evaluate(table[i:i + rows]) for i in range(0, len(table), rows)]
+    return Evaluation(*(np.concatenate([getattr(p, f.name) for p in parts])
+                        for f in fields(Evaluation)))
+
+
 def exhaustive(problem: HorizonProblem, m: int, q: int) -> Solution:
     """Evaluate every sequence; exact argmax of Eq. 10 / 14 over the normalised objective."""
     table = sequence_table(m, q)
-    ev = problem.evaluate(table)
+    ev = _evaluate_chunked(problem, table)
     scores = problem.scores(ev)
     i, fb = _pick(problem, ev, scores)
     return Solution(tuple(int(u) for u in table[i]), float(scores[i]), fb, len(table))
