@@ -394,7 +394,7 @@ class Runner:
             self.k = k
             frames = await self._gather_frames(k)
             t_s = k * sc.step_s
-            alive = np.array([c.status == SEARCHING and k in frames for c in self.crafts])
+            alive = np.array([c.status == SEARCHING and c.index in frames for c in self.crafts])
             cells = np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts])
             headings = np.array([c.agent.state.heading for c in self.crafts])
 
