@@ -140,9 +140,15 @@ class BeliefMaps:
         return np.power(self.eta, self.counts.astype(float))
 
     def p(self, prior: np.ndarray, t_s: float) -> np.ndarray:
-        """Target map at time t: the prior for t corrected by the (decayed) evidence."""
-        self.decay_to(t_s)
-        return posterior(prior, self.llr)
+        """Target map at time t: the prior for t corrected by the evidence decayed to t.
+
+        Read-only: asking about a later time (a plot, a look-ahead) does not
+        age the stored evidence.
+        """
+        llr = self.llr
+        if t_s > self.t_s and math.isfinite(self.tau_s):
+            llr = llr * math.exp(-(t_s - self.t_s) / self.tau_s)
+        return posterior(prior, llr)
 
     def fuse(self, counts: np.ndarray, llr: np.ndarray | None, t_s: float) -> None:
         """Eq. 25 as SPEC fixes it: min of psi = max of counts; evidence too when given."""

@@ -69,9 +69,10 @@ def test_decay_toward_prior() -> None:
     # ... which comes back as the evidence goes stale.
     assert prior.sum() - b.p(prior, 100.0).sum() < lost
     np.testing.assert_allclose(b.p(prior, 1e5), prior, atol=1e-12)
+    assert b.t_s == 100.0  # looking ahead does not age the evidence
     # Time does not run backwards.
     b.decay_to(50.0)
-    assert b.t_s == 1e5
+    assert b.t_s == 100.0 and b.llr[0, 0] == pytest.approx(l0 * math.exp(-1.0))
 
 
 def test_evidence_tau_from_the_fastest_target() -> None:
