@@ -68,6 +68,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--control-port", type=int, help="UDP/JSON runtime control on this port (0 = any)"
     )
     p.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    try:  # --radio-range, --fault-clock: the links engineer's extensions
+        from sim_autopilot.control import add_arguments as add_extension_arguments
+    except ImportError:
+        return
+    add_extension_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,7 +210,9 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
     return fleet, scenario
 
 
-def install_extensions(fleet: Fleet, scenario: Scenario | None, seed: int) -> object | None:
+def install_extensions(
+    fleet: Fleet, scenario: Scenario | None, seed: int, **options: object
+) -> object | None:
     """Camera, radio and fault schedule (the links engineer's sim_autopilot.control)."""
     try:
         from sim_autopilot.control import Extensions
@@ -219,6 +226,7 @@ def install_extensions(fleet: Fleet, scenario: Scenario | None, seed: int) -> ob
         fleet.now,
         scenario=scenario,
         seed=seed,
+        **options,  # type: ignore[arg-type]
     )
     fleet.add_extension(ext)
     return ext
@@ -226,7 +234,13 @@ def install_extensions(fleet: Fleet, scenario: Scenario | None, seed: int) -> ob
 
 async def _main(args: argparse.Namespace) -> int:
     fleet, scenario = build(args)
-    ext = install_extensions(fleet, scenario, args.seed)
+    try:
+        from sim_autopilot.control import extension_options
+    except ImportError:
+        options: dict[str, object] = {}
+    else:
+        options = extension_options(args)
+    ext = install_extensions(fleet, scenario, args.seed, **options)
     server = None
     if args.control_port is not None and ext is not None:
         from sim_autopilot.control import ControlServer
