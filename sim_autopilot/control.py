@@ -20,6 +20,7 @@ and is counted; nothing a client sends can stop the emulator.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import math
@@ -27,10 +28,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, cast
 
+from mavsearch.errors import UsageError
 from mavsearch.geo import GridGeo
 from mavsearch.scenario import Area, Scenario
 from sim_autopilot.camera import Camera
-from sim_autopilot.faults import FaultSchedule
+from sim_autopilot.faults import TIME_BASES, FaultSchedule
 from sim_autopilot.links import Link, Window
 from sim_autopilot.mission_clock import MissionClock
 from sim_autopilot.radio import DEFAULT_RANGE_M, Radio
@@ -43,6 +45,35 @@ DEFAULT_AREA = Area(47.397742, 8.545594, 488.0, 1000.0, 100, 100)
 
 class ControlError(ValueError):
     """A runtime-control request that cannot be done; the message says why."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The emulator CLI's flags for the camera, radio and fault schedule."""
+    p.add_argument(
+        "--radio-range",
+        type=float,
+        metavar="M",
+        help="inter-vehicle radio range in metres, overriding the scenario's R(t) "
+        "(default: the scenario's, else unlimited)",
+    )
+    p.add_argument(
+        "--fault-clock",
+        choices=TIME_BASES,
+        default="mission",
+        help="the scenario's fault times count from the first camera start (mission, "
+        "default) or from boot",
+    )
+
+
+def extension_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword arguments of :class:`Extensions` from parsed CLI flags; UsageError if bad."""
+    radio_range = getattr(args, "radio_range", None)
+    if radio_range is not None and not radio_range >= 0:
+        raise UsageError(f"--radio-range {radio_range:g}: must be >= 0 metres")
+    return {
+        "radio_range_m": radio_range,
+        "fault_time_base": getattr(args, "fault_clock", "mission"),
+    }
 
 
 class Extensions:
@@ -65,6 +96,7 @@ class Extensions:
         self.vehicles = dict(vehicles)
         self.links = dict(links)
         self.clock = MissionClock()
+        self._fleet_kill = kill
         if world is None and scenario is not None:
             from sim_autopilot.world import World
 
@@ -98,11 +130,16 @@ class Extensions:
         self.schedule = FaultSchedule(
             scenario.faults if scenario is not None else (),
             self.links,
-            kill,
+            self.kill,
             clock=self.clock,
             time_base=fault_time_base,
         )
-        self.control = FleetControl(self, kill, now)
+        self.control = FleetControl(self, self.kill, now)
+
+    def kill(self, sysid: int, now: float) -> None:
+        """Vehicle failure: the fleet's kill, and its link closed for good."""
+        self._fleet_kill(sysid, now)
+        self.links[sysid].close()
 
     def install(self) -> None:
         for camera in self.cameras.values():
