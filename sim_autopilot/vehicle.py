@@ -588,12 +588,14 @@ class Vehicle:
             if not self.armed:
                 self.armed = True
                 self.mission_done = False
+                self._announce(now)
                 log.info("vehicle %d: armed at %.1f s", self.sysid, now)
             return _OK
         if c.p[0] == 0.0:
             if self.kin.airborne and c.p[1] != FORCE_DISARM:
                 return M.MAV_RESULT_DENIED  # PX4 refuses to disarm in flight
             self.armed = False
+            self._announce(now)
             return _OK
         return M.MAV_RESULT_DENIED
 
@@ -808,7 +810,11 @@ class Vehicle:
                 self.mission_done = False
                 self.mission.current = 0
         self.mode = mode
-        self._streams[M.MAVLink_heartbeat_message.id].next_due = now  # tell the GCS at once
+        self._announce(now)
+
+    def _announce(self, now: float) -> None:
+        """A mode or arming change goes out in the next tick's heartbeat, not a second later."""
+        self._streams[M.MAVLINK_MSG_ID_HEARTBEAT].next_due = now
         self._next_due = now
 
     def _new_mission(self, items: list[MissionItem]) -> None:
