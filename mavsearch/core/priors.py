@@ -52,14 +52,17 @@ def gaussian_cell_mass(area: Area, centres_m: np.ndarray, sigma_m: float) -> np.
     return (mx.T @ my) / len(centres_m)
 
 
-def ring_headings(radius_m: float, sigma_m: float) -> int:
+def ring_headings(radius_m: float, sigma_m: float, cell_m: float = 0.0) -> int:
     """Number of headings for the ring integral of Eq. 19-20.
 
-    Neighbouring ring points are at most sigma/2 apart, so the mixture of
-    Gaussians is indistinguishable from the continuous ring at cell scale.
+    Neighbouring ring points are at most half of max(sigma, cell/2) apart:
+    the mixture of Gaussians is then indistinguishable from the continuous
+    ring once integrated over cells (a narrow ring needs no finer beads than
+    a quarter cell).  Capped at 2048 headings.
     """
-    n = math.ceil(2.0 * math.pi * radius_m / (0.5 * sigma_m))
-    return int(min(max(n, 8), 720))
+    spacing = 0.5 * max(sigma_m, 0.5 * cell_m)
+    n = math.ceil(2.0 * math.pi * radius_m / spacing)
+    return int(min(max(n, 8), 2048))
 
 
 class PriorModel:
@@ -98,9 +101,9 @@ class PriorModel:
         # Class 3, Eq. 19-20: heading unknown, uniform over the ring of radius v·t.
         if r == 0.0:
             return gaussian_cell_mass(self.area, x0[None, :], sigma)
-        k = ring_headings(r, sigma)
-        th = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
-        centres = x0[None, :] + r * np.stack([np.cos(th), np.sin(th)], axis=1)
+        k = ring_headings(r, sigma, self.area.cell_m)
+        ring = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
+        centres = x0[None, :] + r * np.stack([np.cos(ring), np.sin(ring)], axis=1)
         return gaussian_cell_mass(self.area, centres, sigma)
 
     def masses(self, t_s: float) -> np.ndarray:

@@ -116,8 +116,19 @@ def test_no_targets_no_probability() -> None:
 
 def test_ring_heading_count_bounds() -> None:
     assert ring_headings(0.0, 100.0) == 8
-    assert ring_headings(1e9, 1.0) == 720
+    assert ring_headings(1e9, 1.0) == 2048
     assert ring_headings(1000.0, 100.0) == math.ceil(2 * math.pi * 1000 / 50)
+    # A ring much narrower than a cell needs beads only a quarter cell apart.
+    assert ring_headings(1000.0, 1.0, 400.0) == math.ceil(2 * math.pi * 1000 / 100)
+
+
+def test_narrow_ring_is_smooth_at_cell_scale() -> None:
+    # sigma 1 m on 100 m cells: cells on the ring at equal radius weigh alike.
+    pm = model({"class": 3, "start": [6.0, 5.0], "speed_mps": 1.0, "sigma0_m": 1.0})
+    m = pm.target_mass(0, 350.0)
+    assert m.sum() == pytest.approx(1.0, abs=1e-6)
+    assert m[9, 5] == pytest.approx(m[2, 5], rel=1e-3)  # east vs west, mirror images
+    assert m[9, 5] == pytest.approx(m[6, 8], rel=0.05)  # east vs north
 
 
 @settings(max_examples=30, deadline=None)
