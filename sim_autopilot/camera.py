@@ -4,7 +4,8 @@
 0 = until stopped) starts capturing and ``MAV_CMD_IMAGE_STOP_CAPTURE`` (2001)
 stops it; both arrive through the vehicle's ``command_hooks`` and the vehicle
 sends the COMMAND_ACK.  Frame n (n = 0, 1, ...) is taken at vehicle time
-``start + n * interval`` (frame 0 at once): the camera finds the cell the
+``start + n * interval`` (frame 0 at once, on the tick right after the
+COMMAND_ACK, stamped with the start time): the camera finds the cell the
 vehicle is in (``GridGeo.latlon_to_cell``), asks the world what the sensor sees
 over its footprint there (``World.observe(sysid, n, footprint)``: frame n is
 decision step n) and sends a ``CameraFrame`` (``mavsearch/protocol.py``) to
@@ -117,7 +118,8 @@ class Camera:
         self.count = count
         self.start_s = now
         self.next_frame = 0
-        self.on_tick(now)  # frame 0 at once
+        # Frame 0 is due now and goes out on the fleet's next tick (it asks
+        # for one at next_due()), so the COMMAND_ACK reaches the ground first.
 
     # ------------------------------------------------------------------ frames
 

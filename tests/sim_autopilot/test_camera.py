@@ -83,7 +83,10 @@ class Rig:
 def test_frames_arrive_at_the_interval_counting_from_zero() -> None:
     rig = Rig()
     assert rig.hook(2000, 10.0, p2=2.0) == mavlink2.MAV_RESULT_ACCEPTED
-    assert [f.frame for f in rig.frames] == [0]  # frame 0 at once
+    assert rig.frames == []  # the ACK goes first ...
+    assert rig.camera.next_due() == 10.0
+    rig.camera.on_tick(10.0)
+    assert [f.frame for f in rig.frames] == [0]  # ... and frame 0 on the very next tick
     rig.run(17.0, t=10.0)
     assert [f.frame for f in rig.frames] == [0, 1, 2, 3]
     assert [f.time_boot_ms for f in rig.frames] == [10_000, 12_000, 14_000, 16_000]
@@ -147,6 +150,7 @@ def test_frames_carry_the_vehicles_cell_and_what_the_world_observes(radius: int)
 def test_dead_vehicle_takes_no_frames() -> None:
     rig = Rig()
     rig.hook(2000, 0.0, p2=1.0)
+    rig.camera.on_tick(0.0)
     rig.vehicle.alive = False
     rig.run(5.0)
     assert len(rig.frames) == 1
@@ -173,6 +177,7 @@ def test_detections_over_a_target_cell_are_reported() -> None:
         assert alive[0]
         rig.vehicle.lat, rig.vehicle.lon = rig.geo.cell_center_latlon(x, y)
         rig.hook(2000, 0.0, p2=1.0, p3=1.0)
+        rig.camera.on_tick(0.0)
         ids = {d.target_id for d in rig.frames[0].detections}
         hits += 0 in ids
         assert ids <= set(np.flatnonzero(alive).tolist()) | {-1}

@@ -1,0 +1,55 @@
+"""Signing on the real emulator: --signing-key-file, pymavlink's signing on the ground side."""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as M
+
+KEY = bytes(range(32))
+OTHER_KEY = bytes(range(100, 132))
+
+
+def counters(emu: Any, vehicle: int = 1) -> dict[str, int]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(5.0)
+        s.sendto(json.dumps({"cmd": "counters", "vehicle": vehicle}).encode(),
+                 ("127.0.0.1", emu.control_port))
+        return json.loads(s.recv(65536))["links"][str(vehicle)]
+
+
+def arm(gcs: Any) -> Any:
+    return gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0, timeout=1.0, retries=2)
+
+
+def test_signing_rejects_unsigned_and_wrongly_signed_commands_and_accepts_signed(
+    emulator_factory: Any, tmp_path: Path
+) -> None:
+    key_file = tmp_path / "key"
+    key_file.write_text(KEY.hex())
+    emu = emulator_factory("--signing-key-file", str(key_file), "--control-port", "0")
+    gcs = emu.gcs(1)
+    gcs.connect()
+
+    assert arm(gcs) is None
+    after_unsigned = counters(emu)
+    assert after_unsigned["unsigned"] >= 1 and after_unsigned["bad_signature"] == 0
+
+    gcs.conn.setup_signing(OTHER_KEY, sign_outgoing=True)
+    assert arm(gcs) is None
+    after_wrong = counters(emu)
+    assert after_wrong["bad_signature"] >= 1
+    assert after_wrong["unsigned"] == after_unsigned["unsigned"]
+
+    gcs.conn.setup_signing(KEY, sign_outgoing=True)
+    ack = arm(gcs)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    # What the vehicle sends is signed with the key and verifies here.
+    hb = gcs.wait("HEARTBEAT", 5.0)
+    assert hb is not None and hb.get_signed()
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    final = counters(emu)
+    assert final["stale"] == 0 and final["delivered_messages"] > after_wrong["delivered_messages"]
