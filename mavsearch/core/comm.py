@@ -3,7 +3,8 @@
 SPEC fixes the garbled Eq. 26: the distance between two UAVs is the
 Euclidean distance between their cell centres, in metres.  U_j is in C_i(k)
 when that distance is at most R(k), the effective communication distance at
-step k (``Scenario.range_at(k * step_s)``).
+step k (``Scenario.range_at(k * step_s)``).  R = 0 means the radio is jammed
+(paper §5.3): nobody hears anybody, even two UAVs in one cell.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def comm_matrix(cells: np.ndarray, range_m: float, cell_m: float,
                 alive: np.ndarray | None = None) -> np.ndarray:
     """(N, N) bool c_ij(k) of Eq. 27: j within R of i, i != j, both alive."""
     d = distances_m(cells, cell_m)
-    c = d <= range_m + 1e-9
+    c = (d <= range_m + 1e-9) & (range_m > 0)
     np.fill_diagonal(c, False)
     if alive is not None:
         a = np.asarray(alive, dtype=bool)

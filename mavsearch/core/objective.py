@@ -34,7 +34,14 @@ so safety is enforced where it matters now.
 Normalisation (SPEC): each term is mapped to [0, 1] by its min and max over
 the legal candidate set, then weighted: autonomous w1 J1 + w2 J2 + w3 J3
 (Eq. 6), interactive adds w4 J4 (Eq. 13).  A term constant over the set
-contributes 0.  Everything is vectorised over sequences and cells.
+contributes 0.  One exception: J4's span is floored at one decade of mean
+distance (:data:`J4_SPAN_FLOOR`).  Min-max scaling would otherwise stretch
+the 0.01-decade differences a few moves make to neighbours 30 km away into
+the full [0, 1], so the anti-collision term would push UAVs apart as hard at
+30 km as at 1 km and crowd out the search gains; in the paper's unscaled
+Eq. 13 it barely matters at long range.  With the floor, coverage rises with
+R as the paper's Fig. 9 reports instead of falling beyond 10 km.
+Everything is vectorised over sequences and cells.
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ from mavsearch.core.grid import DX, DY, UavState
 __all__ = ["Evaluation", "HorizonProblem", "normalise", "reach_cells", "rollout"]
 
 _MIN_DIST_M = 1.0
+J4_SPAN_FLOOR = 1.0  # decades of mean neighbour distance (see module docstring)
 _BLOCK = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
 
 
@@ -87,11 +95,13 @@ def rollout(state: UavState, seqs: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def normalise(values: np.ndarray, mask: np.ndarray,
-              bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+              bounds: tuple[np.ndarray, np.ndarray] | None = None,
+              floors: np.ndarray | None = None) -> np.ndarray:
     """Columns of ``values`` (n, k) mapped to [0, 1] by their min/max over ``mask`` rows.
 
     ``bounds`` (lo, hi) overrides the set's own range (DE normalises by a
-    reference population it fixes once).
+    reference population it fixes once); ``floors`` (k,) are the smallest
+    spans a column is divided by, so a column that hardly varies stays small.
     """
     if bounds is None:
         if not mask.any():
@@ -101,6 +111,8 @@ def normalise(values: np.ndarray, mask: np.ndarray,
     else:
         lo, hi = bounds
     span = hi - lo
+    if floors is not None:
+        span = np.where(span > 0, np.maximum(span, floors), span)
     safe = np.where(span > 0, span, 1.0)
     return np.where(span > 0, (values - lo) / safe, 0.0)
 
@@ -186,8 +198,9 @@ class HorizonProblem:
                bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Weighted normalised objective (Eq. 6 / 13); -inf where illegal."""
         k = len(self.weights)
+        floors = np.array([0.0, 0.0, 0.0, J4_SPAN_FLOOR])[:k]
         norm = normalise(ev.terms[:, :k], ev.legal, None if bounds is None else
-                         (bounds[0][:k], bounds[1][:k]))
+                         (bounds[0][:k], bounds[1][:k]), floors)
         s = norm @ np.asarray(self.weights, dtype=float)
         return np.where(ev.legal, s, -np.inf)
 

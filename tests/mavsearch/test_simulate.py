@@ -17,7 +17,7 @@ import pytest
 from mavsearch import cli
 from mavsearch.report import plots
 from mavsearch.scenario import Fault, load_scenario
-from mavsearch.simulate import SimResult, simulate
+from mavsearch.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "missions" / "demo.toml"
@@ -150,23 +150,11 @@ def test_failed_uav_stops_observing_sharing_and_moving() -> None:
     assert s["failures"] == [{"vehicle": 2, "time_s": 50.0}] and s["alive_end"] == 2
 
 
-def co_located(r: SimResult) -> np.ndarray:
-    """(K, N, N) live UAVs i != j in the same cell: they hear each other even at R = 0."""
-    same = (r.tracks[:, :, None, :2] == r.tracks[:, None, :, :2]).all(axis=3)
-    same &= r.alive[:, :, None] & r.alive[:, None, :]
-    same &= ~np.eye(r.n_uavs, dtype=bool)
-    return same
-
-
-def co_located_pairs(r: SimResult) -> np.ndarray:
-    return co_located(r).sum(axis=(1, 2))
-
-
 def test_no_exchanges_without_radio_and_all_pairs_with_unlimited_range() -> None:
     sc = load_scenario(DEMO)
     zero = simulate(sc.with_range(0.0), seed=0, steps=60)
-    np.testing.assert_array_equal(zero.exchanges, co_located_pairs(zero))
-    assert zero.modes.get("interactive", 0) == int(co_located(zero).any(axis=2).sum())
+    assert (zero.exchanges == 0).all()
+    assert zero.modes.get("interactive", 0) == 0
     via_cli = cli_json(str(DEMO), "--steps", "60", "--range-m", "0")
     assert via_cli["exchanges"] == zero.total_exchanges
     r = simulate(sc.with_range(float("inf")), seed=0, steps=30)
@@ -179,7 +167,7 @@ def test_the_demo_blackout_shows_in_the_timeline() -> None:
     r = simulate(sc, seed=0, steps=80)
     blackout = (r.time_s >= 300) & (r.time_s < 360)
     assert (r.range_m[blackout] == 0).all() and (r.range_m[~blackout] == 600).all()
-    np.testing.assert_array_equal(r.exchanges[blackout], co_located_pairs(r)[blackout])
+    assert (r.exchanges[blackout] == 0).all()
     assert r.exchanges[~blackout].sum() > 0
 
 

@@ -27,8 +27,9 @@ def test_dead_uavs_talk_to_no_one() -> None:
     assert c.tolist() == [[False, False, True], [False, False, False], [True, False, False]]
 
 
-def test_two_uavs_in_one_cell_can_talk_with_zero_range() -> None:
-    assert comm_matrix(np.array([[2, 2], [2, 2]]), 0.0, 100.0)[0, 1]
+def test_zero_range_is_a_jammed_radio_even_in_one_cell() -> None:
+    assert not comm_matrix(np.array([[2, 2], [2, 2]]), 0.0, 100.0).any()
+    assert comm_matrix(np.array([[2, 2], [2, 2]]), 1.0, 100.0)[0, 1]
 
 
 @settings(max_examples=40, deadline=None)
@@ -42,4 +43,4 @@ def test_symmetric_and_matches_pairwise(cells: list[tuple[int, int]], r: float) 
         for j in range(len(a)):
             if i != j:
                 d = 100.0 * ((a[i, 0] - a[j, 0]) ** 2 + (a[i, 1] - a[j, 1]) ** 2) ** 0.5
-                assert c[i, j] == (d <= r + 1e-9)
+                assert c[i, j] == (r > 0 and d <= r + 1e-9)

@@ -58,10 +58,13 @@ def brute_force(pr: HorizonProblem, m: int, q: int) -> tuple[float, dict[tuple[i
     k = len(pr.weights)
     lo = [min(r[2][i] for r in legal) for i in range(k)]
     hi = [max(r[2][i] for r in legal) for i in range(k)]
+    # J4's span is floored at one decade (objective.J4_SPAN_FLOOR).
+    span = [max(hi[i] - lo[i], 1.0 if i == 3 else 0.0) if hi[i] > lo[i] else 0.0
+            for i in range(k)]
     scores = {}
     for seq, ok, t in rows:
         if ok:
-            scores[seq] = sum(pr.weights[i] * ((t[i] - lo[i]) / (hi[i] - lo[i]) if hi[i] > lo[i]
+            scores[seq] = sum(pr.weights[i] * ((t[i] - lo[i]) / span[i] if span[i] > 0
                                                else 0.0) for i in range(k))
     return max(scores.values()), scores
 
