@@ -124,8 +124,10 @@ class Camera:
     # ------------------------------------------------------------------ frames
 
     def next_due(self) -> float | None:
-        """Vehicle time of the next frame, None when not capturing."""
-        return self.start_s + self.next_frame * self.interval_s if self.running else None
+        """Vehicle time of the next frame, None when not capturing (or dead: never again)."""
+        if not (self.running and self.vehicle.alive):
+            return None
+        return self.start_s + self.next_frame * self.interval_s
 
     def on_tick(self, now: float) -> None:
         # A late tick (high --speed) takes every frame that fell due, in order.

@@ -118,14 +118,14 @@ class Extensions:
             )
             for sysid, vehicle in self.vehicles.items()
         }
+        range_at: Callable[[float], float]
         if radio_range_m is not None:
-            def range_at(_t: float) -> float:
-                return float(radio_range_m)
+            fixed = float(radio_range_m)
+            range_at = lambda _t: fixed  # noqa: E731
         elif scenario is not None:
             range_at = scenario.range_at
         else:
-            def range_at(_t: float) -> float:
-                return DEFAULT_RANGE_M
+            range_at = lambda _t: DEFAULT_RANGE_M  # noqa: E731
         self.radio = Radio(self.vehicles, emit, range_at=range_at, mission_clock=self.clock)
         self.schedule = FaultSchedule(
             scenario.faults if scenario is not None else (),
@@ -272,9 +272,10 @@ class FleetControl:
     def _dispatch(self, req: Any) -> dict[str, Any]:
         if not isinstance(req, dict):
             raise ControlError("a request is a JSON object like {\"cmd\": \"counters\"}")
-        cmd = req.get("cmd")
-        direction = req.get("direction", "both")
-        vehicle = req.get("vehicle")
+        cmd: Any = req.get("cmd")
+        direction: Any = req.get("direction", "both")
+        vehicle: Any = req.get("vehicle")
+        rate: Any = req.get("rate")
         known = {
             "loss": {"cmd", "vehicle", "rate", "direction"},
             "corrupt": {"cmd", "vehicle", "rate", "direction"},
@@ -292,9 +293,9 @@ class FleetControl:
         if cmd != "counters" and "vehicle" not in req:
             raise ControlError(f"{cmd}: field 'vehicle' is required")
         if cmd == "loss":
-            self.set_loss(vehicle, req.get("rate"), direction)
+            self.set_loss(vehicle, rate, direction)
         elif cmd == "corrupt":
-            self.set_corruption(vehicle, req.get("rate"), direction)
+            self.set_corruption(vehicle, rate, direction)
         elif cmd == "latency":
             ms = self._seconds(req.get("ms", 0.0), "ms")
             jitter = self._seconds(req.get("jitter_ms", 0.0), "jitter_ms")

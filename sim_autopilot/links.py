@@ -38,8 +38,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
-
-MAVLink_message = mavlink2.MAVLink_message
+from pymavlink.dialects.v20.common import MAVLink_message
 
 DIRECTIONS = ("up", "down")
 

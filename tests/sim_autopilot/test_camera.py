@@ -154,6 +154,7 @@ def test_dead_vehicle_takes_no_frames() -> None:
     rig.vehicle.alive = False
     rig.run(5.0)
     assert len(rig.frames) == 1
+    assert rig.camera.next_due() is None  # the fleet must not keep waking up for it
 
 
 def test_frames_the_link_drops_are_counted() -> None:
