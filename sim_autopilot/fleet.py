@@ -221,7 +221,8 @@ class Fleet:
         """Advance everything to vehicle time ``now`` (the tick loop calls this)."""
         self.stats.ticks += 1
         for i, (v, link) in enumerate(zip(self.vehicles, self.links, strict=True)):
-            if link._inbound:  # latency held some ground datagrams back
+            due = link.next_inbound_due()
+            if due is not None and due <= now:  # latency held some ground datagrams back
                 for msg in link.poll(now):
                     self._send_all(i, v.handle(msg, now), now)
             self._send_all(i, v.tick(now), now)

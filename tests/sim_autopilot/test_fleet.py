@@ -134,3 +134,67 @@ def test_signing_key_file_forms(tmp_path: Path) -> None:
     import hashlib
 
     assert cli.read_signing_key(phrase) == hashlib.sha256(b"correct horse").digest()
+
+
+async def _in_process_fleet() -> dict[str, Any]:
+    """The Python API: a fleet as a task on the test's own event loop."""
+    import asyncio
+
+    from sim_autopilot.clock import SimClock
+    from sim_autopilot.fleet import Fleet
+    from sim_autopilot.links import Link
+    from sim_autopilot.vehicle import Vehicle
+
+    loop = asyncio.get_running_loop()
+    got: list[tuple[int, int]] = []  # (sysid, msgid) as received by the ground
+
+    class Ground(asyncio.DatagramProtocol):
+        def datagram_received(self, data: bytes, addr: Any) -> None:
+            # MAVLink 2 header: sysid in byte 5, message id in bytes 7..9.
+            got.append((data[5], int.from_bytes(data[7:10], "little")))
+
+    transports = []
+    ports = []
+    for _ in range(2):
+        t, _ = await loop.create_datagram_endpoint(Ground, local_addr=("127.0.0.1", 0))
+        transports.append(t)
+        ports.append(t.get_extra_info("sockname")[1])
+    clock = SimClock(20.0)
+    configs = cli.vehicle_configs(None, 2)
+    vehicles = [Vehicle(c, clock.now()) for c in configs]
+    links = [Link(c.sysid) for c in configs]
+    # Ports need not be contiguous: step from the first to the second.
+    fleet = Fleet(
+        vehicles, links, gcs_port_base=ports[0], port_step=ports[1] - ports[0], clock=clock
+    )
+    await fleet.start()
+    try:
+        while not {1, 2} <= {s for s, mid in got if mid == 0}:
+            await asyncio.sleep(0.01)
+        fleet.kill(1)
+        killed_at = len(got)
+        t0 = clock.now()
+        while clock.now() - t0 < 10.0:  # ten vehicle seconds: ten heartbeats of vehicle 2
+            await asyncio.sleep(0.02)
+        after = got[killed_at:]
+        return {
+            "after": after,
+            "alive": [v.alive for v in fleet.vehicles],
+            "stats": fleet.stats,
+            "endpoints": fleet.endpoints(),
+        }
+    finally:
+        await fleet.stop()
+        for t in transports:
+            t.close()
+
+
+def test_in_process_fleet_kill_silences_only_that_vehicle() -> None:
+    import asyncio
+
+    r = asyncio.run(_in_process_fleet())
+    assert r["alive"] == [False, True]
+    senders = {s for s, _ in r["after"]}
+    assert senders == {2}
+    assert sum(1 for s, mid in r["after"] if mid == 0) >= 9
+    assert [e.sysid for e in r["endpoints"]] == [1, 2]
