@@ -60,6 +60,7 @@ MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 HOLD_TOLERANCE = 0.45  # cells from the start-cell centre that count as "over the start cell"
 HOLD_SPEED = 0.55  # of cruise, while holding over the start cell (PX4 FW_AIRSPD_MIN is 0.5)
+SPEED_TRIM = 0.25  # the first leg's speed may differ this much from nominal to catch up
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
 
 
@@ -194,6 +195,7 @@ class Runner:
             if self.radio is not None:
                 craft.on_radio = self.radio.on_tunnel
             craft.attach()
+            link.listeners.append(self._telemetry_logger(craft))
             self.crafts.append(craft)
             link.open()
         t = self.opt.connect_timeout_s
@@ -470,7 +472,11 @@ class Runner:
         planned = (c.agent.state.x, c.agent.state.y)
         x, y = frame.x, frame.y
         if (x, y) != planned:
+            # The vehicle was not over the planned cell at the step time: observe what it
+            # saw (the truth), keep planning from the plan; counted for the fidelity figures.
             self.result.cell_mismatch += 1
+            self.log.write("mismatch", vehicle=c.number, step=k, planned=list(planned),
+                           seen=[x, y])
         if not (0 <= x < area.width and 0 <= y < area.height):
             return  # outside the grid: nothing to learn
         fp = footprint_cells(x, y, sc.sensor.footprint_radius, area.width, area.height)
@@ -568,7 +574,9 @@ class Runner:
                     items = self._mission_items(c, plan)
                     res = await self._upload(c, items)
                     self.log.write("upload", vehicle=c.number, step=plan.k, items=len(items),
-                                   attempts=res.attempts, resent=res.resent)
+                                   attempts=res.attempts, resent=res.resent,
+                                   cells=[list(x) for x in plan.cells],
+                                   speeds=[round(i.param2, 2) for i in items[::2]])
                     if c.mission_current != 0 or plan.k == 0:
                         await mission_protocol.set_current(c.link, c.expectations, 0, retries=2)
                     if plan.k == 0 and not c.mode.endswith("MISSION"):
@@ -578,22 +586,39 @@ class Runner:
                 self.log.write("upload", vehicle=c.number, step=plan.k, failed=str(exc))
 
     def _leg_speeds(self, c: Craft, plan: _Plan) -> list[float]:
+        """Commanded speed per leg so that each cell centre is reached at its step time.
+
+        Each leg's nominal speed is its length / step_s (one cell straight or
+        sqrt 2 cells diagonal per step).  The first leg is corrected for where
+        the vehicle really is: distance / time left, but kept within
+        ``SPEED_TRIM`` of nominal.  Large corrections overshoot: a vehicle that
+        sprints to catch up a cell arrives too fast and is a cell early next
+        step (measured on the emulator), so small steady trims win.
+        """
         sc = self.scenario
         spec = sc.vehicles[c.index]
-        lo, hi = 0.3 * spec.speed_mps, 1.5 * spec.speed_mps
+        lo_abs, hi_abs = 0.5 * spec.speed_mps, 1.5 * spec.speed_mps
         pts = [self.geo.cell_center_latlon(*cell) for cell in plan.cells]
-        speeds = []
         pos = c.position
+        legs = []
+        start = (pos.lat, pos.lon) if pos is not None else pts[0]
+        state = c.agent.state
+        prev = self.geo.cell_center_latlon(*self._cell_before(state))
+        for a, b in itertools.pairwise([prev, *pts]):
+            legs.append(distance_m(*a, *b) / sc.step_s)
+        speeds = list(legs)
         if pos is not None:
-            left = plan.due_s - self.vehicle_now(c)
-            d = distance_m(pos.lat, pos.lon, *pts[0])
-            first = d / left if left > 0.05 * sc.step_s else hi
-        else:
-            first = spec.speed_mps
-        speeds.append(first)
-        for a, b in itertools.pairwise(pts):
-            speeds.append(distance_m(*a, *b) / sc.step_s)
-        return [min(max(s, lo), hi) for s in speeds]
+            left = plan.due_s - pos.time_s  # distance and time both from the sample
+            if left > 0.1 * sc.step_s:
+                want = distance_m(*start, *pts[0]) / left
+                speeds[0] = min(max(want, (1 - SPEED_TRIM) * legs[0]), (1 + SPEED_TRIM) * legs[0])
+        return [min(max(v, lo_abs), hi_abs) for v in speeds]
+
+    @staticmethod
+    def _cell_before(state: UavState) -> tuple[int, int]:
+        """The cell a UAV in ``state`` came from (one cell back along its heading)."""
+        back = state.step(4)  # turning 180 degrees then one move = one cell behind
+        return back.x, back.y
 
     def _mission_items(self, c: Craft, plan: _Plan) -> list[MissionItem]:
         spec = self.scenario.vehicles[c.index]
@@ -656,6 +681,21 @@ class Runner:
         # Frames from before the loss are stale; the next frame re-enters the step loop.
         c.frames = {n: f for n, f in c.frames.items() if n > self.k}
         self.event("rejoined", c, cell=[c.agent.state.x, c.agent.state.y])
+
+    def _telemetry_logger(self, craft: Craft) -> Callable[[object], None]:
+        """Every position sample and mission progress message goes to flight.jsonl."""
+        geo = self
+
+        def log(msg: object) -> None:
+            mtype = msg.get_type()  # type: ignore[attr-defined]
+            if mtype == "GLOBAL_POSITION_INT" and self.k >= 0:
+                gx, gy = geo.geo.latlon_to_grid(msg.lat / 1e7, msg.lon / 1e7)  # type: ignore[attr-defined]
+                self.log.write("telemetry", vehicle=craft.number, vehicle_s=msg.time_boot_ms / 1000,  # type: ignore[attr-defined]
+                               grid=[round(gx, 3), round(gy, 3)], hdg=msg.hdg / 100)  # type: ignore[attr-defined]
+            elif mtype in ("MISSION_ITEM_REACHED", "MISSION_CURRENT") and self.k >= 0:
+                self.log.write(mtype.lower(), vehicle=craft.number, seq=msg.seq)  # type: ignore[attr-defined]
+
+        return log
 
     def _log_telemetry(self, k: int) -> None:
         for c in self.crafts:
