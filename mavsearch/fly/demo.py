@@ -90,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--speed must be in (0, 1000], got {args.speed:g}")
     scenario = load_scenario(args.scenario)
     n = len(scenario.vehicles)
-    extra = ["--radio-off"] if args.radio == "local" else []
+    # --radio local: the planner gates sharing itself, so the emulator's radio is switched off.
+    extra = ["--radio-range", "0"] if args.radio == "local" else []
     show = not args.json and sys.stderr.isatty()
     with emulator(args.scenario, n, args.speed, args.seed, extra) as (ports, proc):
         endpoints = [parse_url(f"udpin:127.0.0.1:{p}") for p in ports]
