@@ -21,6 +21,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from mavsearch.errors import USAGE_EXIT, UsageError
 from mavsearch.geo import GridGeo
@@ -36,7 +37,7 @@ MAX_VEHICLES = 250  # system ids 1..250
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         self.exit(USAGE_EXIT, f"{self.prog}: error: {message}\n")
 
 

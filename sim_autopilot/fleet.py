@@ -169,8 +169,10 @@ class Fleet:
         loop = asyncio.get_running_loop()
         for i in range(len(self.vehicles)):
             port = 0 if self.vehicle_port_base is None else self.vehicle_port_base + i
-            _, proto = await loop.create_datagram_endpoint(
-                lambda i=i: _VehicleSocket(self, i), local_addr=(self.bind_host, port)
+            proto = _VehicleSocket(self, i)
+            await loop.create_datagram_endpoint(
+                lambda proto=proto: proto,
+                local_addr=(self.bind_host, port),  # type: ignore[misc]
             )
             self._sockets.append(proto)
         self._running = True

@@ -23,9 +23,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20 import common as M
 
-M = mavlink2
 MISSION = M.MAV_MISSION_TYPE_MISSION
 MAX_ITEMS = 2000
 

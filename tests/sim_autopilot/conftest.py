@@ -139,31 +139,55 @@ class Gcs:
         assert hb is not None
         return hb.base_mode, hb.custom_mode, hb.system_status
 
-    def upload(self, items: Sequence[M.MAVLink_message], timeout: float = 10.0) -> Any:
-        """Answer the vehicle's MISSION_REQUEST(_INT)s until its MISSION_ACK (returned)."""
-        self.send(M.MAVLink_mission_count_message(self.target, 1, len(items), 0))
+    def upload(
+        self, items: Sequence[M.MAVLink_message], timeout: float = 20.0, retry_s: float = 0.5
+    ) -> Any:
+        """Answer the vehicle's MISSION_REQUEST(_INT)s until its MISSION_ACK (returned).
+
+        Robust to a lossy link: the count is re-sent until the first request
+        comes, and the last item is repeated when the vehicle goes quiet (its
+        final ACK may have been lost; it repeats the ACK then).
+        """
+        count = M.MAVLink_mission_count_message(self.target, 1, len(items), 0)
+        self.send(count)
+        last: M.MAVLink_message | None = None
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            msg = self.wait(
-                ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
-                deadline - time.monotonic(),
-            )
-            if msg is None or msg.get_type() == "MISSION_ACK":
+            wait = min(retry_s, deadline - time.monotonic())
+            msg = self.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], wait)
+            if msg is None:
+                self.send(count if last is None else last)
+                continue
+            if msg.get_type() == "MISSION_ACK":
                 return msg
-            self.send(items[msg.seq])
+            last = items[msg.seq]
+            self.send(last)
         return None
 
-    def download(self, timeout: float = 10.0, legacy: bool = False) -> list[Any] | None:
-        self.send(M.MAVLink_mission_request_list_message(self.target, 1, 0))
-        count = self.wait("MISSION_COUNT", timeout)
+    def download(
+        self, timeout: float = 20.0, legacy: bool = False, retry_s: float = 0.5
+    ) -> list[Any] | None:
+        """The vehicle's mission, asking again for whatever does not come back."""
+        deadline = time.monotonic() + timeout
+
+        def ask(msg: M.MAVLink_message, reply: str, cond: Any) -> Any:
+            while time.monotonic() < deadline:
+                self.send(msg)
+                got = self.wait(reply, min(retry_s, deadline - time.monotonic()), cond)
+                if got is not None:
+                    return got
+            return None
+
+        count = ask(
+            M.MAVLink_mission_request_list_message(self.target, 1, 0), "MISSION_COUNT", None
+        )
         if count is None:
             return None
         out = []
         req = M.MAVLink_mission_request_message if legacy else M.MAVLink_mission_request_int_message
         reply = "MISSION_ITEM" if legacy else "MISSION_ITEM_INT"
         for seq in range(count.count):
-            self.send(req(self.target, 1, seq, 0))
-            item = self.wait(reply, timeout, lambda m, s=seq: m.seq == s)
+            item = ask(req(self.target, 1, seq, 0), reply, lambda m, s=seq: m.seq == s)
             if item is None:
                 return None
             out.append(item)
