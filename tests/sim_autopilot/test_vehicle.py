@@ -464,3 +464,73 @@ def test_killed_vehicle_falls_silent_for_good() -> None:
     assert run(v, 30.0, 60.0) == []
     assert cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=60.0) == []
     assert v.alt_rel_m == 0.0  # it fell
+
+
+def _nav(
+    seq: int,
+    command: int,
+    e: float,
+    n: float,
+    alt: float,
+    p1: float = 0.0,
+    geo: GridGeo | None = None,
+) -> Any:
+    geo = geo or GridGeo(HOME[0], HOME[1], 1.0)
+    lat, lon = geo.metres_to_latlon(e, n)
+    return gcs(
+        M.MAVLink_mission_item_int_message(
+            1,
+            1,
+            seq,
+            M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            command,
+            0,
+            1,
+            p1,
+            0,
+            0,
+            NAN,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            alt,
+            0,
+        )
+    )
+
+
+@pytest.mark.parametrize("vtype", ["fixed-wing", "multicopter"])
+def test_takeoff_loiter_time_and_land_items(vtype: str) -> None:
+    v = make(vtype, cruise_speed_mps=18.0 if vtype == "fixed-wing" else 6.0)
+    plan = [
+        _nav(0, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 40.0),
+        _nav(1, M.MAV_CMD_NAV_LOITER_TIME, 0, 300.0, 40.0, p1=30.0),
+        _nav(2, M.MAV_CMD_NAV_LAND, 300.0, 300.0, 0.0),
+    ]
+    out = v.handle(gcs(M.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
+    for it in plan:
+        out = v.handle(it, 0.0)
+    assert of(out, "MISSION_ACK")[0].type == M.MAV_MISSION_ACCEPTED
+    cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    cmd(v, M.MAV_CMD_MISSION_START, 0, 0)
+    reached: dict[int, float] = {}
+    t = 0.0
+    while t < 900.0 and v.armed:
+        t += 0.1
+        for m in of(v.tick(t), "MISSION_ITEM_REACHED"):
+            reached.setdefault(m.seq, t)
+    assert sorted(reached) == [0, 1, 2]
+    assert reached[0] < reached[1] < reached[2]
+    assert not v.airborne and not v.armed  # landed and disarmed, as PX4
+    e, n = v.geo.latlon_to_metres(v.lat, v.lon)
+    assert math.hypot(e - (v.home_e + 300.0), n - (v.home_n + 300.0)) < 250.0
+
+
+def test_fixed_wing_land_command_descends_and_disarms() -> None:
+    v = make()
+    cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    cmd(v, M.MAV_CMD_NAV_TAKEOFF)
+    run(v, 0.0, 40.0)
+    assert ack_of(cmd(v, M.MAV_CMD_NAV_LAND, now=40.0), M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+    states = {m.landed_state for m in of(run(v, 40.0, 200.0), "EXTENDED_SYS_STATE")}
+    assert M.MAV_LANDED_STATE_LANDING in states
+    assert not v.airborne and not v.armed
