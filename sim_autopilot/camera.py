@@ -33,6 +33,7 @@ from sim_autopilot.world import footprint_cells
 
 MAV_CMD_IMAGE_START_CAPTURE = mavlink2.MAV_CMD_IMAGE_START_CAPTURE  # 2000
 MAV_CMD_IMAGE_STOP_CAPTURE = mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE  # 2001
+INT16 = 1 << 15
 
 
 
@@ -154,8 +155,10 @@ class Camera:
         return CameraFrame(
             frame=n,
             time_boot_ms=round(at_s * 1000),
-            x=x,
-            y=y,
+            # Far off the grid the cell may not fit the frame's int16: any
+            # cell out there is equally "outside", so clamp rather than fail.
+            x=min(max(x, -INT16), INT16 - 1),
+            y=min(max(y, -INT16), INT16 - 1),
             detections=tuple(Detection(*d) for d in detections),
         )
 

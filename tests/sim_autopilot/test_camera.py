@@ -183,3 +183,13 @@ def test_detections_over_a_target_cell_are_reported() -> None:
         hits += 0 in ids
         assert ids <= set(np.flatnonzero(alive).tolist()) | {-1}
     assert hits >= 28  # Binomial(40, 0.9): P(< 28) < 1e-4
+
+
+def test_a_vehicle_far_off_the_grid_still_gets_frames() -> None:
+    rig = Rig()
+    rig.vehicle.lat, rig.vehicle.lon = -47.0, -171.0  # the other side of the Earth
+    rig.hook(2000, 0.0, p2=1.0, p3=1.0)
+    rig.camera.on_tick(0.0)
+    [frame] = rig.frames
+    assert frame.detections == ()
+    assert not (0 <= frame.x < 16 and 0 <= frame.y < 12)
