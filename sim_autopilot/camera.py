@@ -13,7 +13,8 @@ the ground side through the vehicle's link.  The first camera to start starts
 the mission clock (R(t) and the fault schedule count from it).
 
 An interval that is missing (NaN, as MAVSDK sends unused params) or not
-positive means the scenario's decision step ``step_s``.
+positive means the scenario's decision step ``step_s``; one below 10 ms or
+infinite is denied.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from sim_autopilot.world import footprint_cells
 MAV_CMD_IMAGE_START_CAPTURE = mavlink2.MAV_CMD_IMAGE_START_CAPTURE  # 2000
 MAV_CMD_IMAGE_STOP_CAPTURE = mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE  # 2001
 INT16 = 1 << 15
+MIN_INTERVAL_S = 0.01  # vehicle time; a faster "camera" would only burn the tick loop
 
 
 
@@ -103,8 +105,10 @@ class Camera:
             count = 0.0
         if count < 0 or not math.isfinite(count) or count != int(count):
             return mavlink2.MAV_RESULT_DENIED
-        if not math.isfinite(interval) or interval <= 0:
+        if math.isnan(interval) or interval <= 0:
             interval = self.default_interval_s
+        if not MIN_INTERVAL_S <= interval < math.inf:
+            return mavlink2.MAV_RESULT_DENIED  # no camera shoots faster (nor every ~0 s)
         self.start(now, interval, int(count))
         return mavlink2.MAV_RESULT_ACCEPTED
 

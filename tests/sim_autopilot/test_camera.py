@@ -113,10 +113,12 @@ def test_missing_interval_means_the_decision_step() -> None:
     assert [f.time_boot_ms for f in rig.frames] == [0, 5000, 10_000]
 
 
-def test_negative_count_is_denied() -> None:
+@pytest.mark.parametrize(("p2", "p3"), [(1.0, -1.0), (1.0, 2.5), (1e-6, 0.0), (math.inf, 0.0)])
+def test_bad_count_or_interval_is_denied(p2: float, p3: float) -> None:
     rig = Rig()
-    assert rig.hook(2000, 0.0, p2=1.0, p3=-1.0) == mavlink2.MAV_RESULT_DENIED
-    assert rig.frames == []
+    assert rig.hook(2000, 0.0, p2=p2, p3=p3) == mavlink2.MAV_RESULT_DENIED
+    rig.run(3.0)
+    assert rig.frames == [] and not rig.camera.running
 
 
 def test_a_late_tick_takes_every_frame_that_fell_due() -> None:
