@@ -196,7 +196,7 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
     now = clock.now()
     vehicles = [Vehicle(c, now) for c in configs]
     links = [
-        Link(c.sysid, c.compid, signing_key=key, seed=args.seed, signing_epoch_s=epoch)
+        Link(c.sysid, c.compid, signing_key=key, seed=args.seed)
         for c in configs
     ]
     fleet = Fleet(
