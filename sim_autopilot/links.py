@@ -22,10 +22,12 @@ Signing (pymavlink's MAVLink 2 signing; policy in ``docs/protocol.md``): with a
 key, messages that change the vehicle must be signed with it and fresh
 (pymavlink's per-stream timestamp checks); the others may come unsigned.
 Outgoing messages are signed.  What is rejected is dropped and counted by
-reason.  Signing timestamps are the only use of the wall clock: the MAVLink
-spec defines them as 10 us units since 2015-01-01, and real clients reject a
-stream more than a minute behind their own, so the epoch is read once when
-the link is created and advanced by vehicle time from then on.
+reason.  Signing timestamps are the only use of the wall clock here: the
+MAVLink spec defines them as real time (10 us units since 2015-01-01), and
+both sides judge a new stream by comparing it with their own timestamp, so
+they must track real time whatever ``--speed`` does to vehicle time (a fast
+vehicle clock would make every client that connects later look "stale").
+They never affect what the simulation does.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import hashlib
 import heapq
 import random
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -208,7 +211,7 @@ class Link:
         *,
         signing_key: bytes | None = None,
         seed: int = 0,
-        signing_epoch_s: float | None = None,
+        signing_clock: Callable[[], float] = time.time,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -229,13 +232,12 @@ class Link:
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError(f"a MAVLink signing key is 32 bytes, got {len(signing_key)}")
-            epoch = time.time() if signing_epoch_s is None else signing_epoch_s
-            self._epoch_ticks = int((epoch - _SIGNING_EPOCH_UNIX) * 100_000)
+            self._signing_clock = signing_clock
             signing = self.mav.signing
             signing.secret_key = signing_key
             signing.sign_outgoing = True
             signing.link_id = 0
-            signing.timestamp = self._epoch_ticks
+            signing.timestamp = self._signing_ticks()
             signing.allow_unsigned_callback = self._allow_unsigned
             original = self.mav.check_signature
 
@@ -300,8 +302,19 @@ class Link:
     def next_inbound_due(self) -> float | None:
         return self._inbound[0][0] if self._inbound else None
 
+    def _signing_ticks(self) -> int:
+        return int((self._signing_clock() - _SIGNING_EPOCH_UNIX) * 100_000)
+
+    def _catch_up_signing(self) -> None:
+        # Timestamps must keep up with real time (MAVLink signing spec): ours
+        # stamp what we send, and a new stream is judged fresh against them.
+        signing = self.mav.signing
+        signing.timestamp = max(signing.timestamp, self._signing_ticks())
+
     def _parse(self, data: bytes) -> list[MAVLink_message]:
         mav = self.mav
+        if self.signing_key is not None:
+            self._catch_up_signing()
         # A UDP datagram holds whole frames: never let a truncated frame of
         # one datagram swallow the start of the next.
         mav.buf = bytearray()
@@ -351,9 +364,7 @@ class Link:
         """Pack one message as this vehicle (own sequence number, signed with a key)."""
         mav = self.mav
         if self.signing_key is not None:
-            # Timestamps must keep up with time (MAVLink signing spec).
-            ticks = self._epoch_ticks + int(now * 100_000)
-            mav.signing.timestamp = max(mav.signing.timestamp, ticks)
+            self._catch_up_signing()
         data = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
         self.counters.tx_messages += 1

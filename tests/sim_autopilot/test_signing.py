@@ -128,3 +128,28 @@ def test_unsigned_link_admits_everything() -> None:
 def test_signing_key_must_be_32_bytes() -> None:
     with pytest.raises(ValueError, match="32 bytes"):
         Link(1, signing_key=b"short")
+
+
+def test_a_fast_clock_does_not_lock_out_a_client_that_connects_late() -> None:
+    # At --speed 100, ten wall minutes are a thousand vehicle minutes; the
+    # signing timestamps must still track real time, or a client whose
+    # timestamps come from its wall clock would be "a minute behind" forever.
+    link = Link(1, signing_key=KEY)
+    link.send(mavlink2.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3), 60_000.0)
+    [msg] = link.receive(arm(ground(KEY)), 60_000.1)
+    assert msg.command == 400
+
+
+def test_signing_timestamps_follow_the_signing_clock() -> None:
+    wall = [1_800_000_000.0]
+    link = Link(1, signing_key=KEY, signing_clock=lambda: wall[0])
+    gcs = ground(KEY)
+    stamps = []
+    for i in range(3):
+        wall[0] += 10.0
+        [(_, data)] = link.send(mavlink2.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3), i * 0.1)
+        [msg] = gcs.parse_buffer(data)
+        assert msg.get_signed()
+        stamps.append(int.from_bytes(data[-12:-6], "little"))
+    expect = int((1_800_000_010.0 - 1420070400) * 100_000)
+    assert stamps[0] == expect and stamps[1] - stamps[0] == stamps[2] - stamps[1] == 1_000_000
