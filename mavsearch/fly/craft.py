@@ -56,6 +56,7 @@ class Craft:
     lost_count: int = 0
     rejoined_count: int = 0
     lost_since_step: int | None = None
+    lost_wall: float = 0.0  # monotonic time it was marked lost
     simulated_camera: bool = False
     on_radio: Callable[[int, Message], None] | None = None
     on_frame: Callable[[Craft, CameraFrame], None] | None = None

@@ -386,6 +386,9 @@ class Runner:
         sc = self.scenario
         area = sc.area
         self.result.observations = np.zeros((area.width, area.height), dtype=np.int64)
+        if self.radio is None:
+            self.note("radio local: map sharing is gated inside the planner by the vehicles' "
+                      "reported cells and the scenario's R(t), not by a real radio")
         for c in self.crafts:
             self._tasks.append(asyncio.create_task(self._dispatcher(c)))
         self._tasks.append(asyncio.create_task(self._watch_links()))
@@ -409,7 +412,11 @@ class Runner:
 
             # 2. Share, fuse.
             r = sc.range_at(t_s)
-            neighbours, exchanges = await self._share(k, alive, cells, r)
+            # The cells the vehicles reported for step k (their frames), else the plan.
+            reported = cells.copy()
+            for i, f in frames.items():
+                reported[i] = (f.x, f.y)
+            neighbours, exchanges = await self._share(k, alive, cells, reported, r)
 
             # 3. Decide, 4. move (dispatch runs in the background).
             for c in self.crafts:
@@ -437,14 +444,25 @@ class Runner:
         self.k = len(self.result.records)
 
     async def _gather_frames(self, k: int) -> dict[int, CameraFrame]:
-        """Wait until every searching craft has frame k (or is lost, or is a full step behind)."""
+        """Wait until every searching craft has frame k, bounded.
+
+        Once the first frame k is in, the others get half a step (wall time
+        scaled by the speed factor): a silent vehicle must not stall the
+        survivors, whose rolling missions hold only a few steps of waypoints.
+        """
         step_wall = self.scenario.step_s / self.speed_factor
-        deadline = time.monotonic() + max(2.0 * step_wall, self.opt.link_timeout_s)
+        start = time.monotonic()
+        overall = start + max(2.0 * step_wall, self.opt.link_timeout_s)
+        first_in: float | None = None
         while True:
             self._synthesise_frames()
-            waiting = [c for c in self.crafts if c.status == SEARCHING and k not in c.frames
-                       and max(c.frames, default=-1) < k]
-            if not waiting or time.monotonic() > deadline or self._stop.is_set():
+            searching = [c for c in self.crafts if c.status == SEARCHING]
+            waiting = [c for c in searching if k not in c.frames and max(c.frames, default=-1) < k]
+            now = time.monotonic()
+            if first_in is None and len(waiting) < len(searching):
+                first_in = now
+            if (not waiting or now > overall or self._stop.is_set()
+                    or (first_in is not None and now > first_in + 0.5 * step_wall)):
                 break
             if k >= NO_CAMERA_STEPS and self.mission_t0 is not None:
                 for c in waiting:
@@ -493,7 +511,7 @@ class Runner:
                 self.result.captures[d.target_id] = Capture(d.target_id, cls, k, c.number,
                                                             d.x + 0.5, d.y + 0.5)
 
-    async def _share(self, k: int, alive: np.ndarray, cells: np.ndarray,
+    async def _share(self, k: int, alive: np.ndarray, cells: np.ndarray, reported: np.ndarray,
                      r: float) -> tuple[list[list[int]], int]:
         """Step 2; returns each agent's neighbours (0-based, heard at step k) and fusions."""
         sc = self.scenario
@@ -503,8 +521,9 @@ class Runner:
         heard: list[list[int]] = [[] for _ in range(n)]
         fused = 0
         if self.radio is None:
-            # --radio local: the planner decides who hears whom (Eq. 26-27), as simulate does.
-            links = comm_matrix(cells, r, sc.area.cell_m, alive)
+            # --radio local: the planner decides who hears whom from the reported cells
+            # (Eq. 26-27), as simulate does from its cells.
+            links = comm_matrix(reported, r, sc.area.cell_m, alive)
             for i in np.flatnonzero(alive):
                 for j in np.flatnonzero(links[i]):
                     self.crafts[i].agent.fuse(snaps[int(j)])
@@ -662,9 +681,10 @@ class Runner:
                     c.status = LOST
                     c.lost_count += 1
                     c.lost_since_step = self.k
+                    c.lost_wall = time.monotonic()
                     self.event("lost", c, silent_s=round(silent, 2))
-                elif c.status == LOST and silent < 1.0:
-                    self._resync(c)
+                elif c.status == LOST and (c.link.last_heard or 0.0) > c.lost_wall:
+                    self._resync(c)  # a heartbeat since we gave it up: it is back
             await asyncio.sleep(0.05)
 
     def _resync(self, c: Craft) -> None:

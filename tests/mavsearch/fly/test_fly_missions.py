@@ -1,0 +1,172 @@
+"""Whole searches flown by ``mavsearch fly`` against the emulator over loopback UDP.
+
+Each test starts the emulator (subprocess, free ports, 40x), runs the real CLI
+(``python -m mavsearch fly ... --json --out DIR``) and checks the summary, the
+timeline and flight.jsonl.  Fidelity is checked against ``simulate`` on the
+same scenario and seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavsearch.core.comm import comm_matrix
+from mavsearch.scenario import load_scenario
+from mavsearch.simulate import simulate
+
+REPO = Path(__file__).resolve().parents[3]
+DEMO = REPO / "missions" / "demo.toml"
+SPEED = 40.0
+
+
+def variant(tmp: Path, *, steps: int | None = None, faults: str = "") -> Path:
+    """demo.toml, shortened and/or with faults appended (both sides read the same file)."""
+    text = DEMO.read_text()
+    if steps is not None:
+        text = text.replace("steps = 120", f"steps = {steps}")
+    path = tmp / "scenario.toml"
+    path.write_text(text + "\n" + faults)
+    load_scenario(path)
+    return path
+
+
+def fly(emulator_factory: Any, scenario: Path, out: Path, *args: str,
+        emu_args: tuple[str, ...] = ()) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    n = len(load_scenario(scenario).vehicles)
+    emu = emulator_factory(*emu_args, vehicles=n, speed=SPEED, scenario=scenario)
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
+         "--json", "--out", str(out), *args],
+        cwd=REPO, capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+    return summary, records
+
+
+def timeline(out: Path) -> list[dict[str, str]]:
+    with (out / "timeline.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def decisions(records: list[dict[str, Any]]) -> dict[tuple[int, int], tuple[int, int]]:
+    return {(r["step"], r["vehicle"]): tuple(r["cell"]) for r in records
+            if r["kind"] == "decision"}
+
+
+def fidelity(records: list[dict[str, Any]], scenario: Path) -> dict[str, float]:
+    """Fly's decisions against simulate's on the same scenario and seed."""
+    sc = load_scenario(scenario)
+    sim = simulate(sc, 0)
+    dec = decisions(records)
+    n = len(sc.vehicles)
+    same = total = 0
+    first_diff = None
+    for k in range(sim.steps - 1):
+        for i in range(n):
+            if (k, i + 1) not in dec:
+                continue
+            total += 1
+            ok = dec[(k, i + 1)] == tuple(sim.tracks[k + 1, i, :2])
+            same += ok
+            if not ok and first_diff is None:
+                first_diff = k
+    mism = [r["step"] for r in records if r["kind"] == "mismatch"]
+    return {"identical": same / total, "decisions": total,
+            "first_diff": sim.steps if first_diff is None else first_diff,
+            "first_mismatch": min(mism) if mism else sim.steps,
+            "cell_agreement": 1 - len(mism) / total}
+
+
+def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory: Any,
+                                                                tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    summary, records = fly(emulator_factory, DEMO, out, "--radio", "local",
+                           emu_args=("--radio-range", "0"))
+    f = summary["fly"]
+    assert summary["steps"] == 120 and f["missed_frames"] == 0
+    assert any("radio local" in note for note in f["notes"])  # it says so
+    # The emulator's radio is off, yet maps are shared: gated inside the planner.
+    assert summary["exchanges"] > 0
+    assert not [r for r in records if r["kind"] == "exchange" and r["mode"] != "local"]
+    fid = fidelity(records, DEMO)
+    print("fidelity (local radio):", fid)
+    # Same inputs, same decisions: nothing differs before a vehicle first reported a
+    # cell other than its planned one (the only way flying differs from simulating).
+    assert fid["first_diff"] >= fid["first_mismatch"]
+    assert fid["cell_agreement"] >= 0.9
+    for name in ("summary.json", "timeline.csv", "map.png", "coverage.png", "flight.jsonl"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_mesh_radio_blackout_exchanges_stop_and_resume(emulator_factory: Any,
+                                                        tmp_path: Path) -> None:
+    # demo.toml's R(t): 600 m, 0 from 300 s to 360 s (steps 60-71), 600 m again.
+    out = tmp_path / "out"
+    summary, records = fly(emulator_factory, DEMO, out)
+    rows = timeline(out)
+    ex = np.array([int(r["exchanges"]) for r in rows])
+    cov = np.array([float(r["coverage"]) for r in rows])
+    assert len(rows) == 120
+    assert ex[60:72].sum() == 0
+    assert ex[:60].sum() > 0 and ex[72:].sum() > 0
+    assert np.all(np.diff(cov) >= 0) and cov[71] > cov[59]
+    kinds = {r["kind"] for r in records}
+    assert {"decision", "upload", "exchange", "telemetry", "link"} <= kinds
+    bpm = summary["fly"]["radio_bytes_per_message"]
+    assert 0 < bpm < 2 * 192  # compressed: well under raw uint16 counts of 16x12 cells
+    # Mesh fidelity is measured, not asserted equal: the radio decides range from true
+    # positions, simulate from cell centres; demo's R = 600 m is often an exact tie.
+    print("fidelity (mesh radio):", fidelity(records, DEMO))
+
+
+def test_member_failures_survivors_go_on(emulator_factory: Any, tmp_path: Path) -> None:
+    faults = ("[[faults]]\nkind = \"vehicle_failure\"\nvehicle = 1\nat_s = 100.0\n\n"
+              "[[faults]]\nkind = \"vehicle_failure\"\nvehicle = 3\nat_s = 200.0\n")
+    scen = variant(tmp_path, steps=60, faults=faults)
+    summary, records = fly(emulator_factory, scen, tmp_path / "out", "--link-timeout", "1")
+    assert summary["steps"] == 60  # never stalled
+    failed = {f["vehicle"]: f["time_s"] for f in summary["failures"]}
+    assert set(failed) == {1, 3}
+    assert 100.0 <= failed[1] <= 200.0 and 200.0 <= failed[3] <= 300.0
+    assert summary["alive_end"] == 1
+    dec = decisions(records)
+    assert all((k, 2) in dec for k in range(60))  # the survivor decided every step
+    assert not any((k, 1) in dec for k in range(21, 60))
+    assert not any((k, 3) in dec for k in range(41, 60))
+    cov = summary["coverage_curve"]
+    assert cov[-1] > cov[41]  # coverage still rises with one UAV left
+
+
+def test_link_cut_vehicle_is_lost_then_rejoins(emulator_factory: Any, tmp_path: Path) -> None:
+    faults = ("[[faults]]\nkind = \"link_cut\"\nvehicle = 2\nstart_s = 100.0\nend_s = 160.0\n")
+    scen = variant(tmp_path, steps=60, faults=faults)
+    summary, records = fly(emulator_factory, scen, tmp_path / "out", "--link-timeout", "0.5")
+    assert summary["steps"] == 60
+    events = [(r["event"], r["step"]) for r in records if r["kind"] == "link"
+              and r.get("vehicle") == 2 and r["event"] in ("lost", "rejoined")]
+    assert [e for e, _ in events][:2] == ["lost", "rejoined"]
+    lost_at, back_at = events[0][1], events[1][1]
+    assert 19 <= lost_at <= 33 and lost_at < back_at <= 45
+    assert summary["failures"] == [] and summary["alive_end"] == 3
+    dec = decisions(records)
+    assert not any((k, 2) in dec for k in range(lost_at + 1, back_at))
+    assert any((k, 2) in dec for k in range(back_at, 60))  # it searches again
+    v2 = summary["fly"]["vehicles"][1]
+    assert v2["lost"] == 1 and v2["rejoined"] == 1
+
+
+def test_local_gating_matches_the_planners_rule() -> None:
+    """The rule --radio local applies is simulate's Eq. 26-27 on cell centres."""
+    sc = load_scenario(DEMO)
+    cells = np.array([[1, 0], [7, 0], [8, 11]])
+    links = comm_matrix(cells, sc.range_at(0.0), sc.area.cell_m, np.ones(3, bool))
+    assert links[0, 1] and links[1, 0] and not links[0, 2] and not links.diagonal().any()
