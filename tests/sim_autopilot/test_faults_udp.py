@@ -161,3 +161,21 @@ def test_python_control_api_on_an_in_process_fleet() -> None:
     assert alive > 0 and dead == 0
     assert counters["alive"] == {"1": False}
     assert counters["links"]["1"]["tx_datagrams"] > 0
+
+
+def test_boot_fault_clock_needs_no_camera(emulator_factory: Any, tmp_path: Path) -> None:
+    fault = '[[faults]]\nkind = "vehicle_failure"\nvehicle = 3\nat_s = 1.0\n'
+    path = scenario_with(tmp_path, fault)
+    emu = emulator_factory("--fault-clock", "boot", "--control-port", "0", vehicles=None,
+                           scenario=path, speed=20.0)
+    gcs = emu.gcs(3)
+    deadline = time.monotonic() + 5.0
+    while control(emu, cmd="counters", vehicle=3)["alive"]["3"]:
+        assert time.monotonic() < deadline, "vehicle 3 did not die at 1 s after boot"
+        time.sleep(0.05)
+    while gcs.conn.recv_match(blocking=False) is not None:
+        pass
+    assert collect(gcs, 0.5) == []
+    counters = control(emu, cmd="counters")
+    assert counters["alive"] == {"1": True, "2": True, "3": False}
+    assert not counters["mission_started"]
