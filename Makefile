@@ -25,7 +25,7 @@ test: install-test
 	$(BIN)/python -m pytest -n 2 -q
 
 bench: install-test
-	$(BIN)/python benchmarks/run_all.py
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache
