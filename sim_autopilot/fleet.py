@@ -24,7 +24,7 @@ import contextlib
 import heapq
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -62,6 +62,7 @@ class FleetStats:
     datagrams_out: int = 0
     socket_errors: int = 0  # e.g. ICMP port unreachable while no GCS listens
     silent_drops: int = 0  # datagrams a dead vehicle would have sent
+    errors: int = 0  # a message or tick the emulator could not process (logged, never fatal)
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
@@ -78,6 +79,10 @@ class _VehicleSocket(asyncio.DatagramProtocol):
 
     def error_received(self, exc: Exception) -> None:
         self.fleet.stats.socket_errors += 1
+
+
+def _factory(proto: _VehicleSocket) -> Callable[[], _VehicleSocket]:
+    return lambda: proto
 
 
 class Fleet:
@@ -170,10 +175,7 @@ class Fleet:
         for i in range(len(self.vehicles)):
             port = 0 if self.vehicle_port_base is None else self.vehicle_port_base + i
             proto = _VehicleSocket(self, i)
-            await loop.create_datagram_endpoint(
-                lambda proto=proto: proto,
-                local_addr=(self.bind_host, port),  # type: ignore[misc]
-            )
+            await loop.create_datagram_endpoint(_factory(proto), local_addr=(self.bind_host, port))
             self._sockets.append(proto)
         self._running = True
         self._task = asyncio.create_task(self._run(), name="sim_autopilot.fleet")
@@ -226,11 +228,33 @@ class Fleet:
             due = link.next_inbound_due()
             if due is not None and due <= now:  # latency held some ground datagrams back
                 for msg in link.poll(now):
-                    self._send_all(i, v.handle(msg, now), now)
-            self._send_all(i, v.tick(now), now)
+                    self._handle(i, msg, now)
+            try:
+                out = v.tick(now)
+            except Exception:
+                self._error("tick of vehicle %d", v.sysid)
+                continue
+            self._send_all(i, out, now)
         for ext in self.extensions:
-            ext.on_tick(now)
+            try:
+                ext.on_tick(now)
+            except Exception:
+                self._error("extension %r", ext)
         self._flush(now)
+
+    def _error(self, what: str, *args: object) -> None:
+        """A bug must not stop the fleet: log it (the first few in full) and count it."""
+        self.stats.errors += 1
+        if self.stats.errors <= 5:
+            log.exception("sim_autopilot: error in " + what, *args)
+
+    def _handle(self, index: int, msg: M.MAVLink_message, now: float) -> None:
+        try:
+            replies = self.vehicles[index].handle(msg, now)
+        except Exception:
+            self._error("handling %s for vehicle %d", msg.get_type(), self.vehicles[index].sysid)
+            return
+        self._send_all(index, replies, now)
 
     def _on_datagram(self, index: int, data: bytes, addr: tuple[str, int]) -> None:
         self.stats.datagrams_in += 1
@@ -240,7 +264,7 @@ class Fleet:
         self.peers[index] = addr  # PX4 answers whoever talked to it last
         now = self.clock.now()
         for msg in self.links[index].receive(data, now):
-            self._send_all(index, v.handle(msg, now), now)
+            self._handle(index, msg, now)
 
     def _send_all(self, index: int, msgs: list[M.MAVLink_message], now: float) -> None:
         for msg in msgs:
@@ -251,7 +275,12 @@ class Fleet:
             self.stats.silent_drops += 1
             return 0
         sent = 0
-        for due, data in self.links[index].send(msg, now):
+        try:
+            datagrams = self.links[index].send(msg, now)
+        except Exception:  # e.g. a field out of its wire range
+            self._error("packing %s of vehicle %d", msg.get_type(), self.vehicles[index].sysid)
+            return 0
+        for due, data in datagrams:
             if due <= now:
                 self._sendto(index, data)
             else:

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as M
 
 MISSION = M.MAV_MISSION_TYPE_MISSION
 MAX_ITEMS = 2000
+MAX_ITEM_ALT_M = 100_000.0
 
 GLOBAL_FRAMES = frozenset(
     {
@@ -170,7 +171,7 @@ def validate(item: MissionItem) -> int:
             return M.MAV_MISSION_INVALID_PARAM5_X
         if not -180.0 <= item.lon <= 180.0:
             return M.MAV_MISSION_INVALID_PARAM6_Y
-        if not math.isfinite(item.z):
+        if not (math.isfinite(item.z) and abs(item.z) <= MAX_ITEM_ALT_M):
             return M.MAV_MISSION_INVALID_PARAM7
     return M.MAV_MISSION_ACCEPTED
 

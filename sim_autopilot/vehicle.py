@@ -34,7 +34,9 @@ log = logging.getLogger("sim_autopilot.vehicle")
 FIXED_WING = "fixed-wing"
 MULTICOPTER = "multicopter"
 VEHICLE_TYPES = (FIXED_WING, MULTICOPTER)
-FORCE_DISARM = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 magic (PX4)
+FORCE_DISARM = 21196.0
+MAX_ALT_M = 20_000.0  # above home: what a command may ask for
+MAX_SPEED_MPS = 1_000.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 magic (PX4)
 BATTERY_DRAIN_PER_S = 0.5 / 60.0  # percent per second armed
 
 # PX4's "normal" MAVLink mode stream rates (Hz), mavlink_main.cpp.
@@ -381,9 +383,9 @@ class Vehicle:
             round(lon * 1e7),
             round(self.alt_amsl_m * 1000),
             round(self.kin.alt * 1000),
-            round(vn * 100),
-            round(ve * 100),
-            round(vd * 100),
+            _i16(vn * 100),
+            _i16(ve * 100),
+            _i16(vd * 100),
             round(self.heading_deg * 100) % 36000,
         )
 
@@ -509,7 +511,7 @@ class Vehicle:
             alt,
             70,
             100,
-            round(self.kin.speed * 100),
+            min(round(self.kin.speed * 100), 65535),
             round(self.heading_deg * 100) % 36000,
             12,
             alt,
@@ -600,15 +602,15 @@ class Vehicle:
         return M.MAV_RESULT_DENIED
 
     def _alt_rel(self, alt: float, frame: int, default: float) -> float:
-        """A command/item altitude in its frame -> metres above home."""
+        """A command/item altitude in its frame -> metres above home (clamped to a sane band)."""
         if not math.isfinite(alt):
             return default
-        if frame in RELATIVE_FRAMES or frame in (
+        if frame not in RELATIVE_FRAMES and frame not in (
             M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
             M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
         ):
-            return alt
-        return alt - self.home_alt
+            alt -= self.home_alt
+        return min(max(alt, 0.0), MAX_ALT_M)
 
     def _cmd_takeoff(self, c: _Cmd, now: float) -> int:
         if not self.armed:
@@ -620,7 +622,7 @@ class Vehicle:
     def _cmd_land(self, c: _Cmd, now: float) -> int:
         self._set_mode(modes.AUTO_LAND, now)
         lat, lon = c.p[4], c.p[5]
-        if math.isfinite(lat) and math.isfinite(lon) and not (lat == 0 and lon == 0):
+        if _valid_latlon(lat, lon) and not (lat == 0 and lon == 0):
             e, n = self.geo.latlon_to_metres(lat, lon)
             self.hold = (e, n, 0.0)
         return _OK
@@ -655,7 +657,7 @@ class Vehicle:
         lat, lon = c.p[4], c.p[5]
         kin = self.kin
         if math.isfinite(lat) and math.isfinite(lon):
-            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            if not _valid_latlon(lat, lon):
                 return M.MAV_RESULT_DENIED
             e, n = self.geo.latlon_to_metres(lat, lon)
         else:
@@ -663,7 +665,7 @@ class Vehicle:
         alt = self._alt_rel(c.p[6], c.frame, kin.alt if kin.airborne else self.takeoff_alt)
         speed = c.p[0]
         if math.isfinite(speed) and speed > 0:
-            self.speed_cmd = speed
+            self.speed_cmd = min(speed, MAX_SPEED_MPS)
         self._set_mode(modes.AUTO_LOITER, now)
         self.hold = (e, n, alt)
         return _OK
@@ -679,7 +681,7 @@ class Vehicle:
             return True
         if speed <= 0:
             return False
-        self.speed_cmd = speed
+        self.speed_cmd = min(speed, MAX_SPEED_MPS)
         return True
 
     def _cmd_set_mission_current(self, c: _Cmd, now: float) -> int:
@@ -695,7 +697,7 @@ class Vehicle:
             self.home_alt = self.alt_amsl_m
         else:
             lat, lon, alt = c.p[4], c.p[5], c.p[6]
-            if not all(math.isfinite(v) for v in (lat, lon, alt)):
+            if not _valid_latlon(lat, lon) or not -1000.0 <= alt <= 20_000.0:
                 return M.MAV_RESULT_DENIED
             self.home_lat, self.home_lon, self.home_alt = lat, lon, alt
         self.home_e, self.home_n = self.geo.latlon_to_metres(self.home_lat, self.home_lon)
@@ -715,7 +717,7 @@ class Vehicle:
         elif interval_us < 0:
             interval = -1.0
         else:
-            interval = interval_us / 1e6
+            interval = min(interval_us, 2**31 - 1) / 1e6  # MESSAGE_INTERVAL's int32
         self.set_interval(mid, interval, now)
         return _OK
 
@@ -1103,6 +1105,15 @@ class _Reply(Exception):  # control flow: a command that answers with a message
     def __init__(self, result: int, messages: list[M.MAVLink_message]) -> None:
         self.result = result
         self.messages = messages
+
+
+def _i16(v: float) -> int:
+    """Clamp to an int16 wire field (cm/s fields overflow above 327 m/s)."""
+    return max(-32768, min(32767, round(v)))
+
+
+def _valid_latlon(lat: float, lon: float) -> bool:
+    return -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0  # False for NaN too
 
 
 def _param_name(raw: str | bytes) -> str:

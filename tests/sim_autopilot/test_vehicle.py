@@ -534,3 +534,39 @@ def test_fixed_wing_land_command_descends_and_disarms() -> None:
     states = {m.landed_state for m in of(run(v, 40.0, 200.0), "EXTENDED_SYS_STATE")}
     assert M.MAV_LANDED_STATE_LANDING in states
     assert not v.airborne and not v.armed
+
+
+def test_hostile_command_parameters_never_break_the_vehicle() -> None:
+    """NaN, infinities and absurd numbers in every command: answered, and telemetry still packs."""
+    import random
+
+    rng = random.Random(1)
+    odd = [0.0, 1.0, -1.0, -2.0, NAN, math.inf, -math.inf, 1e30, -1e30, 4.0, 21196.0, 47.4, 500.0]
+    for vtype in ("fixed-wing", "multicopter"):
+        v = make(vtype)
+        commands = [*v._commands, 31337]
+        t = 0.0
+        for _ in range(1500):
+            t += 0.2
+            c = rng.choice(commands)
+            p = [rng.choice(odd) for _ in range(7)]
+            if rng.random() < 0.5:
+                msg = M.MAVLink_command_long_message(1, 1, c, 0, *p)
+            else:
+                msg = M.MAVLink_command_int_message(
+                    1,
+                    1,
+                    rng.choice([0, 2, 3, 5, 6]),
+                    c,
+                    0,
+                    0,
+                    *p[:4],
+                    rng.randint(-(2**31), 2**31 - 1),
+                    rng.randint(-(2**31), 2**31 - 1),
+                    p[6],
+                )
+            out = v.handle(gcs(msg), t) + v.tick(t)
+            assert len(of(out, "COMMAND_ACK")) == 1
+            for m in out:
+                m.pack(_GCS)  # every field within its wire range
+        assert math.isfinite(v.lat) and math.isfinite(v.lon) and math.isfinite(v.alt_amsl_m)
