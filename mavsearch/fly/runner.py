@@ -58,8 +58,7 @@ from sim_autopilot.world import Capture, World, footprint_cells
 
 MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
-HOLD_TOLERANCE = 0.45  # cells from the start-cell centre that count as "over the start cell"
-HOLD_SPEED = 0.55  # of cruise, while holding over the start cell (PX4 FW_AIRSPD_MIN is 0.5)
+RUN_IN_CELLS = 3.0  # the holding point is this many cells behind the start cell
 SPEED_TRIM = 0.25  # the first leg's speed may differ this much from nominal to catch up
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
 
@@ -278,7 +277,7 @@ class Runner:
 
     async def _prepare(self) -> None:
         await asyncio.gather(*(self._launch(c) for c in self.crafts))
-        self.note("all vehicles over their start cells: starting cameras")
+        self.note("all vehicles at their holding points: timed run-in to the start cells")
         await self._start_cameras()
 
     async def _launch(self, craft: Craft) -> None:
@@ -290,10 +289,9 @@ class Runner:
         assert pos is not None
         try:
             with contextlib.suppress(HandshakeTimeout):
-                # Hold tight over the start cell (PX4 fixed-wing loiter radius).
+                # A tight holding circle (PX4 fixed-wing loiter radius), best effort.
                 await commands.param_set(link, exp, "NAV_LOITER_RAD",
                                          max(10.0, 0.3 * sc.area.cell_m), retries=1)
-            lat, lon = self.geo.cell_center_latlon(*spec.start)
             if pos.rel_alt_m < 0.5 * spec.altitude_m:
                 await commands.command_long(link, exp, *d.arm())
                 cmd, params = d.takeoff(pos.alt_amsl_m - pos.rel_alt_m + spec.altitude_m)
@@ -301,17 +299,48 @@ class Runner:
                 await self._until(lambda: craft.position is not None
                                   and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
                                   f"vehicle {craft.number} did not reach its altitude")
-            # Slow down for the hold: a fixed-wing's circle then fits inside the start cell.
-            items = [change_speed(HOLD_SPEED * spec.speed_mps),
-                     waypoint(lat, lon, spec.altitude_m, 0.0)]
+            # Hold a few cells behind the start cell, on the start heading's line.
+            hold = self._run_in_point(craft.index, RUN_IN_CELLS)
+            items = [change_speed(spec.speed_mps), waypoint(*hold, spec.altitude_m, 0.0)]
             await self._upload(craft, items)
             await self._start_mission(craft)
-            await self._until(lambda: self._over_start(craft),
-                              f"vehicle {craft.number} did not reach its start cell")
+            reach = 0.5 * sc.area.cell_m + 1.5 * self._turn_radius(spec.speed_mps)
+            await self._until(lambda: self._distance_to(craft, hold) <= reach,
+                              f"vehicle {craft.number} did not reach its holding point")
             craft.status = READY
             self.log.write("link", event="ready", vehicle=craft.number)
         except (HandshakeTimeout, commands.CommandFailed, MissionRejected) as exc:
             raise FlyError(f"vehicle {craft.number} ({link.url}): {exc}") from None
+
+    def _run_in_point(self, index: int, cells: float) -> tuple[float, float]:
+        """lat/lon ``cells`` behind (negative: ahead of) the start-cell centre, on its heading."""
+        v = self.scenario.vehicles[index]
+        hd = math.radians(v.heading_deg)
+        gx = v.start[0] + 0.5 - cells * math.cos(hd)
+        gy = v.start[1] + 0.5 - cells * math.sin(hd)
+        return self.geo.grid_to_latlon(gx, gy)
+
+    def _path_to(self, craft: Craft, point: tuple[float, float]) -> float:
+        """Flight path to ``point``: the straight line plus the arc to turn onto it."""
+        p = craft.position
+        if p is None:
+            return math.inf
+        east, north = self.geo.latlon_to_metres(p.lat, p.lon)
+        e2, n2 = self.geo.latlon_to_metres(*point)
+        bearing = math.degrees(math.atan2(e2 - east, n2 - north))
+        turn = abs((bearing - p.heading_deg + 180.0) % 360.0 - 180.0) if math.isfinite(
+            p.heading_deg) else 180.0
+        r = self._turn_radius(self.scenario.vehicles[craft.index].speed_mps)
+        return math.hypot(e2 - east, n2 - north) + math.radians(turn) * r
+
+    def _distance_to(self, craft: Craft, point: tuple[float, float]) -> float:
+        p = craft.position
+        return math.inf if p is None else distance_m(p.lat, p.lon, *point)
+
+    @staticmethod
+    def _turn_radius(speed: float) -> float:
+        # A 45-degree-bank coordinated turn: what a fixed-wing autopilot typically allows.
+        return speed * speed / 9.81
 
     async def _until(self, cond: Callable[[], bool], what: str) -> None:
         deadline = time.monotonic() + self.opt.prepare_timeout_s
@@ -319,13 +348,6 @@ class Runner:
             if time.monotonic() > deadline:
                 raise FlyError(f"{what} within {self.opt.prepare_timeout_s:g} s")
             await asyncio.sleep(0.01)
-
-    def _over_start(self, craft: Craft) -> bool:
-        if craft.position is None:
-            return False
-        sx, sy = self.scenario.vehicles[craft.index].start
-        gx, gy = self.geo.latlon_to_grid(craft.position.lat, craft.position.lon)
-        return max(abs(gx - sx - 0.5), abs(gy - sy - 0.5)) <= HOLD_TOLERANCE
 
     async def _start_mission(self, craft: Craft) -> None:
         last: Exception | None = None
@@ -339,11 +361,56 @@ class Runner:
         raise last
 
     async def _start_cameras(self) -> None:
-        # Wait until every vehicle is over its start cell at the same moment, then start
-        # all cameras in one go: their frames then tick together on the shared clock.
-        await self._until(lambda: all(self._over_start(c) for c in self.crafts),
-                          "the vehicles were not over their start cells together")
-        step_s = self.scenario.step_s
+        """The timed run-in: every vehicle crosses its start-cell centre at the same T0.
+
+        From their holding points each vehicle flies through its start-cell
+        centre along its start heading; a closed loop on DO_CHANGE_SPEED sets
+        speed = distance left / time left so that all arrive at one vehicle
+        time T0, when all cameras start at once (frame 0 = step 0).  The
+        vehicles share one clock (one emulator, or GPS time), so their frames
+        then tick together.
+        """
+        sc = self.scenario
+        n = len(self.crafts)
+        starts = [self.geo.cell_center_latlon(*sc.vehicles[c.index].start) for c in self.crafts]
+        t0 = max(self.vehicle_now(c) for c in self.crafts) + max(
+            self._path_to(c, starts[c.index]) / (0.9 * sc.vehicles[c.index].speed_mps)
+            for c in self.crafts) + 0.5 * sc.step_s
+        self.log.write("note", text=f"run-in: all vehicles over their start cells at vehicle "
+                                    f"time {t0:.1f} s")
+        released = [False] * n
+        last = [0.0] * n
+        deadline = time.monotonic() + self.opt.prepare_timeout_s
+        while self.vehicle_now(self.crafts[0]) < t0 - 0.02 * sc.step_s:
+            if time.monotonic() > deadline:
+                raise FlyError("the run-in to the start cells did not finish")
+            for c in self.crafts:
+                i = c.index
+                spec = sc.vehicles[i]
+                left = t0 - self.vehicle_now(c)
+                if not released[i]:
+                    # Leave the holding circle when flying in at cruise takes what is left.
+                    if self._path_to(c, starts[i]) >= 0.95 * left * spec.speed_mps:
+                        released[i] = True
+                        ahead = [self._run_in_point(i, -j) for j in (1, 2, 3)]
+                        items = [change_speed(spec.speed_mps),
+                                 waypoint(*starts[i], spec.altitude_m, 0.0)]
+                        items += [waypoint(*p, spec.altitude_m, 0.0) for p in ahead]
+                        await self._upload(c, items)
+                        await mission_protocol.set_current(c.link, c.expectations, 0, retries=2)
+                    continue
+                if left <= 0.05 * sc.step_s or c.mission_current > 1:
+                    continue  # passed the start-cell centre (item 1): nothing left to trim
+                want = self._distance_to(c, starts[i]) / left
+                want = min(max(want, 0.5 * spec.speed_mps), 1.5 * spec.speed_mps)
+                if abs(want - last[i]) > 0.02 * spec.speed_mps:
+                    last[i] = want
+                    with contextlib.suppress(HandshakeTimeout, commands.CommandFailed):
+                        await commands.command_long(
+                            c.link, c.expectations, mavlink.MAV_CMD_DO_CHANGE_SPEED,
+                            (1.0, want, -1.0), retries=1)
+            await asyncio.sleep(0.005)
+        step_s = sc.step_s
         results = await asyncio.gather(
             *(commands.command_long(c.link, c.expectations, MAV_CMD_IMAGE_START_CAPTURE,
                                     (0.0, step_s, 0.0), check=False) for c in self.crafts),
