@@ -105,3 +105,40 @@ def test_mavsdk_connects_uploads_arms_and_finishes_the_mission(emulator_factory:
     e, n = r["geo"].latlon_to_metres(r["end"].latitude_deg, r["end"].longitude_deg)
     assert math.hypot(e - 300.0, n - 0.0) < 400.0
     assert r["end"].relative_altitude_m == pytest.approx(40.0, abs=10.0)
+
+
+async def _health_params_takeoff(port: int) -> dict[str, Any]:
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.plugins.telemetry import FlightMode
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(15.0)
+        assert system is not None
+        telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
+        healthy = await _first(telemetry.subscribe_health_all_ok(), lambda ok: ok)
+        await param.set_param_float("NAV_ACC_RAD", 12.5)
+        await param.set_param_int("NAV_DLL_ACT", 2)  # PX4 integers travel bytewise
+        acc, dll = (
+            await param.get_param_float("NAV_ACC_RAD"),
+            await param.get_param_int("NAV_DLL_ACT"),
+        )
+        await action.arm()
+        await action.takeoff()
+        in_air = await _first(telemetry.subscribe_in_air(), lambda x: x)
+        mode = await _first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD)
+        return {"healthy": healthy, "acc": acc, "dll": dll, "in_air": in_air, "mode": mode}
+
+
+@pytest.mark.timeout(90)
+def test_mavsdk_health_params_and_takeoff_to_hold(emulator_factory: Any) -> None:
+    from mavsdk.plugins.telemetry import FlightMode
+
+    emu = emulator_factory(vehicles=1, speed=10.0)
+    r = asyncio.run(_health_params_takeoff(emu.gcs_ports[0]))
+    assert r["healthy"] is True  # SYS_STATUS health and pre-arm bits as PX4
+    assert r["acc"] == pytest.approx(12.5)
+    assert r["dll"] == 2
+    assert r["in_air"] is True
+    assert r["mode"] == FlightMode.HOLD  # PX4: a takeoff ends in Hold
