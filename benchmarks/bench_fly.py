@@ -1,0 +1,127 @@
+"""The paper §5.2 mission flown end to end over MAVLink: ``mavsearch fly`` against the emulator.
+
+Not a test: starts ``python -m sim_autopilot SCENARIO`` and ``python -m mavsearch
+fly`` as two processes on free loopback ports, for each speed factor, and
+prints a rich table (``--markdown``: the rows for docs/performance.md, section
+"Flying over MAVLink"): wall time, the speed factor achieved (vehicle time /
+wall time during the search), CPU seconds of the planner and of the emulator
+(from ``wait4``), and how closely the flight followed its plan.
+
+    python benchmarks/bench_fly.py [--speeds 50,100] [--steps 600] [--radio mesh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mavsearch.fly.demo import free_port_base  # noqa: E402
+from mavsearch.scenario import load_scenario  # noqa: E402
+
+
+def _cpu(ru: Any) -> float:
+    return float(ru.ru_utime + ru.ru_stime)
+
+
+def fly_once(scenario: str, speed: float, steps: int | None, radio: str,
+             vehicle_type: str) -> dict[str, Any]:
+    n = len(load_scenario(scenario).vehicles)
+    base = free_port_base(n)
+    emu_cmd = [sys.executable, "-m", "sim_autopilot", scenario, "--gcs-port-base", str(base),
+               "--port-step", "10", "--speed", f"{speed:g}", "--vehicle-type", vehicle_type]
+    if radio == "local":
+        emu_cmd += ["--radio-range", "0"]
+    with tempfile.TemporaryDirectory() as tmp:
+        emu = subprocess.Popen(emu_cmd, cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+        urls = ",".join(f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n))
+        fly_cmd = [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission",
+                   scenario, "--json", "--radio", radio, "--out", str(Path(tmp) / "out")]
+        if steps:
+            fly_cmd += ["--steps", str(steps)]
+        t0 = time.perf_counter()
+        out_path = Path(tmp) / "stdout.json"
+        with out_path.open("w") as out:
+            fly = subprocess.Popen(fly_cmd, cwd=ROOT, stdout=out, stderr=subprocess.DEVNULL)
+            _, status, fly_ru = os.wait4(fly.pid, 0)
+        wall = time.perf_counter() - t0
+        emu.send_signal(signal.SIGINT)
+        _, _, emu_ru = os.wait4(emu.pid, 0)
+        fly.returncode = os.waitstatus_to_exitcode(status)
+        emu.returncode = 0
+        if fly.returncode != 0:
+            raise SystemExit(f"fly exited {fly.returncode} at speed {speed}")
+        summary = json.loads(out_path.read_text())
+    f = summary["fly"]
+    decisions = sum(summary["modes"].values())
+    return {
+        "speed": speed,
+        "steps": summary["steps"],
+        "mission_s": f["mission_s"],
+        "wall_s": wall,
+        "search_wall_s": summary["wall_s"],
+        "speed_seen": f["speed_factor"],
+        "fly_cpu_s": _cpu(fly_ru),
+        "emu_cpu_s": _cpu(emu_ru),
+        "coverage": summary["coverage"],
+        "captured": sum(summary["captured"].values()),
+        "targets": sum(summary["targets"].values()),
+        "exchanges": summary["exchanges"],
+        "on_plan": 1 - f["cell_mismatch"] / max(decisions, 1),
+        "missed": f["missed_frames"],
+        "uploads": sum(v["uploads"] for v in f["vehicles"]),
+        "retries": sum(v["upload_retries"] for v in f["vehicles"]),
+        "bytes_per_msg": f["radio_bytes_per_message"],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(ROOT / "missions" / "paper-5.2-moving-targets.toml"))
+    ap.add_argument("--speeds", default="50,100")
+    ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--radio", default="mesh", choices=("mesh", "local"))
+    ap.add_argument("--vehicle-type", default="fixed-wing", choices=("fixed-wing", "multicopter"))
+    ap.add_argument("--markdown", action="store_true")
+    args = ap.parse_args()
+    rows = [fly_once(args.scenario, float(s), args.steps, args.radio, args.vehicle_type)
+            for s in args.speeds.split(",")]
+    cols = ["speed", "steps", "mission_s", "wall_s", "speed_seen", "fly_cpu_s", "emu_cpu_s",
+            "coverage", "captured", "exchanges", "on_plan", "missed", "uploads", "retries",
+            "bytes_per_msg"]
+    table = Table(title=f"fly {Path(args.scenario).name} over MAVLink "
+                        f"({args.vehicle_type}, radio {args.radio})")
+    for c in cols:
+        table.add_column(c, justify="right")
+
+    def fmt(v: Any) -> str:
+        return f"{v:.3g}" if isinstance(v, float) and abs(v) < 10 else (
+            f"{v:.1f}" if isinstance(v, float) else str(v))
+
+    for r in rows:
+        table.add_row(*(fmt(r[c]) for c in cols))
+    Console().print(table)
+    if args.markdown:
+        print("| " + " | ".join(cols) + " |")
+        print("|" + "---:|" * len(cols))
+        for r in rows:
+            print("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
