@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from mavsearch.errors import USAGE_EXIT, UsageError
 from mavsearch.scenario import ScenarioError
@@ -24,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse exits 2 too; keep it to one line
+    def error(self, message: str) -> NoReturn:  # argparse exits 2 too; keep it to one line
         self.exit(USAGE_EXIT, f"{self.prog}: error: {message}\n")
 
 
@@ -32,14 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mavsearch", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            # A sub-command not built yet must not take the others down with it;
-            # a broken import inside an existing module still raises.
-            if exc.name != module_name:
-                raise
-            continue
+        module = importlib.import_module(module_name)
         cmd = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(cmd)
         cmd.set_defaults(_run=module.run)
