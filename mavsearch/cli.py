@@ -30,7 +30,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="mavsearch", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = _Parser(
+        prog="mavsearch",
+        description="Cooperative UAV-swarm search for moving targets, flown over MAVLink.",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
