@@ -1,0 +1,186 @@
+"""MAVProxy 1.8.x (an independent MAVLink ground station) drives the emulator as PX4 SITL.
+
+MAVProxy runs as an operator runs it (``--master=udp:127.0.0.1:P``, which binds the
+vehicle's ground port, default modules, no map or console), typed at over stdin.
+It loads a QGC WPL mission with ``wp load``, arms with ``arm throttle`` and starts
+the mission the two ways PX4 operators do with 1.8.75 (``mode AUTO`` does not work
+for PX4 there).  What it prints is checked, and then, with MAVProxy gone, an
+independent pymavlink ground station on the same port checks the vehicle itself:
+armed, AUTO.MISSION, and the mission downloaded back item for item.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install MAVProxy)")
+
+# QGC WPL 110: seq current frame command p1 p2 p3 p4 lat lon alt autocontinue.
+# Line 0 is home (frame 0, AMSL); MAVProxy uploads it as item 0.
+WPL = [
+    (0, 1, 0, 16, 0.0, 0.0, 0.0, 0.0, 47.397742, 8.545594, 488.0, 1),
+    (1, 0, 3, 22, 0.0, 0.0, 0.0, 0.0, 47.398500, 8.545594, 40.0, 1),
+    (2, 0, 3, 16, 0.0, 5.0, 0.0, 0.0, 47.399500, 8.546500, 40.0, 1),
+    (3, 0, 3, 16, 0.0, 5.0, 0.0, 0.0, 47.399500, 8.548000, 40.0, 1),
+    (4, 0, 3, 20, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1),
+]
+
+
+def _mavproxy_cmd() -> list[str]:
+    script = Path(sys.executable).with_name("mavproxy.py")
+    if script.exists():
+        return [sys.executable, str(script)]
+    found = shutil.which("mavproxy.py")
+    if found is None:
+        pytest.skip("MAVProxy is installed but mavproxy.py is not on PATH")
+    return [sys.executable, found]
+
+
+class MavProxy:
+    """mavproxy.py as a subprocess: commands on stdin, its console lines on stdout."""
+
+    def __init__(self, port: int, home: Path) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", HOME=str(home))  # no ~/.mavinit.scr
+        self.proc = subprocess.Popen(
+            [
+                *_mavproxy_cmd(),
+                f"--master=udp:127.0.0.1:{port}",
+                f"--state-basedir={home / 'state'}",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            cwd=home,
+        )
+        self.lines: list[str] = []
+        self._q: queue.Queue[str | None] = queue.Queue()
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            self._q.put(raw.rstrip("\n"))
+        self._q.put(None)
+
+    def send(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.lines.append(f">> {command}")
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, pattern: str, timeout: float = 10.0) -> re.Match[str]:
+        """The first new console line matching ``pattern`` (a prompt like ``MAV> `` stripped)."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                line = self._q.get(timeout=max(0.0, left)) if left > 0 else None
+            except queue.Empty:
+                line = None
+            if line is None:
+                raise AssertionError(
+                    f"MAVProxy never printed /{pattern}/; it printed:\n" + "\n".join(self.lines)
+                )
+            self.lines.append(line)
+            m = rx.search(re.sub(r"^(?:[A-Z0-9_.]+> )+", "", line))
+            if m is not None:
+                return m
+
+    def close(self) -> None:
+        """End of input, as an operator's Ctrl-D: MAVProxy stops."""
+        if self.proc.poll() is None:
+            try:
+                assert self.proc.stdin is not None
+                self.proc.stdin.close()
+                self.proc.wait(10)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _write_wpl(path: Path) -> None:
+    rows = ["QGC WPL 110"]
+    for seq, cur, frame, cmd, p1, p2, p3, p4, lat, lon, alt, auto in WPL:
+        rows.append(
+            "\t".join(
+                [str(seq), str(cur), str(frame), str(cmd)]
+                + [f"{v:.6f}" for v in (p1, p2, p3, p4, lat, lon, alt)]
+                + [str(auto)]
+            )
+        )
+    path.write_text("\n".join(rows) + "\n")
+
+
+@pytest.mark.parametrize("start", ["long MISSION_START 0 0", "long DO_SET_MODE 1 4 4"])
+def test_mavproxy_loads_arms_and_starts_a_mission(
+    emulator_factory: Any, tmp_path: Path, start: str
+) -> None:
+    emu = emulator_factory(vehicles=1, speed=1.0)  # MAVProxy's own timeouts are wall time
+    plan = tmp_path / "mission.txt"
+    _write_wpl(plan)
+    mp = MavProxy(emu.gcs_ports[0], tmp_path)
+    try:
+        # It sees a PX4 vehicle: sysid 1 / compid 1, a PX4 mode name from custom_mode.
+        mp.expect(r"^Detected vehicle 1:1 on link 0")
+        mp.expect(r"^online system 1")
+        mp.expect(r"^Mode [A-Z]")
+        mp.send("status HEARTBEAT")
+        hb = mp.expect(r"HEARTBEAT \{type : (\d+), autopilot : (\d+), base_mode : (\d+)")
+        assert int(hb[2]) == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        assert not int(hb[3]) & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+        mp.send(f"wp load {plan}")
+        mp.expect(rf"^Loaded {len(WPL)} waypoints from ")
+        mp.expect(r"^Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+
+        mp.send("arm throttle")
+        mp.expect(r"^Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED")
+        mp.expect(r"^ARMED$")
+
+        mp.send(start)
+        name = start.split()[1]
+        mp.expect(rf"^Got COMMAND_ACK: {name}: ACCEPTED")
+        mp.expect(r"^Mode MISSION$")  # pymavlink's name for AUTO.MISSION
+    finally:
+        mp.close()
+
+    # MAVProxy is gone; the vehicle still sends to the ground port it used.
+    gcs = emu.gcs(1)
+    gcs.connect()
+    hb = gcs.wait("HEARTBEAT")
+    assert hb is not None
+    assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+    assert mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode) == "MISSION"
+
+    items = gcs.download()
+    assert items is not None, "the mission MAVProxy uploaded could not be downloaded"
+    assert len(items) == len(WPL)
+    for got, (seq, _cur, frame, cmd, p1, p2, p3, p4, lat, lon, alt, auto) in zip(
+        items, WPL, strict=True
+    ):
+        assert (got.seq, got.frame, got.command, got.autocontinue) == (seq, frame, cmd, auto)
+        assert (got.param1, got.param2, got.param3, got.param4) == (p1, p2, p3, p4)
+        assert (got.x, got.y) == (round(lat * 1e7), round(lon * 1e7))
+        assert got.z == pytest.approx(alt)
+
+    # Nothing MAVProxy sent (MAVFTP, REQUEST_DATA_STREAM, param and terrain traffic...)
+    # tripped the emulator.
+    assert emu.stop() == 0
+    err = emu.proc.stderr.read() if emu.proc.stderr else ""
+    assert "error in" not in err, err
