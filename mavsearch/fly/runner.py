@@ -397,7 +397,9 @@ class Runner:
                                  waypoint(*starts[i], spec.altitude_m, 0.0)]
                         items += [waypoint(*p, spec.altitude_m, 0.0) for p in ahead]
                         await self._upload(c, items)
-                        await mission_protocol.set_current(c.link, c.expectations, 0, retries=2)
+                        await mission_protocol.set_current(c.link, c.expectations,
+                                                           c.dialect.first_waypoint_seq(),
+                                                           retries=2)
                     continue
                 if left <= 0.05 * sc.step_s or c.mission_current > 1:
                     continue  # passed the start-cell centre (item 1): nothing left to trim
@@ -663,8 +665,9 @@ class Runner:
                                    attempts=res.attempts, resent=res.resent,
                                    cells=[list(x) for x in plan.cells],
                                    speeds=[round(i.param2, 2) for i in items[::2]])
-                    if c.mission_current != 0 or plan.k == 0:
-                        await mission_protocol.set_current(c.link, c.expectations, 0, retries=2)
+                    # Fly the new mission from its first item, whatever the autopilot keeps.
+                    first = c.dialect.first_waypoint_seq()
+                    await mission_protocol.set_current(c.link, c.expectations, first, retries=2)
                     if plan.k == 0 and not c.mode.endswith("MISSION"):
                         await self._start_mission(c)
             except (HandshakeTimeout, MissionRejected, commands.CommandFailed) as exc:

@@ -1,0 +1,96 @@
+"""fly's options against the emulator: signing, DO_REPOSITION dispatch, Ctrl-C, demo."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[3]
+DEMO = REPO / "missions" / "demo.toml"
+
+
+def _short(tmp: Path, steps: int) -> Path:
+    path = tmp / "short.toml"
+    path.write_text(DEMO.read_text().replace("steps = 120", f"steps = {steps}"))
+    return path
+
+
+def _fly_cmd(emu: Any, scenario: Path, *args: str) -> list[str]:
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    return [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls,
+            "--mission", str(scenario), *args]
+
+
+def test_signed_links_fly_and_unsigned_commands_are_refused(emulator_factory: Any,
+                                                            tmp_path: Path) -> None:
+    key = tmp_path / "key"
+    key.write_text("correct horse battery staple\n")  # a passphrase: SHA-256 on both sides
+    scen = _short(tmp_path, 8)
+    emu = emulator_factory("--signing-key-file", str(key), vehicles=3, speed=40.0,
+                           scenario=scen)
+    ok = subprocess.run(_fly_cmd(emu, scen, "--signing-key-file", str(key), "--json"),
+                        cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["steps"] == 8
+    # Without the key the vehicles ignore our commands: a clear failure, not a hang.
+    bad = subprocess.run(_fly_cmd(emu, scen, "--json"), cwd=REPO, capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 1
+    last = bad.stderr.strip().splitlines()[-1]
+    assert last.startswith("mavsearch fly: error: vehicle 1 (udpin:127.0.0.1:")
+    assert "no COMMAND_ACK" in last or "failed after" in last
+
+
+def test_reposition_dispatch(emulator_factory: Any, tmp_path: Path) -> None:
+    scen = _short(tmp_path, 12)
+    emu = emulator_factory(vehicles=3, speed=40.0, scenario=scen)
+    out = tmp_path / "out"
+    proc = subprocess.run(_fly_cmd(emu, scen, "--dispatch", "reposition", "--json",
+                                   "--out", str(out)),
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["steps"] == 12
+    ups = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    repos = [u for u in ups if u["kind"] == "upload" and "reposition" in u]
+    assert len(repos) >= 3 * 11  # one DO_REPOSITION per vehicle and step (the last may race)
+    assert all(v["upload_failures"] == 0 for v in summary["fly"]["vehicles"])
+
+
+def test_ctrl_c_loiters_and_writes_the_report(emulator_factory: Any, tmp_path: Path) -> None:
+    emu = emulator_factory(vehicles=3, speed=20.0, scenario=DEMO)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(_fly_cmd(emu, DEMO, "--json", "--out", str(out)), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "flight.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # until a few steps are flown
+        if log.exists() and log.read_text().count('"kind":"decision"') >= 15:
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["fly"]["interrupted"] is True
+    assert 5 <= summary["steps"] < 120
+    assert (out / "summary.json").exists() and (out / "map.png").exists()
+    notes = [json.loads(x) for x in log.read_text().splitlines()]
+    assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"] for r in notes)
+
+
+def test_demo_runs_the_bundled_emulator(tmp_path: Path) -> None:
+    scen = _short(tmp_path, 10)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mavsearch", "demo", str(scen), "--speed", "40",
+                           "--json", "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["steps"] == 10 and summary["uavs"] == 3
+    assert (out / "flight.jsonl").exists() and (out / "coverage.png").exists()
