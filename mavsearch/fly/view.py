@@ -16,18 +16,18 @@ _STYLE = {"searching": "green", "lost": "bold red", "ready": "cyan", "connecting
 
 
 def vehicle_table(runner: Runner) -> Table:
-    t = Table(title="vehicles", expand=False)
-    for col in ("#", "link", "last heard", "mode", "armed", "cell", "hdg", "nbrs",
-                "last decision", "uploads", "dropped"):
-        t.add_column(col)
+    t = Table(title="vehicles", expand=False, padding=(0, 1))
+    for col in ("#", "link", "heard", "mode", "armed", "cell", "hdg", "nbrs", "decision",
+                "uploads", "dropped"):
+        t.add_column(col, no_wrap=True)
     for c in runner.crafts:
         silent = c.link.silent_for()
-        heard = "never" if silent == float("inf") else f"{silent:.1f}s ago"
+        heard = "never" if silent == float("inf") else f"{silent:.1f}s"
         dec = c.last_decision
-        last = f"u={dec.u:+d} {dec.mode[:4]}" if dec is not None else "-"
+        last = f"{dec.u:+d} {dec.mode[:3]}" if dec is not None else "-"
         st = c.agent.state
         style = _STYLE.get(c.status, "")
-        t.add_row(str(c.number), f"[{style}]{c.status}[/]", heard, c.mode,
+        t.add_row(str(c.number), f"[{style}]{c.status}[/]", heard, c.mode.removeprefix("AUTO."),
                   "yes" if c.armed else "no", f"{st.x},{st.y}", str(st.heading * 45),
                   str(c.neighbours), last, f"{c.uploads}/{c.upload_failures}", str(c.dropped))
     return t
@@ -63,7 +63,8 @@ class LiveView:
         self._last = 0.0
 
     def __rich__(self) -> Group:
-        self.progress.update(self.task, completed=self.runner.result.mission_s)
+        done = len(self.runner.result.records) * self.runner.scenario.step_s
+        self.progress.update(self.task, completed=done)
         return Group(vehicle_table(self.runner), swarm_lines(self.runner), self.progress)
 
     def throttle(self) -> bool:
