@@ -205,6 +205,7 @@ class Runner:
                              "(is the vehicle running and sending to that address?)")
         for c in self.crafts:
             hb = c.link.heartbeat
+            assert hb is not None  # wait_heartbeat said so
             c.dialect = dialect_for(hb.autopilot, hb.type)
             c.mode = c.dialect.mode_name(hb.base_mode, hb.custom_mode)
             self.log.write("link", event="connected", vehicle=c.number, url=c.link.url,
@@ -570,7 +571,9 @@ class Runner:
         hits = {(d.x, d.y) for d in frame.detections}
         detected = np.array([(int(a), int(b)) in hits for a, b in fp], dtype=bool)
         c.agent.observe(k, fp, detected)
-        self.result.observations[fp[:, 0], fp[:, 1]] += 1
+        counts = self.result.observations
+        assert counts is not None
+        counts[fp[:, 0], fp[:, 1]] += 1
         for d in frame.detections:
             if d.target_id < 0 or d.target_id >= len(sc.targets):
                 continue
