@@ -94,3 +94,32 @@ def test_demo_runs_the_bundled_emulator(tmp_path: Path) -> None:
     summary = json.loads(proc.stdout)
     assert summary["steps"] == 10 and summary["uavs"] == 3
     assert (out / "flight.jsonl").exists() and (out / "coverage.png").exists()
+
+
+def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path,
+                                           monkeypatch: Any) -> None:
+    """A third-party autopilot has no emulated camera: fly takes frames from its world model.
+
+    The emulator's camera is made unreachable by asking for a command it does not
+    know (so it answers UNSUPPORTED, as PX4 SITL without our camera would).
+    """
+    import asyncio
+
+    from mavsearch.fly import runner as runner_mod
+    from mavsearch.fly.link import parse_url
+    from mavsearch.scenario import load_scenario
+
+    scen = _short(tmp_path, 10)
+    emu = emulator_factory("--radio-range", "0", vehicles=3, speed=40.0, scenario=scen)
+    monkeypatch.setattr(runner_mod, "MAV_CMD_IMAGE_START_CAPTURE", 31998)
+    opts = runner_mod.FlyOptions(
+        scenario=load_scenario(scen),
+        endpoints=[parse_url(f"udpin:127.0.0.1:{p}") for p in emu.gcs_ports],
+        radio="local")
+    runner = runner_mod.Runner(opts)
+    result = asyncio.run(runner.run())
+    assert all(c.simulated_camera for c in runner.crafts)
+    assert any("simulating its camera" in n for n in result.notes)
+    assert len(result.records) == 10
+    assert sum(r.alive.sum() for r in result.records) >= 27  # frames came for (nearly) all
+    assert result.coverage[-1] > result.coverage[0]
