@@ -60,6 +60,10 @@ class Autopilot:
     def is_armed(base_mode: int) -> bool:
         return bool(base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
+    def before_arm(self) -> list[Command]:
+        """Commands that must precede arming and a takeoff command (none for PX4)."""
+        return []
+
     def arm(self) -> Command:
         return mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)
 
@@ -138,6 +142,11 @@ class ArduPilot(Autopilot):
             float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
             float(number),
         )
+
+    def before_arm(self) -> list[Command]:
+        # ArduCopter takes off from GUIDED; ArduPlane's NAV_TAKEOFF works from its mission
+        # and is not driven here (documented as untested).
+        return [self._mode("GUIDED")] if self.copter else []
 
     def start_mission(self) -> list[Command]:
         return [self._mode("AUTO"), (mavlink.MAV_CMD_MISSION_START, (0.0, 0.0))]

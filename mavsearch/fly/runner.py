@@ -197,6 +197,7 @@ class Runner:
             link.listeners.append(self._telemetry_logger(craft))
             self.crafts.append(craft)
             link.open()
+        self._tasks.append(asyncio.create_task(self._gcs_heartbeat()))
         t = self.opt.connect_timeout_s
         ok = await asyncio.gather(*(c.link.wait_heartbeat(t) for c in self.crafts))
         missing = [c.link.url for c, good in zip(self.crafts, ok, strict=True) if not good]
@@ -221,6 +222,17 @@ class Runner:
                              f"within {t:g} s")
         self._measure_speed_start()
         self._check_start_positions()
+
+    async def _gcs_heartbeat(self) -> None:
+        """1 Hz GCS HEARTBEAT to every vehicle, as QGC and MAVSDK send: an autopilot
+        that hears no ground station for COM_DL_LOSS_T declares data-link loss."""
+        while True:
+            for c in self.crafts:
+                if c.link.sysid is not None:
+                    c.link.send(c.link.mav.heartbeat_encode(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                        mavlink.MAV_STATE_ACTIVE))
+            await asyncio.sleep(1.0)
 
     async def _ask_position(self, craft: Craft) -> None:
         # Third-party autopilots may not stream positions by default; 5 Hz of vehicle time.
@@ -294,6 +306,8 @@ class Runner:
                 await commands.param_set(link, exp, "NAV_LOITER_RAD",
                                          max(10.0, 0.3 * sc.area.cell_m), retries=1)
             if pos.rel_alt_m < 0.5 * spec.altitude_m:
+                for cmd, params in d.before_arm():
+                    await commands.command_long(link, exp, cmd, params)
                 await commands.command_long(link, exp, *d.arm())
                 cmd, params = d.takeoff(pos.alt_amsl_m - pos.rel_alt_m + spec.altitude_m)
                 await commands.command_long(link, exp, cmd, params)
