@@ -36,14 +36,15 @@ class FlightLog:
         self._t0 = time.monotonic()
         self._fh: IO[str] | None = None
         self.records = 0
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = path.open("a", encoding="utf-8")
 
     def write(self, kind: str, **fields: Any) -> None:
         self.records += 1
-        if self._fh is None:
+        if self.path is None:
             return
+        if self._fh is None:
+            # Opened on the first record: a run that never reached a vehicle leaves nothing.
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = self.path.open("a", encoding="utf-8")
         rec = {"kind": kind, "wall_s": round(time.monotonic() - self._t0, 4), **fields}
         self._fh.write(json.dumps(_clean(rec), separators=(",", ":")) + "\n")
 
@@ -54,4 +55,5 @@ class FlightLog:
     def close(self) -> None:
         if self._fh is not None:
             self._fh.close()
-            self._fh = None
+        self._fh = None
+        self.path = None  # closed for good

@@ -506,16 +506,17 @@ class Runner:
             for c in self.crafts:
                 if not alive[c.index]:
                     continue
-                nb = cells[neighbours[c.index]] if neighbours[c.index] else np.zeros((0, 2), int)
+                heard = neighbours[c.index]
+                nb = np.array([cell for _, cell in heard], dtype=np.int64).reshape(-1, 2)
                 dec = c.agent.decide(k, nb)
                 c.agent.advance(dec)
                 c.last_decision = dec
-                c.neighbours = len(neighbours[c.index])
+                c.neighbours = len(heard)
                 self.result.modes[dec.mode] = self.result.modes.get(dec.mode, 0) + 1
                 self.result.decisions.append((k, c.number, dec.u))
                 self.log.write("decision", vehicle=c.number, step=k, mission_s=t_s, u=dec.u,
                                cell=[dec.next_state.x, dec.next_state.y], mode=dec.mode,
-                               neighbours=neighbours[c.index], sequence=list(dec.sequence))
+                               neighbours=[j for j, _ in heard], sequence=list(dec.sequence))
                 self._plan(c, k, dec)
             self.result.records.append(StepRecord(k, alive, cells, headings, exchanges, r,
                                                   time.monotonic() - self._wall0))
@@ -598,13 +599,14 @@ class Runner:
                                                             d.x + 0.5, d.y + 0.5)
 
     async def _share(self, k: int, alive: np.ndarray, cells: np.ndarray, reported: np.ndarray,
-                     r: float) -> tuple[list[list[int]], int]:
-        """Step 2; returns each agent's neighbours (0-based, heard at step k) and fusions."""
+                     r: float) -> tuple[list[list[tuple[int, tuple[int, int]]]], int]:
+        """Step 2; returns, per agent, who it heard at step k (0-based index, step-k cell)
+        and the number of fusions."""
         sc = self.scenario
         n = len(self.crafts)
         snaps: dict[int, SharedState] = {c.index: c.agent.share() for c in self.crafts
                                          if alive[c.index]}
-        heard: list[list[int]] = [[] for _ in range(n)]
+        heard: list[list[tuple[int, tuple[int, int]]]] = [[] for _ in range(n)]
         fused = 0
         if self.radio is None:
             # --radio local: the planner decides who hears whom from the reported cells
@@ -613,7 +615,7 @@ class Runner:
             for i in np.flatnonzero(alive):
                 for j in np.flatnonzero(links[i]):
                     self.crafts[i].agent.fuse(snaps[int(j)])
-                    heard[i].append(int(j))
+                    heard[i].append((int(j), snaps[int(j)].cell))
                     fused += 1
             self.log.write("exchange", step=k, mode="local", fusions=fused,
                            bytes=sum(len(s.to_bytes()) for s in snaps.values()) if fused else 0)
@@ -637,7 +639,7 @@ class Runner:
                 fused += 1
             for s in now:
                 c.agent.fuse(s)
-                heard[c.index].append(s.index)
+                heard[c.index].append((s.index, s.cell))  # its step-k cell, from its message
                 fused += 1
         self.log.write("exchange", step=k, mode="mesh", fusions=fused,
                        bytes_sent=sum(sent.values()),

@@ -64,7 +64,7 @@ def test_unreachable_vehicle_times_out_with_its_url(tmp_path: Path) -> None:
     line = proc.stderr.strip().splitlines()[-1]
     assert "no heartbeat" in line
     assert f"udpin:127.0.0.1:{ports[0]}" in line
-    assert not (out / "summary.json").exists()
+    assert not out.exists()  # nothing half-written
 
 
 def test_parse_url_forms() -> None:
