@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import io
 import os
 import time
 from collections.abc import Callable
@@ -215,14 +216,17 @@ class VehicleLink:
         """Open the connection and start reading it from the running loop."""
         ep = self.endpoint
         try:
-            self._conn = mavutil.mavlink_connection(
-                ep.device,
-                baud=ep.baud,
-                source_system=GCS_SYSID,
-                source_component=GCS_COMPID,
-                dialect="common",
-                autoreconnect=ep.kind == "tcp",
-            )
+            # pymavlink prints its TCP retries; the user gets our one line instead.
+            with contextlib.redirect_stdout(io.StringIO()):
+                self._conn = mavutil.mavlink_connection(
+                    ep.device,
+                    baud=ep.baud,
+                    source_system=GCS_SYSID,
+                    source_component=GCS_COMPID,
+                    dialect="common",
+                    autoreconnect=ep.kind == "tcp",
+                    retries=1,
+                )
         except OSError as exc:
             raise UsageError(f"cannot open {ep.url!r}: {exc.strerror or exc}") from None
         except Exception as exc:  # pymavlink raises plain exceptions for bad devices

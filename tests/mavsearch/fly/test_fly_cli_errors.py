@@ -43,6 +43,17 @@ def test_bad_vehicle_strings_exit_2_naming_the_string(vehicles: str, why: str) -
     assert "Traceback" not in proc.stderr
 
 
+def test_refused_tcp_connection_exit_2() -> None:
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = _fly("--vehicles", f"tcp:127.0.0.1:{port},udp:14560,udp:14570", "--mission", DEMO)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert proc.stderr.strip() == (f"mavsearch fly: error: cannot open 'tcp:127.0.0.1:{port}': "
+                                   "Connection refused")
+
+
 def test_wrong_number_of_vehicles_exit_2() -> None:
     proc = _fly("--vehicles", "udp:14550", "--mission", DEMO)
     assert proc.returncode == 2
