@@ -43,6 +43,9 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                              "gate sharing by reported positions inside the planner")
     parser.add_argument("--dispatch", default="mission", choices=("mission", "reposition"),
                         help="rolling mission upload (default) or DO_REPOSITION per step")
+    parser.add_argument("--lookahead", default="straight", choices=("straight", "plan"),
+                        help="waypoints uploaded after the decided cell: straight on (default) "
+                             "or the rest of the planned sequence")
     parser.add_argument("--link-timeout", type=float, default=3.0, metavar="S",
                         help="seconds of heartbeat silence before a vehicle is lost (default 3)")
     parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
@@ -79,7 +82,7 @@ def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
     return FlyOptions(scenario=scenario, endpoints=endpoints, seed=args.seed, policy=args.policy,
                       radio=args.radio, dispatch=args.dispatch, signing_key=key,
                       link_timeout_s=args.link_timeout, connect_timeout_s=args.connect_timeout,
-                      steps=args.steps, on_exit=args.on_exit)
+                      steps=args.steps, on_exit=args.on_exit, lookahead=args.lookahead)
 
 
 async def fly(options: FlyOptions, out: str | None, show: bool) -> tuple[Runner, dict[str, Any]]:

@@ -59,6 +59,7 @@ from sim_autopilot.world import Capture, World, footprint_cells
 MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 RUN_IN_CELLS = 3.0  # the holding point is this many cells behind the start cell
+ACCEPT_CELLS = 0.2  # waypoint acceptance radius (0.05 measured no better on the demo)
 SPEED_TRIM = 0.25  # the first leg's speed may differ this much from nominal to catch up
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
 
@@ -77,6 +78,7 @@ class FlyOptions:
     prepare_timeout_s: float = 120.0
     steps: int | None = None
     on_exit: str = "loiter"
+    lookahead: str = "straight"  # waypoints after the decided cell: "straight" or "plan"
 
 
 @dataclass
@@ -653,15 +655,21 @@ class Runner:
         area = sc.area
         state: UavState = c.agent.state
         cells = [(state.x, state.y)]
-        for u in list(getattr(dec, "sequence", ()))[1:]:
+        # Beyond the decided cell: straight on (default) or the rest of the planned sequence.
+        # Straight on measured better: a vehicle given the plan turns onto it at the next
+        # centre, before the next decision arrives, and the receding horizon often changes
+        # that plan; straight on, it turns only once told (demo: 100 % vs ~99 % of the
+        # frames on plan, and every decision equal to simulate's instead of ~65 %).
+        rest = list(getattr(dec, "sequence", ()))[1:] if self.opt.lookahead == "plan" else []
+        for u in rest:
             state = state.step(int(u))
             if not (0 <= state.x < area.width and 0 <= state.y < area.height):
                 break
             cells.append((state.x, state.y))
-        while len(cells) < 3:  # a buffer straight ahead, so the vehicle never loiters
+        while len(cells) < 3:
+            # A buffer straight ahead, so the vehicle never slows or loiters; it may lie
+            # outside the grid (the next decision always comes before the vehicle does).
             state = state.step(0)
-            if not (0 <= state.x < area.width and 0 <= state.y < area.height):
-                break
             cells.append((state.x, state.y))
         t0 = self.mission_t0 if self.mission_t0 is not None else 0.0
         c.pending_plan = _Plan(k, cells, t0 + (k + 1) * sc.step_s)
@@ -730,7 +738,7 @@ class Runner:
 
     def _mission_items(self, c: Craft, plan: _Plan) -> list[MissionItem]:
         spec = self.scenario.vehicles[c.index]
-        acc = 0.2 * self.scenario.area.cell_m
+        acc = ACCEPT_CELLS * self.scenario.area.cell_m
         items: list[MissionItem] = []
         for cell, speed in zip(plan.cells, self._leg_speeds(c, plan), strict=True):
             lat, lon = self.geo.cell_center_latlon(*cell)

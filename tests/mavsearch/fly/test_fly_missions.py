@@ -102,7 +102,14 @@ def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory:
     # Same inputs, same decisions: nothing differs before a vehicle first reported a
     # cell other than its planned one (the only way flying differs from simulating).
     assert fid["first_diff"] >= fid["first_mismatch"]
-    assert fid["cell_agreement"] >= 0.9
+    assert fid["cell_agreement"] >= 0.95
+    if fid["first_mismatch"] == 120:  # flown exactly on plan: the very same search
+        sim = simulate(load_scenario(DEMO), 0)
+        assert fid["identical"] == 1.0
+        assert summary["coverage_curve"] == sim.coverage_curve.tolist()
+        assert summary["exchanges"] == int(sim.exchanges.sum())
+        assert [(c["target"], c["step"], c["vehicle"]) for c in summary["captures"]] == \
+            [(c.target, c.step, c.vehicle) for c in sim.captures]
     for name in ("summary.json", "timeline.csv", "map.png", "coverage.png", "flight.jsonl"):
         assert (out / name).stat().st_size > 0
 
