@@ -31,10 +31,24 @@ sys.path.insert(0, str(ROOT))
 
 from mavsearch.fly.demo import free_port_base  # noqa: E402
 from mavsearch.scenario import load_scenario  # noqa: E402
+from mavsearch.simulate import simulate  # noqa: E402
 
 
 def _cpu(ru: Any) -> float:
     return float(ru.ru_utime + ru.ru_stime)
+
+
+def _identical(scenario: str, log: Path, steps: int) -> float:
+    """Fraction of fly's decisions equal to simulate's (same scenario, seed 0)."""
+    sim = simulate(load_scenario(scenario), 0, steps=steps)
+    same = total = 0
+    for line in log.read_text().splitlines():
+        rec = json.loads(line)
+        if rec["kind"] != "decision" or rec["step"] + 1 >= steps:
+            continue
+        total += 1
+        same += tuple(rec["cell"]) == tuple(sim.tracks[rec["step"] + 1, rec["vehicle"] - 1, :2])
+    return same / max(total, 1)
 
 
 def fly_once(scenario: str, speed: float, steps: int | None, radio: str,
@@ -66,6 +80,7 @@ def fly_once(scenario: str, speed: float, steps: int | None, radio: str,
         if fly.returncode != 0:
             raise SystemExit(f"fly exited {fly.returncode} at speed {speed}")
         summary = json.loads(out_path.read_text())
+        identical = _identical(scenario, Path(tmp) / "out" / "flight.jsonl", summary["steps"])
     f = summary["fly"]
     decisions = sum(summary["modes"].values())
     return {
@@ -82,6 +97,7 @@ def fly_once(scenario: str, speed: float, steps: int | None, radio: str,
         "targets": sum(summary["targets"].values()),
         "exchanges": summary["exchanges"],
         "on_plan": 1 - f["cell_mismatch"] / max(decisions, 1),
+        "identical": identical,
         "missed": f["missed_frames"],
         "uploads": sum(v["uploads"] for v in f["vehicles"]),
         "retries": sum(v["upload_retries"] for v in f["vehicles"]),
@@ -101,7 +117,8 @@ def main() -> int:
     rows = [fly_once(args.scenario, float(s), args.steps, args.radio, args.vehicle_type)
             for s in args.speeds.split(",")]
     cols = ["speed", "steps", "mission_s", "wall_s", "speed_seen", "fly_cpu_s", "emu_cpu_s",
-            "coverage", "captured", "exchanges", "on_plan", "missed", "uploads", "retries",
+            "coverage", "captured", "exchanges", "on_plan", "identical", "missed", "uploads",
+            "retries",
             "bytes_per_msg"]
     table = Table(title=f"fly {Path(args.scenario).name} over MAVLink "
                         f"({args.vehicle_type}, radio {args.radio})")

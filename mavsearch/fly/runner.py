@@ -637,8 +637,9 @@ class Runner:
             if not alive[c.index]:
                 continue
             for s in late:
+                # Fused now (fusion commutes), counted under radio_late, not as a step-k
+                # exchange: simulate's exchanges are the fusions of step-k snapshots.
                 c.agent.fuse(s)
-                fused += 1
             for s in now:
                 c.agent.fuse(s)
                 heard[c.index].append((s.index, s.cell))  # its step-k cell, from its message
