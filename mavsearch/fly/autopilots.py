@@ -158,7 +158,7 @@ class ArduPilot(Autopilot):
         return [self._mode("RTL")]
 
 
-_COPTER_TYPES = {
+ROTORCRAFT = {
     mavlink.MAV_TYPE_QUADROTOR,
     mavlink.MAV_TYPE_HEXAROTOR,
     mavlink.MAV_TYPE_OCTOROTOR,
@@ -172,5 +172,5 @@ def dialect_for(autopilot: int, mav_type: int) -> Autopilot:
     if autopilot == mavlink.MAV_AUTOPILOT_PX4:
         return Px4()
     if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ArduPilot(copter=mav_type in _COPTER_TYPES)
+        return ArduPilot(copter=mav_type in ROTORCRAFT)
     return Autopilot()

@@ -44,7 +44,7 @@ from mavsearch.core.comm import comm_matrix
 from mavsearch.core.grid import UavState
 from mavsearch.errors import UsageError
 from mavsearch.fly import commands, mission_protocol
-from mavsearch.fly.autopilots import dialect_for
+from mavsearch.fly.autopilots import ROTORCRAFT, dialect_for
 from mavsearch.fly.craft import DONE, LOST, READY, SEARCHING, Craft
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
@@ -317,11 +317,14 @@ class Runner:
                                   and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
                                   f"vehicle {craft.number} did not reach its altitude")
             # Hold a few cells behind the start cell, on the start heading's line.
-            hold = self._run_in_point(craft.index, RUN_IN_CELLS)
+            # Far enough back to line up on the start heading after turning in.
+            r = self._turn_radius(craft)
+            run_in = max(RUN_IN_CELLS, 2.5 * r / sc.area.cell_m)
+            hold = self._run_in_point(craft.index, run_in)
             items = [change_speed(spec.speed_mps), waypoint(*hold, spec.altitude_m, 0.0)]
             await self._upload(craft, items)
             await self._start_mission(craft)
-            reach = 0.5 * sc.area.cell_m + 1.5 * self._turn_radius(spec.speed_mps)
+            reach = 0.5 * sc.area.cell_m + 1.5 * r
             await self._until(lambda: self._distance_to(craft, hold) <= reach,
                               f"vehicle {craft.number} did not reach its holding point")
             craft.status = READY
@@ -347,16 +350,20 @@ class Runner:
         bearing = math.degrees(math.atan2(e2 - east, n2 - north))
         turn = abs((bearing - p.heading_deg + 180.0) % 360.0 - 180.0) if math.isfinite(
             p.heading_deg) else 180.0
-        r = self._turn_radius(self.scenario.vehicles[craft.index].speed_mps)
+        r = self._turn_radius(craft)
         return math.hypot(e2 - east, n2 - north) + math.radians(turn) * r
 
     def _distance_to(self, craft: Craft, point: tuple[float, float]) -> float:
         p = craft.position
         return math.inf if p is None else distance_m(p.lat, p.lon, *point)
 
-    @staticmethod
-    def _turn_radius(speed: float) -> float:
-        # A 45-degree-bank coordinated turn: what a fixed-wing autopilot typically allows.
+    def _turn_radius(self, craft: Craft) -> float:
+        """Turn radius at cruise: 0 for a rotorcraft (it turns on the spot), else a
+        45-degree-bank coordinated turn, what a fixed-wing autopilot typically allows."""
+        hb = craft.link.heartbeat
+        if hb is not None and hb.type in ROTORCRAFT:
+            return 0.0
+        speed = self.scenario.vehicles[craft.index].speed_mps
         return speed * speed / 9.81
 
     async def _until(self, cond: Callable[[], bool], what: str) -> None:
