@@ -25,13 +25,15 @@ one that never comes back counts as a failure.  Nothing of this stops the run.
 Time: mission time is vehicle time (camera frames carry ``time_boot_ms``);
 wall clock is used only for protocol timeouts, for link loss and for bounded
 waits, each scaled by the measured speed factor where it stands for mission time.
+
+Take-off and the timed run-in are in :mod:`mavsearch.fly.launch`; turning
+decisions into missions or repositions, in :mod:`mavsearch.fly.dispatch`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -43,13 +45,14 @@ from mavsearch.core.agent import Agent, SharedState
 from mavsearch.core.comm import comm_matrix
 from mavsearch.core.grid import UavState
 from mavsearch.errors import UsageError
-from mavsearch.fly import commands, mission_protocol
-from mavsearch.fly.autopilots import ROTORCRAFT, dialect_for
-from mavsearch.fly.craft import DONE, LOST, READY, SEARCHING, Craft
+from mavsearch.fly import commands
+from mavsearch.fly.autopilots import dialect_for
+from mavsearch.fly.craft import DONE, LOST, SEARCHING, Craft
+from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
+from mavsearch.fly.launch import FlyError, area_anchored_at, launch, run_in
 from mavsearch.fly.link import Endpoint, VehicleLink, mavlink
-from mavsearch.fly.mission_protocol import MissionItem, MissionRejected, change_speed, waypoint
 from mavsearch.fly.radio import MeshRadio
 from mavsearch.geo import GridGeo, distance_m
 from mavsearch.protocol import CameraFrame, Detection
@@ -58,10 +61,9 @@ from sim_autopilot.world import Capture, World, footprint_cells
 
 MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
-RUN_IN_CELLS = 3.0  # the holding point is this many cells behind the start cell
-ACCEPT_CELLS = 0.2  # waypoint acceptance radius (0.05 measured no better on the demo)
-SPEED_TRIM = 0.25  # the first leg's speed may differ this much from nominal to catch up
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
+
+__all__ = ["FlyError", "FlyOptions", "FlyResult", "Runner", "StepRecord"]
 
 
 @dataclass
@@ -110,17 +112,6 @@ class FlyResult:
     speed_factor: float = 0.0
     interrupted: bool = False
     notes: list[str] = field(default_factory=list)
-
-
-class FlyError(RuntimeError):
-    """The flight could not start (no takeoff, no start position...)."""
-
-
-@dataclass
-class _Plan:
-    k: int
-    cells: list[tuple[int, int]]
-    due_s: float  # vehicle time at which the vehicle should be over cells[0]
 
 
 class Runner:
@@ -273,9 +264,8 @@ class Runner:
         if far > REANCHOR_FACTOR * diag:
             # A vehicle somewhere else entirely (a SITL at its own default home):
             # carry the grid to it rather than fly tens of kilometres.
-            here = GridGeo(first.position.lat, first.position.lon, area.cell_m)
-            o_lat, o_lon = here.grid_to_latlon(-(sx + 0.5), -(sy + 0.5))
-            new_area = replace(area, origin_lat=o_lat, origin_lon=o_lon)
+            new_area = area_anchored_at(area, (sx, sy), first.position.lat, first.position.lon)
+            o_lat, o_lon = new_area.origin_lat, new_area.origin_lon
             self.scenario = replace(sc, area=new_area)
             self.geo = GridGeo.from_area(new_area)
             self.note(f"vehicle 1 is {far / 1000:.1f} km from its start cell {list((sx, sy))}: "
@@ -291,152 +281,16 @@ class Runner:
     # ------------------------------------------------------------------ prepare
 
     async def _prepare(self) -> None:
-        await asyncio.gather(*(self._launch(c) for c in self.crafts))
+        sc, timeout = self.scenario, self.opt.prepare_timeout_s
+        await asyncio.gather(*(launch(c, sc.vehicles[c.index], sc.area.cell_m, self.geo,
+                                      self.log, timeout) for c in self.crafts))
         self.note("all vehicles at their holding points: timed run-in to the start cells")
+        await run_in(self.crafts, sc, self.geo, self.vehicle_now, self.log, timeout)
         await self._start_cameras()
 
-    async def _launch(self, craft: Craft) -> None:
-        """Arm, take off and hold over the start-cell centre."""
-        sc = self.scenario
-        spec = sc.vehicles[craft.index]
-        link, exp, d = craft.link, craft.expectations, craft.dialect
-        pos = craft.position
-        assert pos is not None
-        try:
-            with contextlib.suppress(HandshakeTimeout):
-                # A tight holding circle (PX4 fixed-wing loiter radius), best effort.
-                await commands.param_set(link, exp, "NAV_LOITER_RAD",
-                                         max(10.0, 0.3 * sc.area.cell_m), retries=1)
-            if pos.rel_alt_m < 0.5 * spec.altitude_m:
-                for cmd, params in d.before_arm():
-                    await commands.command_long(link, exp, cmd, params)
-                await commands.command_long(link, exp, *d.arm())
-                cmd, params = d.takeoff(pos.alt_amsl_m - pos.rel_alt_m + spec.altitude_m)
-                await commands.command_long(link, exp, cmd, params)
-                await self._until(lambda: craft.position is not None
-                                  and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
-                                  f"vehicle {craft.number} did not reach its altitude")
-            # Hold a few cells behind the start cell, on the start heading's line.
-            # Far enough back to line up on the start heading after turning in.
-            r = self._turn_radius(craft)
-            run_in = max(RUN_IN_CELLS, 2.5 * r / sc.area.cell_m)
-            hold = self._run_in_point(craft.index, run_in)
-            items = [change_speed(spec.speed_mps), waypoint(*hold, spec.altitude_m, 0.0)]
-            await self._upload(craft, items)
-            await self._start_mission(craft)
-            reach = 0.5 * sc.area.cell_m + 1.5 * r
-            await self._until(lambda: self._distance_to(craft, hold) <= reach,
-                              f"vehicle {craft.number} did not reach its holding point")
-            craft.status = READY
-            self.log.write("link", event="ready", vehicle=craft.number)
-        except (HandshakeTimeout, commands.CommandFailed, MissionRejected) as exc:
-            raise FlyError(f"vehicle {craft.number} ({link.url}): {exc}") from None
-
-    def _run_in_point(self, index: int, cells: float) -> tuple[float, float]:
-        """lat/lon ``cells`` behind (negative: ahead of) the start-cell centre, on its heading."""
-        v = self.scenario.vehicles[index]
-        hd = math.radians(v.heading_deg)
-        gx = v.start[0] + 0.5 - cells * math.cos(hd)
-        gy = v.start[1] + 0.5 - cells * math.sin(hd)
-        return self.geo.grid_to_latlon(gx, gy)
-
-    def _path_to(self, craft: Craft, point: tuple[float, float]) -> float:
-        """Flight path to ``point``: the straight line plus the arc to turn onto it."""
-        p = craft.position
-        if p is None:
-            return math.inf
-        east, north = self.geo.latlon_to_metres(p.lat, p.lon)
-        e2, n2 = self.geo.latlon_to_metres(*point)
-        bearing = math.degrees(math.atan2(e2 - east, n2 - north))
-        turn = abs((bearing - p.heading_deg + 180.0) % 360.0 - 180.0) if math.isfinite(
-            p.heading_deg) else 180.0
-        r = self._turn_radius(craft)
-        return math.hypot(e2 - east, n2 - north) + math.radians(turn) * r
-
-    def _distance_to(self, craft: Craft, point: tuple[float, float]) -> float:
-        p = craft.position
-        return math.inf if p is None else distance_m(p.lat, p.lon, *point)
-
-    def _turn_radius(self, craft: Craft) -> float:
-        """Turn radius at cruise: 0 for a rotorcraft (it turns on the spot), else a
-        45-degree-bank coordinated turn, what a fixed-wing autopilot typically allows."""
-        hb = craft.link.heartbeat
-        if hb is not None and hb.type in ROTORCRAFT:
-            return 0.0
-        speed = self.scenario.vehicles[craft.index].speed_mps
-        return speed * speed / 9.81
-
-    async def _until(self, cond: Callable[[], bool], what: str) -> None:
-        deadline = time.monotonic() + self.opt.prepare_timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                raise FlyError(f"{what} within {self.opt.prepare_timeout_s:g} s")
-            await asyncio.sleep(0.01)
-
-    async def _start_mission(self, craft: Craft) -> None:
-        last: Exception | None = None
-        for cmd, params in craft.dialect.start_mission():
-            try:
-                await commands.command_long(craft.link, craft.expectations, cmd, params)
-                return
-            except (HandshakeTimeout, commands.CommandFailed) as exc:
-                last = exc
-        assert last is not None
-        raise last
-
     async def _start_cameras(self) -> None:
-        """The timed run-in: every vehicle crosses its start-cell centre at the same T0.
-
-        From their holding points each vehicle flies through its start-cell
-        centre along its start heading; a closed loop on DO_CHANGE_SPEED sets
-        speed = distance left / time left so that all arrive at one vehicle
-        time T0, when all cameras start at once (frame 0 = step 0).  The
-        vehicles share one clock (one emulator, or GPS time), so their frames
-        then tick together.
-        """
-        sc = self.scenario
-        n = len(self.crafts)
-        starts = [self.geo.cell_center_latlon(*sc.vehicles[c.index].start) for c in self.crafts]
-        t0 = max(self.vehicle_now(c) for c in self.crafts) + max(
-            self._path_to(c, starts[c.index]) / (0.9 * sc.vehicles[c.index].speed_mps)
-            for c in self.crafts) + 0.5 * sc.step_s
-        self.log.write("note", text=f"run-in: all vehicles over their start cells at vehicle "
-                                    f"time {t0:.1f} s")
-        released = [False] * n
-        last = [0.0] * n
-        deadline = time.monotonic() + self.opt.prepare_timeout_s
-        while self.vehicle_now(self.crafts[0]) < t0 - 0.02 * sc.step_s:
-            if time.monotonic() > deadline:
-                raise FlyError("the run-in to the start cells did not finish")
-            for c in self.crafts:
-                i = c.index
-                spec = sc.vehicles[i]
-                left = t0 - self.vehicle_now(c)
-                if not released[i]:
-                    # Leave the holding circle when flying in at cruise takes what is left.
-                    if self._path_to(c, starts[i]) >= 0.95 * left * spec.speed_mps:
-                        released[i] = True
-                        ahead = [self._run_in_point(i, -j) for j in (1, 2, 3)]
-                        items = [change_speed(spec.speed_mps),
-                                 waypoint(*starts[i], spec.altitude_m, 0.0)]
-                        items += [waypoint(*p, spec.altitude_m, 0.0) for p in ahead]
-                        await self._upload(c, items)
-                        await mission_protocol.set_current(c.link, c.expectations,
-                                                           c.dialect.first_waypoint_seq(),
-                                                           retries=2)
-                    continue
-                if left <= 0.05 * sc.step_s or c.mission_current > 1:
-                    continue  # passed the start-cell centre (item 1): nothing left to trim
-                want = self._distance_to(c, starts[i]) / left
-                want = min(max(want, 0.5 * spec.speed_mps), 1.5 * spec.speed_mps)
-                if abs(want - last[i]) > 0.02 * spec.speed_mps:
-                    last[i] = want
-                    with contextlib.suppress(HandshakeTimeout, commands.CommandFailed):
-                        await commands.command_long(
-                            c.link, c.expectations, mavlink.MAV_CMD_DO_CHANGE_SPEED,
-                            (1.0, want, -1.0), retries=1)
-            await asyncio.sleep(0.005)
-        step_s = sc.step_s
+        """All cameras at once, at the end of the run-in (frame 0 = step 0)."""
+        step_s = self.scenario.step_s
         results = await asyncio.gather(
             *(commands.command_long(c.link, c.expectations, MAV_CMD_IMAGE_START_CAPTURE,
                                     (0.0, step_s, 0.0), check=False) for c in self.crafts),
@@ -482,8 +336,9 @@ class Runner:
         if self.radio is None:
             self.note("radio local: map sharing is gated inside the planner by the vehicles' "
                       "reported cells and the scenario's R(t), not by a real radio")
+        dispatcher = Dispatcher(sc, self.geo, self.log, self.opt.dispatch, self.opt.lookahead)
         for c in self.crafts:
-            self._tasks.append(asyncio.create_task(self._dispatcher(c)))
+            self._tasks.append(asyncio.create_task(dispatcher.serve(c)))
         self._tasks.append(asyncio.create_task(self._watch_links()))
         for k in range(self.steps):
             if self._stop.is_set():
@@ -526,7 +381,7 @@ class Runner:
                 self.log.write("decision", vehicle=c.number, step=k, mission_s=t_s, u=dec.u,
                                cell=[dec.next_state.x, dec.next_state.y], mode=dec.mode,
                                neighbours=[j for j, _ in heard], sequence=list(dec.sequence))
-                self._plan(c, k, dec)
+                dispatcher.plan(c, k, dec, self.mission_t0)
             self.result.records.append(StepRecord(k, alive, cells, headings, exchanges, r,
                                                   time.monotonic() - self._wall0))
             self.result.mission_s = t_s
@@ -656,125 +511,6 @@ class Runner:
                        bytes_per_message=round(self.radio.counters.bytes_per_message, 1))
         return heard, fused
 
-    # ------------------------------------------------------------------ dispatch
-
-    def _plan(self, c: Craft, k: int, dec: object) -> None:
-        sc = self.scenario
-        area = sc.area
-        state: UavState = c.agent.state
-        cells = [(state.x, state.y)]
-        # Beyond the decided cell: straight on (default) or the rest of the planned sequence.
-        # Straight on measured better: a vehicle given the plan turns onto it at the next
-        # centre, before the next decision arrives, and the receding horizon often changes
-        # that plan; straight on, it turns only once told (demo: 100 % vs ~99 % of the
-        # frames on plan, and every decision equal to simulate's instead of ~65 %).
-        rest = list(getattr(dec, "sequence", ()))[1:] if self.opt.lookahead == "plan" else []
-        for u in rest:
-            state = state.step(int(u))
-            if not (0 <= state.x < area.width and 0 <= state.y < area.height):
-                break
-            cells.append((state.x, state.y))
-        while len(cells) < 3:
-            # A buffer straight ahead, so the vehicle never slows or loiters; it may lie
-            # outside the grid (the next decision always comes before the vehicle does).
-            state = state.step(0)
-            cells.append((state.x, state.y))
-        t0 = self.mission_t0 if self.mission_t0 is not None else 0.0
-        c.pending_plan = _Plan(k, cells, t0 + (k + 1) * sc.step_s)
-        c.plan_ready.set()
-
-    async def _dispatcher(self, c: Craft) -> None:
-        while True:
-            await c.plan_ready.wait()
-            c.plan_ready.clear()
-            plan = c.pending_plan
-            if not isinstance(plan, _Plan) or c.status != SEARCHING:
-                continue
-            try:
-                if self.opt.dispatch == "reposition":
-                    await self._reposition(c, plan)
-                else:
-                    items = self._mission_items(c, plan)
-                    res = await self._upload(c, items)
-                    self.log.write("upload", vehicle=c.number, step=plan.k, items=len(items),
-                                   attempts=res.attempts, resent=res.resent,
-                                   cells=[list(x) for x in plan.cells],
-                                   speeds=[round(i.param2, 2) for i in items[::2]])
-                    # Fly the new mission from its first item, whatever the autopilot keeps.
-                    first = c.dialect.first_waypoint_seq()
-                    await mission_protocol.set_current(c.link, c.expectations, first, retries=2)
-                    if plan.k == 0 and not c.mode.endswith("MISSION"):
-                        await self._start_mission(c)
-            except (HandshakeTimeout, MissionRejected, commands.CommandFailed) as exc:
-                c.upload_failures += 1
-                self.log.write("upload", vehicle=c.number, step=plan.k, failed=str(exc))
-
-    def _leg_speeds(self, c: Craft, plan: _Plan) -> list[float]:
-        """Commanded speed per leg so that each cell centre is reached at its step time.
-
-        Each leg's nominal speed is its length / step_s (one cell straight or
-        sqrt 2 cells diagonal per step).  The first leg is corrected for where
-        the vehicle really is: distance / time left, but kept within
-        ``SPEED_TRIM`` of nominal.  Large corrections overshoot: a vehicle that
-        sprints to catch up a cell arrives too fast and is a cell early next
-        step (measured on the emulator), so small steady trims win.
-        """
-        sc = self.scenario
-        spec = sc.vehicles[c.index]
-        lo_abs, hi_abs = 0.5 * spec.speed_mps, 1.5 * spec.speed_mps
-        pts = [self.geo.cell_center_latlon(*cell) for cell in plan.cells]
-        pos = c.position
-        legs = []
-        start = (pos.lat, pos.lon) if pos is not None else pts[0]
-        state = c.agent.state
-        prev = self.geo.cell_center_latlon(*self._cell_before(state))
-        for a, b in itertools.pairwise([prev, *pts]):
-            legs.append(distance_m(*a, *b) / sc.step_s)
-        speeds = list(legs)
-        if pos is not None:
-            left = plan.due_s - pos.time_s  # distance and time both from the sample
-            if left > 0.1 * sc.step_s:
-                want = distance_m(*start, *pts[0]) / left
-                speeds[0] = min(max(want, (1 - SPEED_TRIM) * legs[0]), (1 + SPEED_TRIM) * legs[0])
-        return [min(max(v, lo_abs), hi_abs) for v in speeds]
-
-    @staticmethod
-    def _cell_before(state: UavState) -> tuple[int, int]:
-        """The cell a UAV in ``state`` came from (one cell back along its heading)."""
-        back = state.step(4)  # turning 180 degrees then one move = one cell behind
-        return back.x, back.y
-
-    def _mission_items(self, c: Craft, plan: _Plan) -> list[MissionItem]:
-        spec = self.scenario.vehicles[c.index]
-        acc = ACCEPT_CELLS * self.scenario.area.cell_m
-        items: list[MissionItem] = []
-        for cell, speed in zip(plan.cells, self._leg_speeds(c, plan), strict=True):
-            lat, lon = self.geo.cell_center_latlon(*cell)
-            items.append(change_speed(speed))
-            items.append(waypoint(lat, lon, spec.altitude_m, acc))
-        return items
-
-    async def _reposition(self, c: Craft, plan: _Plan) -> None:
-        spec = self.scenario.vehicles[c.index]
-        lat, lon = self.geo.cell_center_latlon(*plan.cells[0])
-        speed = self._leg_speeds(c, plan)[0]
-        await commands.command_int(c.link, c.expectations, mavlink.MAV_CMD_DO_REPOSITION,
-                                   (speed, float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE),
-                                    0.0, math.nan), lat, lon, spec.altitude_m)
-        c.uploads += 1
-        self.log.write("upload", vehicle=c.number, step=plan.k, reposition=list(plan.cells[0]),
-                       speed=round(speed, 2))
-
-    async def _upload(self, c: Craft, items: list[MissionItem]) -> mission_protocol.UploadResult:
-        if c.dialect.mission_item0_is_home:
-            pos = c.position
-            home = waypoint(pos.lat, pos.lon, 0.0) if pos else waypoint(0.0, 0.0, 0.0)
-            items = [home, *items]
-        res = await mission_protocol.upload_mission(c.link, c.expectations, items)
-        c.uploads += 1
-        c.upload_retries += res.attempts - 1 + res.resent
-        return res
-
     # ------------------------------------------------------------------ links
 
     async def _watch_links(self) -> None:
@@ -800,9 +536,7 @@ class Runner:
             x, y = self.geo.latlon_to_cell(pos.lat, pos.lon)
             area = self.scenario.area
             if 0 <= x < area.width and 0 <= y < area.height and math.isfinite(pos.heading_deg):
-                # Compass degrees -> heading index (0 = east, counter-clockwise).
-                psi = round(((90.0 - pos.heading_deg) % 360.0) / 45.0) % 8
-                c.agent.state = UavState(x, y, psi)
+                c.agent.state = UavState(x, y, heading_index(pos.heading_deg))
         # Frames from before the loss are stale; the next frame re-enters the step loop.
         c.frames = {n: f for n, f in c.frames.items() if n > self.k}
         self.event("rejoined", c, cell=[c.agent.state.x, c.agent.state.y])
@@ -864,3 +598,8 @@ class Runner:
             except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
                 continue
         return False
+
+
+def heading_index(compass_deg: float) -> int:
+    """Compass degrees -> the planner's heading index (0 = east, counter-clockwise)."""
+    return round(((90.0 - compass_deg) % 360.0) / 45.0) % 8

@@ -1,0 +1,197 @@
+"""Decisions to vehicles: rolling missions (or DO_REPOSITION) with timed leg speeds.
+
+After each decision the runner hands the craft a :class:`Plan` (the decided
+cell and a few cells beyond, and when the vehicle is due over the first);
+one :meth:`Dispatcher.serve` task per craft sends the newest plan, dropping
+any older one still waiting.  ``--dispatch mission``: each cell centre is a
+waypoint preceded by a DO_CHANGE_SPEED set so that the vehicle reaches it at
+its step time; ``--dispatch reposition``: one DO_REPOSITION to the decided cell.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from mavsearch.core.grid import UavState
+from mavsearch.fly import commands, mission_protocol
+from mavsearch.fly.craft import SEARCHING, Craft, Position
+from mavsearch.fly.flightlog import FlightLog
+from mavsearch.fly.handshake import HandshakeTimeout
+from mavsearch.fly.link import mavlink
+from mavsearch.fly.mission_protocol import MissionItem, MissionRejected, change_speed, waypoint
+from mavsearch.geo import GridGeo, distance_m
+from mavsearch.scenario import Scenario
+
+ACCEPT_CELLS = 0.2  # waypoint acceptance radius (0.05 measured no better on the demo)
+SPEED_TRIM = 0.25  # the first leg's speed may differ this much from nominal to catch up
+
+
+@dataclass
+class Plan:
+    k: int
+    cells: list[tuple[int, int]]
+    due_s: float  # vehicle time at which the vehicle should be over cells[0]
+
+
+def plan_cells(state: UavState, rest: Sequence[int], width: int,
+               height: int) -> list[tuple[int, int]]:
+    """The cell of ``state``, then the cells the moves ``rest`` reach (up to the grid edge),
+    then straight on until there are at least three."""
+    cells = [(state.x, state.y)]
+    for u in rest:
+        state = state.step(int(u))
+        if not (0 <= state.x < width and 0 <= state.y < height):
+            break
+        cells.append((state.x, state.y))
+    while len(cells) < 3:
+        # A buffer straight ahead, so the vehicle never slows or loiters; it may lie
+        # outside the grid (the next decision always comes before the vehicle does).
+        state = state.step(0)
+        cells.append((state.x, state.y))
+    return cells
+
+
+def cell_before(state: UavState) -> tuple[int, int]:
+    """The cell a UAV in ``state`` came from (one cell back along its heading)."""
+    back = state.step(4)  # turning 180 degrees then one move = one cell behind
+    return back.x, back.y
+
+
+def leg_speeds(plan: Plan, state: UavState, position: Position | None, cruise_mps: float,
+               geo: GridGeo, step_s: float) -> list[float]:
+    """Commanded speed per leg so that each cell centre is reached at its step time.
+
+    Each leg's nominal speed is its length / step_s (one cell straight or
+    sqrt 2 cells diagonal per step), the first leg starting from the cell
+    before ``state``.  The first leg is corrected for where the vehicle
+    really is (``position``): distance / time left, but kept within
+    ``SPEED_TRIM`` of nominal.  Large corrections overshoot: a vehicle that
+    sprints to catch up a cell arrives too fast and is a cell early next
+    step (measured on the emulator), so small steady trims win.
+    """
+    lo_abs, hi_abs = 0.5 * cruise_mps, 1.5 * cruise_mps
+    pts = [geo.cell_center_latlon(*cell) for cell in plan.cells]
+    legs = []
+    start = (position.lat, position.lon) if position is not None else pts[0]
+    prev = geo.cell_center_latlon(*cell_before(state))
+    for a, b in itertools.pairwise([prev, *pts]):
+        legs.append(distance_m(*a, *b) / step_s)
+    speeds = list(legs)
+    if position is not None:
+        left = plan.due_s - position.time_s  # distance and time both from the sample
+        if left > 0.1 * step_s:
+            want = distance_m(*start, *pts[0]) / left
+            speeds[0] = min(max(want, (1 - SPEED_TRIM) * legs[0]), (1 + SPEED_TRIM) * legs[0])
+    return [min(max(v, lo_abs), hi_abs) for v in speeds]
+
+
+def mission_items(cells: Sequence[tuple[int, int]], speeds: Sequence[float], geo: GridGeo,
+                  altitude_m: float, accept_m: float) -> list[MissionItem]:
+    """DO_CHANGE_SPEED then the waypoint at the cell centre, for each cell."""
+    items: list[MissionItem] = []
+    for cell, speed in zip(cells, speeds, strict=True):
+        lat, lon = geo.cell_center_latlon(*cell)
+        items.append(change_speed(speed))
+        items.append(waypoint(lat, lon, altitude_m, accept_m))
+    return items
+
+
+async def upload(craft: Craft, items: list[MissionItem]) -> mission_protocol.UploadResult:
+    """Upload ``items`` as the craft's mission (behind a home item where its autopilot
+    takes item 0 for home), counting the upload and its retries on the craft."""
+    if craft.dialect.mission_item0_is_home:
+        pos = craft.position
+        home = waypoint(pos.lat, pos.lon, 0.0) if pos else waypoint(0.0, 0.0, 0.0)
+        items = [home, *items]
+    res = await mission_protocol.upload_mission(craft.link, craft.expectations, items)
+    craft.uploads += 1
+    craft.upload_retries += res.attempts - 1 + res.resent
+    return res
+
+
+async def start_mission(craft: Craft) -> None:
+    """Switch the craft to mission mode, trying its autopilot's ways in turn."""
+    last: Exception | None = None
+    for cmd, params in craft.dialect.start_mission():
+        try:
+            await commands.command_long(craft.link, craft.expectations, cmd, params)
+            return
+        except (HandshakeTimeout, commands.CommandFailed) as exc:
+            last = exc
+    assert last is not None
+    raise last
+
+
+class Dispatcher:
+    """Turns each craft's decisions into plans and sends them; see the module docstring."""
+
+    def __init__(self, scenario: Scenario, geo: GridGeo, log: FlightLog, mode: str,
+                 lookahead: str) -> None:
+        self.scenario = scenario
+        self.geo = geo
+        self.log = log
+        self.mode = mode  # "mission" or "reposition"
+        self.lookahead = lookahead  # "straight" or "plan"
+
+    def plan(self, c: Craft, k: int, dec: object, mission_t0: float | None) -> None:
+        """Hand the craft its plan after its step-k decision ``dec`` (already advanced)."""
+        sc = self.scenario
+        # Beyond the decided cell: straight on (default) or the rest of the planned sequence.
+        # Straight on measured better: a vehicle given the plan turns onto it at the next
+        # centre, before the next decision arrives, and the receding horizon often changes
+        # that plan; straight on, it turns only once told (demo: 100 % vs ~99 % of the
+        # frames on plan, and every decision equal to simulate's instead of ~65 %).
+        rest = list(getattr(dec, "sequence", ()))[1:] if self.lookahead == "plan" else []
+        cells = plan_cells(c.agent.state, rest, sc.area.width, sc.area.height)
+        t0 = mission_t0 if mission_t0 is not None else 0.0
+        c.pending_plan = Plan(k, cells, t0 + (k + 1) * sc.step_s)
+        c.plan_ready.set()
+
+    async def serve(self, c: Craft) -> None:
+        """Forever: send the craft's newest plan while it is searching."""
+        while True:
+            await c.plan_ready.wait()
+            c.plan_ready.clear()
+            plan = c.pending_plan
+            if not isinstance(plan, Plan) or c.status != SEARCHING:
+                continue
+            try:
+                if self.mode == "reposition":
+                    await self._reposition(c, plan)
+                else:
+                    spec = self.scenario.vehicles[c.index]
+                    speeds = self._leg_speeds(c, plan)
+                    items = mission_items(plan.cells, speeds, self.geo, spec.altitude_m,
+                                          ACCEPT_CELLS * self.scenario.area.cell_m)
+                    res = await upload(c, items)
+                    self.log.write("upload", vehicle=c.number, step=plan.k, items=len(items),
+                                   attempts=res.attempts, resent=res.resent,
+                                   cells=[list(x) for x in plan.cells],
+                                   speeds=[round(i.param2, 2) for i in items[::2]])
+                    # Fly the new mission from its first item, whatever the autopilot keeps.
+                    first = c.dialect.first_waypoint_seq()
+                    await mission_protocol.set_current(c.link, c.expectations, first, retries=2)
+                    if plan.k == 0 and not c.mode.endswith("MISSION"):
+                        await start_mission(c)
+            except (HandshakeTimeout, MissionRejected, commands.CommandFailed) as exc:
+                c.upload_failures += 1
+                self.log.write("upload", vehicle=c.number, step=plan.k, failed=str(exc))
+
+    def _leg_speeds(self, c: Craft, plan: Plan) -> list[float]:
+        return leg_speeds(plan, c.agent.state, c.position,
+                          self.scenario.vehicles[c.index].speed_mps, self.geo,
+                          self.scenario.step_s)
+
+    async def _reposition(self, c: Craft, plan: Plan) -> None:
+        spec = self.scenario.vehicles[c.index]
+        lat, lon = self.geo.cell_center_latlon(*plan.cells[0])
+        speed = self._leg_speeds(c, plan)[0]
+        await commands.command_int(c.link, c.expectations, mavlink.MAV_CMD_DO_REPOSITION,
+                                   (speed, float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE),
+                                    0.0, math.nan), lat, lon, spec.altitude_m)
+        c.uploads += 1
+        self.log.write("upload", vehicle=c.number, step=plan.k, reposition=list(plan.cells[0]),
+                       speed=round(speed, 2))
