@@ -57,6 +57,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default: the scenario's, else unlimited)",
     )
     p.add_argument(
+        "--no-camera",
+        action="store_true",
+        help="vehicles without the emulated camera: MAV_CMD_IMAGE_START_CAPTURE is "
+        "UNSUPPORTED, as on a PX4 SITL without one",
+    )
+    p.add_argument(
         "--fault-clock",
         choices=TIME_BASES,
         default="mission",
@@ -73,6 +79,7 @@ def extension_options(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "radio_range_m": radio_range,
         "fault_time_base": getattr(args, "fault_clock", "mission"),
+        "camera": not getattr(args, "no_camera", False),
     }
 
 
@@ -92,6 +99,7 @@ class Extensions:
         seed: int = 0,
         radio_range_m: float | None = None,
         fault_time_base: str = "mission",
+        camera: bool = True,
     ) -> None:
         self.vehicles = dict(vehicles)
         self.links = dict(links)
@@ -117,6 +125,7 @@ class Extensions:
                 mission_clock=self.clock,
             )
             for sysid, vehicle in self.vehicles.items()
+            if camera
         }
         range_at: Callable[[float], float]
         if radio_range_m is not None:

@@ -96,12 +96,11 @@ def test_demo_runs_the_bundled_emulator(tmp_path: Path) -> None:
     assert (out / "flight.jsonl").exists() and (out / "coverage.png").exists()
 
 
-def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path,
-                                           monkeypatch: Any) -> None:
+def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path) -> None:
     """A third-party autopilot has no emulated camera: fly takes frames from its world model.
 
-    The emulator's camera is made unreachable by asking for a command it does not
-    know (so it answers UNSUPPORTED, as PX4 SITL without our camera would).
+    The emulator runs with ``--no-camera``, so it answers the camera command
+    UNSUPPORTED, as a PX4 SITL without our camera would.
     """
     import asyncio
 
@@ -110,8 +109,8 @@ def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path
     from mavsearch.scenario import load_scenario
 
     scen = _short(tmp_path, 10)
-    emu = emulator_factory("--radio-range", "0", vehicles=3, speed=40.0, scenario=scen)
-    monkeypatch.setattr(runner_mod, "MAV_CMD_IMAGE_START_CAPTURE", 31998)
+    emu = emulator_factory("--radio-range", "0", "--no-camera", vehicles=3, speed=40.0,
+                           scenario=scen)
     opts = runner_mod.FlyOptions(
         scenario=load_scenario(scen),
         endpoints=[parse_url(f"udpin:127.0.0.1:{p}") for p in emu.gcs_ports],
