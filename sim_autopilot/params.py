@@ -115,3 +115,32 @@ class ParamStore:
 
     def all_messages(self) -> list[mavlink2.MAVLink_param_value_message]:
         return [self.value_message(n) for n in self._order]
+
+
+def answer(
+    store: ParamStore, msg: mavlink2.MAVLink_message
+) -> tuple[list[mavlink2.MAVLink_message], bool]:
+    """One PARAM_* message -> (the replies, whether a value changed)."""
+    kind = msg.get_type()
+    if kind == "PARAM_REQUEST_LIST":
+        return list(store.all_messages()), False
+    if kind == "PARAM_REQUEST_READ":
+        name = store.name_at(msg.param_index) if msg.param_index >= 0 else _name(msg.param_id)
+        if name is None or store.type_of(name) is None:
+            return [], False
+        return [store.value_message(name)], False
+    if kind == "PARAM_SET":
+        name = _name(msg.param_id)
+        ptype = store.type_of(name)
+        if ptype is None:
+            return [], False  # PX4 ignores unknown names
+        # The type is ours, not the sender's: PX4 decodes by its own type.
+        changed = store.set(name, decode(msg.param_value, ptype))
+        return [store.value_message(name)], changed
+    return [], False
+
+
+def _name(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\0", 1)[0]

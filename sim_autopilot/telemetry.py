@@ -1,0 +1,313 @@
+"""What a vehicle streams, and when: PX4's telemetry messages and their rates.
+
+The builders are plain functions of the facts each message carries (the
+:class:`~sim_autopilot.vehicle.Vehicle` gathers them); :class:`StreamSchedule`
+decides which streams are due at a vehicle time.  Times are vehicle time:
+``time_boot_ms`` and ``time_usec`` are counted from boot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as M
+
+from sim_autopilot import kinematics as K
+from sim_autopilot import modes
+
+# PX4's "normal" MAVLink mode stream rates (Hz), mavlink_main.cpp.
+DEFAULT_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+}
+
+_SENSORS = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_AHRS
+    | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
+)
+_CAPABILITIES = (
+    M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+_PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 release, PX4's encoding
+
+
+# ================================================================ schedule
+
+
+@dataclass
+class _Stream:
+    interval_s: float  # <= 0: off
+    next_due: float
+
+
+class StreamSchedule:
+    """Message id -> interval; which are due.  ``next_due`` lets a tick skip the scan."""
+
+    def __init__(self, now: float) -> None:
+        self._streams = {mid: _Stream(1.0 / hz, now) for mid, hz in DEFAULT_RATES_HZ.items()}
+        self.next_due = now
+
+    def due(self, now: float) -> list[int]:
+        """The streams due at ``now``, each rescheduled."""
+        out = []
+        next_due = math.inf
+        for mid, s in self._streams.items():
+            if s.interval_s <= 0:
+                continue
+            if now >= s.next_due:
+                out.append(mid)
+                s.next_due += s.interval_s
+                if s.next_due <= now:  # at most one per tick: a fast clock drops the backlog
+                    s.next_due = now + s.interval_s
+            next_due = min(next_due, s.next_due)
+        self.next_due = next_due
+        return out
+
+    def set_interval(self, msg_id: int, interval_s: float, now: float) -> None:
+        """<= 0 disables; the next one is sent at once."""
+        s = self._streams.get(msg_id)
+        if s is None:
+            s = self._streams[msg_id] = _Stream(interval_s, now)
+        s.interval_s = interval_s
+        self.send_now(msg_id, now)
+
+    def send_now(self, msg_id: int, now: float) -> None:
+        """The stream's next message goes out at ``now`` (e.g. a mode change's heartbeat)."""
+        self._streams[msg_id].next_due = now
+        self.next_due = now
+
+    def interval_s(self, msg_id: int) -> float | None:
+        """None for a stream that was never set up; <= 0 when off."""
+        s = self._streams.get(msg_id)
+        return None if s is None else s.interval_s
+
+
+# ================================================================ messages
+
+
+def time_boot_ms(now: float, boot: float) -> int:
+    return int((now - boot) * 1000) & 0xFFFFFFFF
+
+
+def heartbeat(
+    fixed_wing: bool, mode: modes.Px4Mode, armed: bool, airborne: bool, failsafe: bool
+) -> M.MAVLink_message:
+    mav_type = M.MAV_TYPE_FIXED_WING if fixed_wing else M.MAV_TYPE_QUADROTOR
+    if failsafe or (not armed and airborne):
+        status = M.MAV_STATE_CRITICAL
+    else:
+        status = M.MAV_STATE_ACTIVE if armed else M.MAV_STATE_STANDBY
+    return M.MAVLink_heartbeat_message(
+        mav_type,
+        M.MAV_AUTOPILOT_PX4,
+        modes.base_mode(mode, armed),
+        mode.custom_mode,
+        status,
+        3,
+    )
+
+
+def global_position_int(
+    ms: int, lat: float, lon: float, alt_amsl_m: float, heading_deg: float, kin: K.Kinematics
+) -> M.MAVLink_message:
+    vn, ve, vd = kin.speed * math.cos(kin.yaw), kin.speed * math.sin(kin.yaw), -kin.climb  # NED
+    return M.MAVLink_global_position_int_message(
+        ms,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt_amsl_m * 1000),
+        round(kin.alt * 1000),
+        _i16(vn * 100),
+        _i16(ve * 100),
+        _i16(vd * 100),
+        round(heading_deg * 100) % 36000,
+    )
+
+
+def attitude(ms: int, kin: K.Kinematics) -> M.MAVLink_message:
+    yaw = K.wrap_pi(kin.yaw)
+    return M.MAVLink_attitude_message(ms, kin.roll, kin.pitch, yaw, 0.0, 0.0, kin.yaw_rate)
+
+
+def sys_status(armed: bool, battery_pct: float) -> M.MAVLink_message:
+    return M.MAVLink_sys_status_message(
+        _SENSORS,
+        _SENSORS,
+        _SENSORS,
+        200,
+        _voltage_mv(battery_pct),
+        1000 if armed else 100,
+        round(battery_pct),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+
+
+def _voltage_mv(battery_pct: float) -> int:
+    return round(4 * (3.5 + 0.7 * battery_pct / 100.0) * 1000)  # 4S pack
+
+
+def vfr_hud(
+    armed: bool, alt_amsl_m: float, heading_deg: float, kin: K.Kinematics
+) -> M.MAVLink_message:
+    throttle = 0 if not armed else (60 if kin.airborne else 10)
+    return M.MAVLink_vfr_hud_message(
+        kin.speed,
+        kin.speed,
+        round(heading_deg) % 360,
+        throttle,
+        alt_amsl_m,
+        kin.climb,
+    )
+
+
+def battery_status(armed: bool, battery_pct: float) -> M.MAVLink_message:
+    cell = _voltage_mv(battery_pct) // 4
+    voltages = [cell] * 4 + [65535] * 6
+    return M.MAVLink_battery_status_message(
+        0,
+        M.MAV_BATTERY_FUNCTION_ALL,
+        M.MAV_BATTERY_TYPE_LIPO,
+        32767,
+        voltages,
+        1000 if armed else 100,
+        -1,
+        -1,
+        round(battery_pct),
+        0,
+        M.MAV_BATTERY_CHARGE_STATE_OK,
+        [0, 0, 0, 0],
+        0,
+        0,
+    )
+
+
+def extended_sys_state(airborne: bool, guidance_kind: str) -> M.MAVLink_message:
+    if not airborne:
+        landed = M.MAV_LANDED_STATE_ON_GROUND
+    elif guidance_kind == K.TAKEOFF:
+        landed = M.MAV_LANDED_STATE_TAKEOFF
+    elif guidance_kind == K.LAND:
+        landed = M.MAV_LANDED_STATE_LANDING
+    else:
+        landed = M.MAV_LANDED_STATE_IN_AIR
+    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def home_position(lat: float, lon: float, alt_amsl_m: float, usec: int) -> M.MAVLink_message:
+    """Home in the local frame is the origin (x = y = z = 0)."""
+    return M.MAVLink_home_position_message(
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt_amsl_m * 1000),
+        0.0,
+        0.0,
+        0.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        usec,
+    )
+
+
+def system_time(unix_usec: int, ms: int) -> M.MAVLink_message:
+    return M.MAVLink_system_time_message(unix_usec, ms)
+
+
+def mission_current(
+    current: int, count: int, done: bool, mode: modes.Px4Mode, armed: bool
+) -> M.MAVLink_message:
+    if not count:
+        state = M.MISSION_STATE_NO_MISSION
+    elif done:
+        state = M.MISSION_STATE_COMPLETE
+    elif mode == modes.AUTO_MISSION and armed:
+        state = M.MISSION_STATE_ACTIVE
+    else:
+        state = M.MISSION_STATE_NOT_STARTED
+    return M.MAVLink_mission_current_message(
+        current, count, state, 1 if mode == modes.AUTO_MISSION else 0
+    )
+
+
+def gps_raw_int(
+    usec: int, lat: float, lon: float, alt_amsl_m: float, speed_mps: float, heading_deg: float
+) -> M.MAVLink_message:
+    alt = round(alt_amsl_m * 1000)
+    return M.MAVLink_gps_raw_int_message(
+        usec,
+        M.GPS_FIX_TYPE_3D_FIX,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        alt,
+        70,
+        100,
+        min(round(speed_mps * 100), 65535),
+        round(heading_deg * 100) % 36000,
+        12,
+        alt,
+        500,
+        800,
+        100,
+        0,
+        0,
+    )
+
+
+def autopilot_version(sysid: int, signing: bool) -> M.MAVLink_message:
+    """``flight_custom_version`` says "signed" when the link signs."""
+    custom = b"signed\0\0" if signing else b"\0" * 8
+    return M.MAVLink_autopilot_version_message(
+        _CAPABILITIES,
+        _PX4_VERSION,
+        _PX4_VERSION,
+        0,
+        0,
+        list(custom),
+        [0] * 8,
+        [0] * 8,
+        0x26AC,
+        0x0011,
+        0x5000 + sysid,
+        [0] * 18,
+    )
+
+
+def _i16(v: float) -> int:
+    """Clamp to an int16 wire field (cm/s fields overflow above 327 m/s)."""
+    return max(-32768, min(32767, round(v)))
