@@ -26,6 +26,7 @@ from typing import NoReturn
 from mavsearch.errors import USAGE_EXIT, UsageError
 from mavsearch.geo import GridGeo
 from mavsearch.scenario import Scenario, ScenarioError, load_scenario
+from sim_autopilot import control
 from sim_autopilot.clock import SimClock
 from sim_autopilot.fleet import Fleet, run_fleet
 from sim_autopilot.links import Link
@@ -69,11 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--control-port", type=int, help="UDP/JSON runtime control on this port (0 = any)"
     )
     p.add_argument("--duration", type=float, help="stop after this many wall seconds")
-    try:  # --radio-range, --fault-clock: the links engineer's extensions
-        from sim_autopilot.control import add_arguments as add_extension_arguments
-    except ImportError:
-        return
-    add_extension_arguments(p)
+    control.add_arguments(p)  # camera, radio and fault-schedule flags
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -213,13 +210,9 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
 
 def install_extensions(
     fleet: Fleet, scenario: Scenario | None, seed: int, **options: object
-) -> object | None:
-    """Camera, radio and fault schedule (the links engineer's sim_autopilot.control)."""
-    try:
-        from sim_autopilot.control import Extensions
-    except ImportError:  # an emulator without them still flies
-        return None
-    ext = Extensions(
+) -> control.Extensions:
+    """Camera, radio, fault schedule and runtime control (sim_autopilot.control)."""
+    ext = control.Extensions(
         fleet.vehicles_by_sysid,
         fleet.links_by_sysid,
         fleet.emit,
@@ -235,19 +228,11 @@ def install_extensions(
 
 async def _main(args: argparse.Namespace) -> int:
     fleet, scenario = build(args)
-    try:
-        from sim_autopilot.control import extension_options
-    except ImportError:
-        options: dict[str, object] = {}
-    else:
-        options = extension_options(args)
-    ext = install_extensions(fleet, scenario, args.seed, **options)
+    ext = install_extensions(fleet, scenario, args.seed, **control.extension_options(args))
     server = None
-    if args.control_port is not None and ext is not None:
-        from sim_autopilot.control import ControlServer
-
+    if args.control_port is not None:
         try:
-            server = await ControlServer.start(ext.control, args.control_port)  # type: ignore[attr-defined]
+            server = await control.ControlServer.start(ext.control, args.control_port)
         except OSError as exc:
             raise UsageError(f"--control-port {args.control_port}: {exc.strerror}") from None
 
