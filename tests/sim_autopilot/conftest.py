@@ -18,6 +18,7 @@ xdist worker and probed by binding, so parallel workers never collide.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import queue
 import random
@@ -193,6 +194,16 @@ class Gcs:
             out.append(item)
         self.send(M.MAVLink_mission_ack_message(self.target, 1, M.MAV_MISSION_ACCEPTED, 0))
         return out
+
+
+def control(emu: Any, **request: Any) -> dict[str, Any]:
+    """One request to the emulator's UDP JSON control port; the answer must be ok."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(5.0)
+        s.sendto(json.dumps(request).encode(), ("127.0.0.1", emu.control_port))
+        answer = json.loads(s.recv(65536))
+    assert answer["ok"], answer
+    return answer
 
 
 def math_nan() -> float:

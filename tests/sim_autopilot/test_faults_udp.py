@@ -2,26 +2,17 @@
 
 from __future__ import annotations
 
-import json
 import socket
 import time
 from pathlib import Path
 from typing import Any
 
+from conftest import control
 from pymavlink.dialects.v20 import common as M
 
 from mavsearch.protocol import CAMERA_FRAME, CameraFrame
 
 DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo.toml"
-
-
-def control(emu: Any, **request: Any) -> dict[str, Any]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.settimeout(5.0)
-        s.sendto(json.dumps(request).encode(), ("127.0.0.1", emu.control_port))
-        answer = json.loads(s.recv(65536))
-    assert answer["ok"], answer
-    return answer
 
 
 def scenario_with(tmp_path: Path, faults: str) -> Path:

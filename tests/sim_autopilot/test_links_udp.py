@@ -6,25 +6,15 @@ through its UDP JSON control port; the ground side is pymavlink.
 
 from __future__ import annotations
 
-import json
 import os
-import socket
 import time
 from typing import Any
 
+from conftest import control
 from pymavlink.dialects.v20 import common as M
 
 GEO0 = (47.397742, 8.545594)
 WAIT = 0.3  # wall seconds before a client retries (the emulator runs at 20x)
-
-
-def control(emu: Any, **request: Any) -> dict[str, Any]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.settimeout(5.0)
-        s.sendto(json.dumps(request).encode(), ("127.0.0.1", emu.control_port))
-        answer = json.loads(s.recv(65536))
-    assert answer["ok"], answer
-    return answer
 
 
 def items(n: int, target: int = 1) -> list[Any]:
