@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,24 +21,19 @@ from mavsearch.scenario import load_scenario
 from mavsearch.simulate import POLICIES, simulate, summary_of, write_outputs
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _int_at_least(lo: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``lo``, with a message naming the problem."""
 
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
+        return value
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+    return parse
 
 
 def _range(text: str) -> float:
@@ -52,10 +48,11 @@ def _range(text: str) -> float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario file (missions/*.toml)")
-    parser.add_argument("--seed", type=_seed, default=0, help="world and planner seed (default 0)")
+    parser.add_argument("--seed", type=_int_at_least(0), default=0,
+                        help="world and planner seed (default 0)")
     parser.add_argument("--policy", choices=POLICIES, default="horizon",
                         help="decision policy (default horizon: exhaustive q-step search)")
-    parser.add_argument("--steps", type=_positive_int, default=None,
+    parser.add_argument("--steps", type=_int_at_least(1), default=None,
                         help="decision steps to run (default: the scenario's)")
     parser.add_argument("--range-m", type=_range, default=None, dest="range_m",
                         help="constant communication distance R in metres (one point of a sweep)")
