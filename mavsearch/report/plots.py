@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from mavsearch.report.writers import MapData
+from mavsearch.report.writers import MapData, TimelineData
 
 CLASS_COLOURS = {1: "tab:red", 2: "tab:orange", 3: "tab:purple", 4: "tab:green"}
 
@@ -52,27 +52,40 @@ def plot_map(path: Path, d: MapData) -> None:
     plt.close(fig)
 
 
-def plot_coverage(path: Path, time_s: np.ndarray, coverage: np.ndarray, range_m: np.ndarray,
-                  n_uavs: int, n_cells: int) -> None:
-    """Coverage vs time with the physical bound N·(k+1)/cells and R(t) shaded."""
-    k = np.arange(len(time_s))
+def plot_coverage(path: Path, t: TimelineData, n_uavs: int, n_cells: int) -> None:
+    """Coverage vs time with the physical bound N·(k+1)/cells and R(t) shaded; below it
+    the map exchanges per step and the live UAVs (the two halves of the paper's Fig. 6)."""
+    k = np.arange(len(t.time_s))
     bound = np.minimum(1.0, n_uavs * (k + 1) / n_cells)
-    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
+    fig, (ax, low) = plt.subplots(2, 1, figsize=(8, 6.5), dpi=100, sharex=True,
+                                  height_ratios=(3, 1.6))
     ax2 = ax.twinx()
-    r = np.where(np.isinf(range_m), np.nan, range_m) / 1000.0
-    ax2.fill_between(time_s, 0, r, step="post", color="tab:blue", alpha=0.12, label="R(t)")
+    r = np.where(np.isinf(t.range_m), np.nan, t.range_m) / 1000.0
+    ax2.fill_between(t.time_s, 0, r, step="post", color="tab:blue", alpha=0.12, label="R(t)")
     ax2.set_ylabel("communication distance R (km)")
     ax2.set_ylim(bottom=0)
-    ax.plot(time_s, bound, ls=":", color="k", label=f"bound N·(k+1), N = {n_uavs}")
-    ax.plot(time_s, coverage, color="tab:red", lw=2, label="coverage")
+    ax.plot(t.time_s, bound, ls=":", color="k", label=f"bound N·(k+1), N = {n_uavs}")
+    ax.plot(t.time_s, t.coverage, color="tab:red", lw=2, label="coverage")
     ax.set_ylim(0, 1.02)
-    ax.set_xlabel("mission time (s)")
     ax.set_ylabel("fraction of cells observed")
     ax.set_zorder(ax2.get_zorder() + 1)
     ax.patch.set_visible(False)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, loc="lower right")
+
+    low.step(t.time_s, t.exchanges, where="post", color="tab:blue", lw=1.2,
+             label="map exchanges per step")
+    low.set_ylabel("exchanges")
+    low.set_ylim(bottom=0, top=max(1, int(np.max(t.exchanges, initial=0))) * 1.1)
+    low2 = low.twinx()
+    low2.step(t.time_s, t.alive, where="post", color="tab:gray", ls="--", label="live UAVs")
+    low2.set_ylabel("live UAVs")
+    low2.set_ylim(0, n_uavs + 0.5)
+    h1, l1 = low.get_legend_handles_labels()
+    h2, l2 = low2.get_legend_handles_labels()
+    low.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
+    low.set_xlabel("mission time (s)")
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)

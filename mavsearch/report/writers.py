@@ -81,8 +81,7 @@ def write_report(
         "timeline.csv": lambda p: write_timeline_csv(p, timeline),
         "map.png": lambda p: plots.plot_map(p, map_data),
         "coverage.png": lambda p: plots.plot_coverage(
-            p, timeline.time_s, timeline.coverage, timeline.range_m, n_uavs,
-            map_data.width * map_data.height),
+            p, timeline, n_uavs, map_data.width * map_data.height),
     }
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     umask = os.umask(0)
