@@ -73,7 +73,7 @@ def fly_summary(runner: Runner, sim: SimResult | None = None) -> dict[str, Any]:
     out["alive_end"] = len(runner.crafts) - len(failures)
     radio = runner.radio
     out["fly"] = {
-        "radio": runner.opt.radio,
+        "radio": "mesh" if radio is not None else "local",  # what was flown
         "dispatch": runner.opt.dispatch,
         "mission_s": res.mission_s,
         "speed_factor": round(res.speed_factor, 2),

@@ -311,6 +311,13 @@ class Runner:
             self.world = World(self.scenario, self.opt.seed)
         self.note(f"vehicle {craft.number}: {why}; simulating its camera from its reported "
                   "positions and the world model")
+        if self.radio is not None:
+            # The emulated radio comes with the emulated camera: a vehicle without one
+            # (a third-party autopilot) would never carry a snapshot, so gate sharing
+            # inside the planner for the whole swarm, as --radio local does.
+            self.radio = None
+            self.note("no emulated radio either: map sharing gated by the vehicles' "
+                      "reported positions and R(t) (as --radio local)")
 
     def _synthesise_frames(self) -> None:
         """Frames for crafts without a camera, from reported positions at the step times."""

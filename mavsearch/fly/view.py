@@ -45,9 +45,10 @@ def swarm_lines(runner: Runner) -> str:
         targets[str(tg.target_class)] += 1
     cap_text = " ".join(f"c{k}:{caps[k]}/{targets[k]}" for k in CLASSES if targets[k])
     ex = sum(r.exchanges for r in res.records)
-    radio = f"radio {runner.opt.radio}"
-    if runner.opt.radio == "local":
-        radio += " (sharing gated by reported positions in the planner)"
+    if runner.radio is not None:
+        radio = "radio mesh"
+    else:
+        radio = "radio local (sharing gated by reported positions in the planner)"
     return (f"mission {res.mission_s:7.1f} s   speed x{res.speed_factor:5.1f}   coverage "
             f"{100 * cov:5.1f} %   captures {cap_text or '-'}   exchanges {ex}   {radio}")
 

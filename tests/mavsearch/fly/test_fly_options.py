@@ -122,3 +122,27 @@ def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path
     assert len(result.records) == 10
     assert sum(r.alive.sum() for r in result.records) >= 27  # frames came for (nearly) all
     assert result.coverage[-1] > result.coverage[0]
+
+
+def test_without_camera_or_radio_mesh_falls_back_to_local_sharing(emulator_factory: Any,
+                                                                   tmp_path: Path) -> None:
+    """A third-party autopilot has neither our camera nor our radio: with the default
+    --radio mesh, fly says so and gates map sharing by the reported positions."""
+    import asyncio
+
+    from mavsearch.fly import runner as runner_mod
+    from mavsearch.fly.link import parse_url
+    from mavsearch.scenario import load_scenario
+
+    scen = _short(tmp_path, 12)
+    emu = emulator_factory("--no-camera", vehicles=3, speed=40.0, scenario=scen)
+    opts = runner_mod.FlyOptions(
+        scenario=load_scenario(scen),
+        endpoints=[parse_url(f"udpin:127.0.0.1:{p}") for p in emu.gcs_ports])
+    assert opts.radio == "mesh"
+    runner = runner_mod.Runner(opts)
+    result = asyncio.run(runner.run())
+    assert runner.radio is None
+    assert any("gated by the vehicles' reported positions" in n for n in result.notes)
+    # The demo's vehicles start within R = 600 m of each other: they share at once.
+    assert sum(r.exchanges for r in result.records) > 0
