@@ -213,9 +213,6 @@ class _Reader:
     def _name(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
 
-    def has(self, key: str) -> bool:
-        return key in self.table
-
     def raw(self, key: str, default: Any = ...) -> Any:
         self.used.add(key)
         if key not in self.table:

@@ -25,7 +25,3 @@ class SimClock:
     def wall_delay(self, vehicle_s: float) -> float:
         """Wall seconds until ``vehicle_s`` of vehicle time have passed."""
         return max(0.0, vehicle_s) / self.speed
-
-    def wall_until(self, vehicle_t: float) -> float:
-        """Wall seconds from now until vehicle time ``vehicle_t``."""
-        return self.wall_delay(vehicle_t - self.now())

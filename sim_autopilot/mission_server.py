@@ -112,48 +112,19 @@ class MissionItem:
             float(msg.z),
         )
 
-    def to_int_message(
-        self, target: tuple[int, int], current: bool
-    ) -> M.MAVLink_mission_item_int_message:
-        return M.MAVLink_mission_item_int_message(
-            target[0],
-            target[1],
-            self.seq,
-            self.frame,
-            self.command,
-            int(current),
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            self.x,
-            self.y,
-            self.z,
-            MISSION,
-        )
-
-    def to_float_message(
-        self, target: tuple[int, int], current: bool
-    ) -> M.MAVLink_mission_item_message:
-        glob = self.frame in GLOBAL_FRAMES
-        return M.MAVLink_mission_item_message(
-            target[0],
-            target[1],
-            self.seq,
-            self.frame,
-            self.command,
-            int(current),
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            self.x / 1e7 if glob else float(self.x),
-            self.y / 1e7 if glob else float(self.y),
-            self.z,
-            MISSION,
-        )
+    def to_message(self, target: tuple[int, int], current: bool,
+                   legacy: bool = False) -> M.MAVLink_message:
+        """MISSION_ITEM_INT, or the legacy MISSION_ITEM (float degrees) when asked for it."""
+        if legacy:
+            glob = self.frame in GLOBAL_FRAMES
+            build: type[M.MAVLink_message] = M.MAVLink_mission_item_message
+            x: float = self.x / 1e7 if glob else float(self.x)
+            y: float = self.y / 1e7 if glob else float(self.y)
+        else:
+            build, x, y = M.MAVLink_mission_item_int_message, self.x, self.y
+        return build(target[0], target[1], self.seq, self.frame, self.command, int(current),
+                     self.autocontinue, self.param1, self.param2, self.param3, self.param4,
+                     x, y, self.z, MISSION)
 
 
 def _deg_to_int(v: float) -> int:
@@ -241,10 +212,8 @@ class MissionServer:
             if mtype != MISSION or not 0 <= msg.seq < len(self.items):
                 return [self._ack(partner, M.MAV_MISSION_INVALID_SEQUENCE, mtype)]
             item = self.items[msg.seq]
-            cur = msg.seq == self.current
-            if kind == "MISSION_REQUEST_INT":
-                return [item.to_int_message(partner, cur)]
-            return [item.to_float_message(partner, cur)]
+            return [item.to_message(partner, msg.seq == self.current,
+                                    legacy=kind == "MISSION_REQUEST")]
         if kind == "MISSION_CLEAR_ALL":
             mtype = getattr(msg, "mission_type", MISSION)
             if mtype in (MISSION, M.MAV_MISSION_TYPE_ALL):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from mavsearch.fly.handshake import Expectations, request
 from mavsearch.fly.link import AUTOPILOT_COMPID, VehicleLink, mavlink
@@ -24,6 +24,18 @@ def _params(params: Sequence[float]) -> list[float]:
     # MAVSDK sends unused params as NaN; we do the same so vehicles see one convention.
     out = [float(p) for p in params][:7]
     return out + [math.nan] * (7 - len(out))
+
+
+async def _acked(link: VehicleLink, expectations: Expectations, command: int,
+                 send: Callable[[int], None], timeout_s: float, retries: int,
+                 check: bool) -> int:
+    """Send (retrying) until the final COMMAND_ACK for ``command``; IN_PROGRESS is skipped."""
+    ack = await request(expectations, send, "COMMAND_ACK", {"command": command},
+                        lambda m: m.result != mavlink.MAV_RESULT_IN_PROGRESS,
+                        timeout_s=timeout_s, retries=retries)
+    if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
+        raise CommandFailed(command, ack.result, link.url)
+    return int(ack.result)
 
 
 async def command_long(
@@ -50,18 +62,7 @@ async def command_long(
             link.mav.command_long_encode(target, AUTOPILOT_COMPID, command, min(attempt, 255), *p)
         )
 
-    ack = await request(
-        expectations,
-        send,
-        "COMMAND_ACK",
-        {"command": command},
-        lambda m: m.result != mavlink.MAV_RESULT_IN_PROGRESS,
-        timeout_s=timeout_s,
-        retries=retries,
-    )
-    if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
-        raise CommandFailed(command, ack.result, link.url)
-    return int(ack.result)
+    return await _acked(link, expectations, command, send, timeout_s, retries, check)
 
 
 async def param_set(
@@ -114,9 +115,4 @@ async def command_int(
         link.send(link.mav.command_int_encode(target, AUTOPILOT_COMPID, frame, command, 0, 0,
                                               *p, x, y, alt))
 
-    ack = await request(expectations, send, "COMMAND_ACK", {"command": command},
-                        lambda m: m.result != mavlink.MAV_RESULT_IN_PROGRESS,
-                        timeout_s=timeout_s, retries=retries)
-    if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
-        raise CommandFailed(command, ack.result, link.url)
-    return int(ack.result)
+    return await _acked(link, expectations, command, send, timeout_s, retries, check)

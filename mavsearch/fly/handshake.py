@@ -73,11 +73,6 @@ class Expectations:
                 keep.append(p)
         self._pending = keep
 
-    def cancel_all(self) -> None:
-        for p in self._pending:
-            p.future.cancel()
-        self._pending = []
-
 
 async def request(
     expectations: Expectations,

@@ -72,42 +72,13 @@ class UploadResult:
 
 
 def _item_message(link: VehicleLink, seq: int, item: MissionItem, legacy: bool) -> object:
-    target = link.sysid or 0
-    if legacy:
-        return link.mav.mission_item_encode(
-            target,
-            AUTOPILOT_COMPID,
-            seq,
-            item.frame,
-            item.command,
-            0,
-            item.autocontinue,
-            item.param1,
-            item.param2,
-            item.param3,
-            item.param4,
-            item.lat,
-            item.lon,
-            item.alt,
-            MISSION_TYPE,
-        )
-    return link.mav.mission_item_int_encode(
-        target,
-        AUTOPILOT_COMPID,
-        seq,
-        item.frame,
-        item.command,
-        0,
-        item.autocontinue,
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        round(item.lat * 1e7),
-        round(item.lon * 1e7),
-        item.alt,
-        MISSION_TYPE,
-    )
+    """MISSION_ITEM_INT (1e-7 degrees), or the legacy MISSION_ITEM when the vehicle asks so."""
+    encode = link.mav.mission_item_encode if legacy else link.mav.mission_item_int_encode
+    lat: float = item.lat if legacy else round(item.lat * 1e7)
+    lon: float = item.lon if legacy else round(item.lon * 1e7)
+    return encode(link.sysid or 0, AUTOPILOT_COMPID, seq, item.frame, item.command, 0,
+                  item.autocontinue, item.param1, item.param2, item.param3, item.param4,
+                  lat, lon, item.alt, MISSION_TYPE)
 
 
 def _result_name(code: int) -> str:
