@@ -269,20 +269,11 @@ class Link:
         if self.closed:
             self.counters.dropped_dead += 1
             return []
-        eff = self.faults.down.at(now)
-        rng = self._rng["down"]
-        if eff.cut:
-            self.counters.dropped_cut_down += 1
+        passed, delay = self._through_faults("down", data, now)
+        if passed is None:
             return []
-        if eff.loss > 0 and rng.random() < eff.loss:
-            self.counters.dropped_loss_down += 1
-            return []
-        if eff.corrupt > 0 and rng.random() < eff.corrupt:
-            self.counters.corrupted_down += 1
-            data = corrupt_datagram(data, rng)
-        delay = _delay(eff, rng)
+        data = passed
         if delay > 0:
-            self.counters.delayed_down += 1
             heapq.heappush(self._inbound, (now + delay, self._inbound_seq, bytes(data)))
             self._inbound_seq += 1
             return self.poll(now)
@@ -379,22 +370,39 @@ class Link:
         if self.closed:
             self.counters.dropped_dead += 1
             return []
-        eff = self.faults.up.at(now)
-        rng = self._rng["up"]
+        passed, delay = self._through_faults("up", data, now)
+        if passed is None:
+            return []
+        self.counters.tx_datagrams += 1
+        return [(now + delay, passed)]
+
+    def _through_faults(self, direction: str, data: bytes,
+                        now: float) -> tuple[bytes | None, float]:
+        """One datagram through this direction's faults, counted by what happened to it.
+
+        Returns (None, 0) when it is cut or lost, else the datagram (corrupted
+        or not) and the latency added to it.
+        """
+        eff = getattr(self.faults, direction).at(now)
+        rng = self._rng[direction]
+        c = self.counters
         if eff.cut:
-            self.counters.dropped_cut_up += 1
-            return []
+            _bump(c, f"dropped_cut_{direction}")
+            return None, 0.0
         if eff.loss > 0 and rng.random() < eff.loss:
-            self.counters.dropped_loss_up += 1
-            return []
+            _bump(c, f"dropped_loss_{direction}")
+            return None, 0.0
         if eff.corrupt > 0 and rng.random() < eff.corrupt:
-            self.counters.corrupted_up += 1
+            _bump(c, f"corrupted_{direction}")
             data = corrupt_datagram(data, rng)
         delay = _delay(eff, rng)
         if delay > 0:
-            self.counters.delayed_up += 1
-        self.counters.tx_datagrams += 1
-        return [(now + delay, data)]
+            _bump(c, f"delayed_{direction}")
+        return data, delay
+
+
+def _bump(counters: LinkCounters, name: str) -> None:
+    setattr(counters, name, getattr(counters, name) + 1)
 
 
 def _delay(eff: Effective, rng: random.Random) -> float:
