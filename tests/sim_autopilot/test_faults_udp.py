@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from conftest import control
+from emulator_harness import control
 from pymavlink.dialects.v20 import common as M
 
 from mavsearch.protocol import CAMERA_FRAME, CameraFrame

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import REPO, free_port_base, start_emulator
+from emulator_harness import REPO, free_port_base, start_emulator
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 

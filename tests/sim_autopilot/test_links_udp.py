@@ -10,7 +10,7 @@ import os
 import time
 from typing import Any
 
-from conftest import control
+from emulator_harness import control
 from pymavlink.dialects.v20 import common as M
 
 GEO0 = (47.397742, 8.545594)

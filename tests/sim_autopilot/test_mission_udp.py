@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
-from conftest import Gcs, waypoint
+from emulator_harness import Gcs, waypoint
 from pymavlink.dialects.v20 import common as M
 
 from sim_autopilot import modes
