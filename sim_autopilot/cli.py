@@ -3,6 +3,7 @@
     sim-autopilot [SCENARIO] [--vehicles N] [--gcs-port-base 14550] [--port-step 10]
                   [--vehicle-port-base P] [--speed FACTOR] [--vehicle-type fixed-wing|multicopter]
                   [--signing-key-file F] [--log FILE] [--seed N] [--control-port P]
+                  [--param NAME=VALUE ...]
 
 With a SCENARIO the vehicles start on the ground at the centres of their start
 cells (mavsearch.geo.GridGeo), headed as the scenario says, with its cruise
@@ -30,6 +31,7 @@ from sim_autopilot import control
 from sim_autopilot.clock import SimClock
 from sim_autopilot.fleet import Fleet, run_fleet
 from sim_autopilot.links import Link
+from sim_autopilot.params import INT32, ParamStore
 from sim_autopilot.vehicle import FIXED_WING, VEHICLE_TYPES, Vehicle, VehicleConfig
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat, lon, AMSL m)
@@ -70,6 +72,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--control-port", type=int, help="UDP/JSON runtime control on this port (0 = any)"
     )
     p.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a PX4 parameter every vehicle boots with (repeatable), e.g. NAV_DLL_ACT=2",
+    )
     control.add_arguments(p)  # camera, radio and fault-schedule flags
 
 
@@ -173,6 +182,34 @@ def _check_port(name: str, port: int | None, span: int = 0, *, zero_ok: bool = F
         raise UsageError(f"{name} {port}: ports must lie in {lo}..65535 (for all vehicles)")
 
 
+def boot_params(items: Sequence[str], store: ParamStore) -> dict[str, float]:
+    """``--param NAME=VALUE`` strings -> values, checked against the vehicle's
+    parameters (name, number, integer-ness, range); raises UsageError."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip().upper()
+        spec = store.spec(name)
+        if not sep or not name:
+            raise UsageError(f"--param {item}: expected NAME=VALUE, e.g. NAV_DLL_ACT=2")
+        if spec is None:
+            raise UsageError(
+                f"--param {item}: no parameter {name}; the emulator has {', '.join(store.names())}"
+            )
+        try:
+            value = float(text)
+        except ValueError:
+            raise UsageError(f"--param {item}: {text.strip()!r} is not a number") from None
+        if spec.ptype == INT32 and value != int(value):
+            raise UsageError(f"--param {item}: {name} is an integer")
+        if not spec.lo <= value <= spec.hi:
+            raise UsageError(f"--param {item}: {name} must lie in {spec.lo:g}..{spec.hi:g}")
+        if name == "MAV_SYS_ID":
+            raise UsageError(f"--param {item}: system ids are given by the vehicle order")
+        out[name] = value
+    return out
+
+
 def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
     """Vehicles, links, clock and fleet from parsed arguments (raises UsageError/ScenarioError)."""
     if not args.speed > 0 or args.speed > 100_000:
@@ -192,6 +229,9 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
     clock = SimClock(args.speed)
     now = clock.now()
     vehicles = [Vehicle(c, now) for c in configs]
+    for name, value in boot_params(args.param, vehicles[0].params).items():
+        for v in vehicles:
+            v.params.set(name, value)
     links = [
         Link(c.sysid, c.compid, signing_key=key, seed=args.seed)
         for c in configs

@@ -99,6 +99,12 @@ class ParamStore:
     def name_at(self, index: int) -> str | None:
         return self._order[index] if 0 <= index < len(self._order) else None
 
+    def spec(self, name: str) -> Param | None:
+        return self._params.get(name)
+
+    def names(self) -> list[str]:
+        return list(self._order)
+
     def type_of(self, name: str) -> int | None:
         p = self._params.get(name)
         return None if p is None else p.ptype

@@ -103,6 +103,8 @@ class Vehicle:
         self.takeoff_alt = config.altitude_m
         self.battery = 100.0
         self.failsafe = False
+        self.link_lost = False
+        self.datalink_losses = 0  # onsets of data-link loss while flying
         self.last_gcs_heartbeat: float | None = None
         self.boot = now
         self.last_tick = now
@@ -655,15 +657,17 @@ class Vehicle:
             return  # never had a link: no failsafe (PX4 too)
         lost = now - last > self.params["COM_DL_LOSS_T"]
         if not lost:
-            self.failsafe = False
+            self.link_lost = self.failsafe = False
             return
-        if self.failsafe or not (self.armed and self.kin.airborne):
+        if self.link_lost or not (self.armed and self.kin.airborne):
             return
+        self.link_lost = True
+        self.datalink_losses += 1
         action = int(self.params["NAV_DLL_ACT"])
+        log.info("vehicle %d: data link lost at %.1f s, action %d", self.sysid, now, action)
         if action == P.DLL_DISABLED:
             return  # carry on (the default)
         self.failsafe = True
-        log.info("vehicle %d: data link lost at %.1f s, action %d", self.sysid, now, action)
         mode = {P.DLL_HOLD: modes.AUTO_LOITER, P.DLL_RETURN: modes.AUTO_RTL}.get(
             action, modes.AUTO_LAND
         )

@@ -140,6 +140,7 @@ class Runner:
         self._wall0 = time.monotonic()
         self._tasks: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
+        self._speed_ref: tuple[float, float] | None = None  # (wall, vehicle) at first fix
 
     # ------------------------------------------------------------------ helpers
 
@@ -217,15 +218,18 @@ class Runner:
         self._check_start_positions()
 
     async def _gcs_heartbeat(self) -> None:
-        """1 Hz GCS HEARTBEAT to every vehicle, as QGC and MAVSDK send: an autopilot
-        that hears no ground station for COM_DL_LOSS_T declares data-link loss."""
+        """GCS HEARTBEAT to every vehicle at 1 Hz of vehicle time, as QGC and MAVSDK
+        send in real time: an autopilot that hears no ground station for
+        COM_DL_LOSS_T of its own time declares data-link loss, and at 100x one
+        heartbeat a wall second would be a gap of 100 s to it."""
         while True:
             for c in self.crafts:
                 if c.link.sysid is not None:
                     c.link.send(c.link.mav.heartbeat_encode(
                         mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                         mavlink.MAV_STATE_ACTIVE))
-            await asyncio.sleep(1.0)
+            self._update_speed()  # takeoff comes before the first step
+            await asyncio.sleep(max(1.0 / self.speed_factor, 0.02))
 
     async def _ask_position(self, craft: Craft) -> None:
         # Third-party autopilots may not stream positions by default; 5 Hz of vehicle time.
@@ -244,6 +248,8 @@ class Runner:
         self._speed_ref = (time.monotonic(), self.crafts[0].link.vehicle_time_s)
 
     def _update_speed(self) -> None:
+        if self._speed_ref is None:
+            return
         wall0, veh0 = self._speed_ref
         live = [c for c in self.crafts if c.status != LOST] or self.crafts
         dt = time.monotonic() - wall0

@@ -99,6 +99,7 @@ class Spot:
     lat: float = 47.4
     lon: float = 8.5
     alive: bool = True
+    datalink_losses: int = 0
     tunnel_hook: Any = None
     command_hooks: dict[int, Any] = field(default_factory=dict)
 

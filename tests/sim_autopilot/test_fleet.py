@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as M
 
 from mavsearch.geo import GridGeo
 from mavsearch.scenario import load_scenario
-from sim_autopilot import cli
+from sim_autopilot import cli, params
 
 DEMO = REPO / "missions" / "demo.toml"
 
@@ -57,6 +57,23 @@ def test_scenario_places_vehicles_on_their_start_cells(emulator_factory: Any) ->
         assert val.param_value == pytest.approx(spec.speed_mps)
 
 
+def test_boot_params_reach_every_vehicle(emulator_factory: Any) -> None:
+    emu = emulator_factory("--param", "nav_dll_act=2", "--param", "NAV_ACC_RAD=7.5",
+                           vehicles=2, speed=5.0)
+    for i in (1, 2):
+        g = emu.gcs(i)
+        g.connect()
+        got = {}
+        for name in ("NAV_DLL_ACT", "NAV_ACC_RAD", "COM_DL_LOSS_T"):
+            g.send(M.MAVLink_param_request_read_message(i, 1, name.encode(), -1))
+            got[name] = g.wait("PARAM_VALUE", cond=lambda m, n=name: m.param_id == n)
+        # Integers are bytewise on the wire, as PX4 sends them.
+        assert got["NAV_DLL_ACT"].param_type == M.MAV_PARAM_TYPE_INT32
+        assert params.decode(got["NAV_DLL_ACT"].param_value, M.MAV_PARAM_TYPE_INT32) == 2
+        assert got["NAV_ACC_RAD"].param_value == pytest.approx(7.5)
+        assert params.decode(got["COM_DL_LOSS_T"].param_value, M.MAV_PARAM_TYPE_INT32) == 10
+
+
 def test_vehicle_port_base_answers_a_client_that_sends_first() -> None:
     base = free_port_base(2)
     emu = start_emulator("--vehicle-port-base", str(base), vehicles=2, speed=5.0)
@@ -96,6 +113,13 @@ def test_sigint_exits_cleanly() -> None:
         (["--gcs-port-base", "65535", "--vehicles", "2"], "--gcs-port-base"),
         (["--vehicle-type", "blimp"], "--vehicle-type"),
         (["--signing-key-file", "/no/such/key"], "--signing-key-file"),
+        (["--param", "NAV_DLL_ACT"], "--param NAV_DLL_ACT: expected NAME=VALUE"),
+        (["--param", "NO_SUCH=1"], "no parameter NO_SUCH"),
+        (["--param", "NAV_DLL_ACT=two"], "'two' is not a number"),
+        (["--param", "NAV_DLL_ACT=1.5"], "NAV_DLL_ACT is an integer"),
+        (["--param", "NAV_DLL_ACT=9"], "must lie in 0..6"),
+        (["--param", "NAV_ACC_RAD=nan"], "NAV_ACC_RAD must lie in"),
+        (["--param", "MAV_SYS_ID=7"], "vehicle order"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv: list[str], needle: str, capsys: Any) -> None:

@@ -119,10 +119,12 @@ async def _health_params_takeoff(port: int) -> dict[str, Any]:
         telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
         healthy = await _first(telemetry.subscribe_health_all_ok(), lambda ok: ok)
         await param.set_param_float("NAV_ACC_RAD", 12.5)
-        await param.set_param_int("NAV_DLL_ACT", 2)  # PX4 integers travel bytewise
+        # PX4 integers travel bytewise. A long COM_DL_LOSS_T also keeps MAVSDK's 1 Hz
+        # wall-clock heartbeat (10 s of vehicle time at 10x) from tripping a failsafe.
+        await param.set_param_int("COM_DL_LOSS_T", 300)
         acc, dll = (
             await param.get_param_float("NAV_ACC_RAD"),
-            await param.get_param_int("NAV_DLL_ACT"),
+            await param.get_param_int("COM_DL_LOSS_T"),
         )
         await action.arm()
         await action.takeoff()
@@ -139,6 +141,6 @@ def test_mavsdk_health_params_and_takeoff_to_hold(emulator_factory: Any) -> None
     r = asyncio.run(_health_params_takeoff(emu.gcs_ports[0]))
     assert r["healthy"] is True  # SYS_STATUS health and pre-arm bits as PX4
     assert r["acc"] == pytest.approx(12.5)
-    assert r["dll"] == 2
+    assert r["dll"] == 300
     assert r["in_air"] is True
     assert r["mode"] == FlightMode.HOLD  # PX4: a takeoff ends in Hold

@@ -450,8 +450,17 @@ def test_data_link_loss_follows_nav_dll_act(action: int, mode: modes.Px4Mode) ->
     cmd(v, M.MAV_CMD_DO_SET_MODE, 1, 4, 4)
     run(v, 0.0, 9.0)
     assert v.mode == modes.AUTO_MISSION  # COM_DL_LOSS_T = 10 s not yet over
+    assert v.datalink_losses == 0
     run(v, 9.0, 20.0)
     assert v.mode == mode
+    assert v.datalink_losses == 1  # counted whatever the action, once per loss
+    run(v, 20.0, 40.0)
+    assert v.datalink_losses == 1
+    v.handle(gcs(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3)), 40.0)
+    run(v, 40.0, 41.0)
+    assert not v.link_lost and not v.failsafe
+    run(v, 41.0, 60.0)
+    assert v.datalink_losses == 2
 
 
 def test_killed_vehicle_falls_silent_for_good() -> None:

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from emulator_harness import control
+
 REPO = Path(__file__).resolve().parents[3]
 DEMO = REPO / "missions" / "demo.toml"
 
@@ -44,6 +46,32 @@ def test_signed_links_fly_and_unsigned_commands_are_refused(emulator_factory: An
     last = bad.stderr.strip().splitlines()[-1]
     assert last.startswith("mavsearch fly: error: vehicle 1 (udpin:127.0.0.1:")
     assert "no COMMAND_ACK" in last or "failed after" in last
+
+
+def test_ground_station_heartbeat_keeps_pace_with_vehicle_time(emulator_factory: Any,
+                                                               tmp_path: Path) -> None:
+    # At 40x a heartbeat a wall second is 40 s of silence to the vehicle, beyond
+    # COM_DL_LOSS_T = 10 s: a vehicle set to hold on data-link loss would stop searching.
+    scen = _short(tmp_path, 10)
+    emu = emulator_factory("--param", "NAV_DLL_ACT=1", "--control-port", "0", vehicles=3,
+                           speed=40.0, scenario=scen)
+    out = tmp_path / "out"
+    proc = subprocess.run(_fly_cmd(emu, scen, "--json", "--out", str(out)), cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["steps"] == 10
+    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    modes = [r["mode"] for r in records if r["kind"] == "telemetry" and "step" in r]
+    assert len(modes) == 3 * 10
+    assert set(modes) == {"AUTO.MISSION"}  # never HOLD: no vehicle lost its ground station
+    # Once fly has gone, the vehicles do lose it; the emulator counts that.
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        losses = control(emu, cmd="counters")["datalink_losses"]
+        if all(losses.values()):
+            break
+        time.sleep(0.1)
+    assert losses == {"1": 1, "2": 1, "3": 1}
 
 
 def test_reposition_dispatch(emulator_factory: Any, tmp_path: Path) -> None:
