@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from mavsearch.geo import GridGeo
-from sim_autopilot import commands, modes
+from sim_autopilot import commands, ftp, modes
 from sim_autopilot import kinematics as K
 from sim_autopilot import params as P
 from sim_autopilot import telemetry as T
@@ -208,6 +208,10 @@ class Vehicle:
             if self.tunnel_hook is not None:
                 self.tunnel_hook(msg, now)
             return []
+        if kind == "FILE_TRANSFER_PROTOCOL":
+            if msg.target_component not in (0, self.compid):
+                return []
+            return ftp.answer(msg)
         if kind == "PING":
             if msg.target_system == 0:  # a request, not an answer
                 return [

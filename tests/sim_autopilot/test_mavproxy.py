@@ -184,3 +184,21 @@ def test_mavproxy_loads_arms_and_starts_a_mission(
     assert emu.stop() == 0
     err = emu.proc.stderr.read() if emu.proc.stderr else ""
     assert "error in" not in err, err
+
+
+def test_mavproxy_reads_px4_parameters(emulator_factory: Any, tmp_path: Path) -> None:
+    # MAVProxy asks for @PARAM/param.pck by MAVFTP first; the emulator's NAK (no such
+    # file, as PX4) sends it straight to PARAM_REQUEST_LIST.
+    emu = emulator_factory("--param", "NAV_DLL_ACT=2", "--param", "NAV_ACC_RAD=12.5",
+                           vehicles=1, speed=1.0)
+    mp = MavProxy(emu.gcs_ports[0], tmp_path)
+    try:
+        mp.expect(r"^online system 1")
+        count = mp.expect(r"^Received (\d+) parameters$", timeout=20.0)
+        assert int(count[1]) == 17
+        mp.send("param show NAV_DLL_ACT")
+        assert mp.expect(r"^NAV_DLL_ACT\s+(\S+)")[1] == "2"  # a PX4 integer, bytewise
+        mp.send("param show NAV_ACC_RAD")
+        assert float(mp.expect(r"^NAV_ACC_RAD\s+(\S+)")[1]) == pytest.approx(12.5)
+    finally:
+        mp.close()
