@@ -196,6 +196,8 @@ async def _in_process_fleet() -> dict[str, Any]:
         while not {1, 2} <= {s for s, mid in got if mid == 0}:
             await asyncio.sleep(0.01)
         fleet.kill(1)
+        # What vehicle 1 sent before it died may still wait in the ground's socket.
+        await asyncio.sleep(0.2)
         killed_at = len(got)
         t0 = clock.now()
         while clock.now() - t0 < 10.0:  # ten vehicle seconds: ten heartbeats of vehicle 2
