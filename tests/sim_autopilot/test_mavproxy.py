@@ -25,6 +25,8 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from sim_autopilot.params import default_params
+
 pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install MAVProxy)")
 
 # QGC WPL 110: seq current frame command p1 p2 p3 p4 lat lon alt autocontinue.
@@ -195,7 +197,7 @@ def test_mavproxy_reads_px4_parameters(emulator_factory: Any, tmp_path: Path) ->
     try:
         mp.expect(r"^online system 1")
         count = mp.expect(r"^Received (\d+) parameters$", timeout=20.0)
-        assert int(count[1]) == 17
+        assert int(count[1]) == len(default_params("fixed-wing", 20.0, 100.0))
         mp.send("param show NAV_DLL_ACT")
         assert mp.expect(r"^NAV_DLL_ACT\s+(\S+)")[1] == "2"  # a PX4 integer, bytewise
         mp.send("param show NAV_ACC_RAD")
