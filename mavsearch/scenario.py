@@ -46,6 +46,7 @@ __all__ = [
 FAULT_KINDS = ("vehicle_failure", "link_cut", "link_loss", "link_latency", "link_corrupt")
 DIRECTIONS = ("both", "up", "down")  # up = vehicle -> ground, down = ground -> vehicle
 WEIGHT_TOLERANCE = 1e-6
+MAX_SIGMA_M = 1e7  # 10 000 km: wider than any search area
 
 
 class ScenarioError(ValueError):
@@ -271,7 +272,9 @@ class _Reader:
             raise self.fail(key, f"must be true or false, got {value!r}")
         return value
 
-    def numbers(self, key: str, length: int | None = None, default: Any = ...) -> tuple[float, ...]:
+    def numbers(
+        self, key: str, length: int | None = None, default: Any = ..., *, allow_inf: bool = False
+    ) -> tuple[float, ...]:
         value = self.raw(key, default)
         if not isinstance(value, list) or not all(
             isinstance(v, int | float) and not isinstance(v, bool) for v in value
@@ -279,7 +282,11 @@ class _Reader:
             raise self.fail(key, f"must be a list of numbers, got {value!r}")
         if length is not None and len(value) != length:
             raise self.fail(key, f"must have {length} values, got {len(value)}")
-        return tuple(float(v) for v in value)
+        out = tuple(float(v) for v in value)
+        for i, v in enumerate(out):
+            if math.isnan(v) or (math.isinf(v) and not (allow_inf and v > 0)):
+                raise self.fail(f"{key}[{i}]", f"must be finite, got {v!r}")
+        return out
 
     def sub(self, key: str, default: Any = ...) -> _Reader:
         return _Reader(self.source, self._name(key), self.raw(key, default))
@@ -326,7 +333,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
 
     area = _area(top.sub("area"))
     time = top.sub("time")
-    step_s = time.number("step_s", lo=0.0, lo_open=True)
+    step_s = time.number("step_s", lo=0.0, lo_open=True, hi=86_400.0)
     steps = time.integer("steps", lo=1, hi=1_000_000)
     time.done()
 
@@ -338,12 +345,17 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
         raise top.fail("vehicles", "at least one [[vehicles]] entry is required")
     min_speed = math.sqrt(2.0) * area.cell_m / step_s
     vehicles = tuple(_vehicle(v, area, min_speed) for v in vehicle_tables)
+    first_at: dict[tuple[int, int], int] = {}
+    for i, v in enumerate(vehicles):
+        j = first_at.setdefault(v.start, i)
+        if j != i:  # they would take off into each other
+            raise vehicle_tables[i].fail("start", f"is vehicles[{j}]'s start cell too")
 
     targets = tuple(_target(t, area) for t in top.items("targets"))
 
     radio = top.sub("radio", {"schedule": [{"t_s": 0.0, "range_m": math.inf}]})
     schedule = _schedule(radio)
-    sweep = radio.numbers("sweep_range_m", default=[])
+    sweep = radio.numbers("sweep_range_m", default=[], allow_inf=True)  # inf: unlimited
     for i, r in enumerate(sweep):
         if r < 0:
             raise radio.fail(f"sweep_range_m[{i}]", f"must be >= 0, got {r:g}")
@@ -478,8 +490,9 @@ def _target(r: _Reader, area: Area) -> TargetSpec:
         start=start,
         speed_mps=speed,
         heading_deg=heading,
-        sigma0_m=r.number("sigma0_m", area.cell_m, lo=0.0, lo_open=True),
-        sigma_e_m=r.number("sigma_e_m", 0.0, lo=0.0),
+        # Bounded so that the prior's variance stays a float over any mission.
+        sigma0_m=r.number("sigma0_m", area.cell_m, lo=0.0, lo_open=True, hi=MAX_SIGMA_M),
+        sigma_e_m=r.number("sigma_e_m", 0.0, lo=0.0, hi=MAX_SIGMA_M),
     )
     r.done()
     return spec

@@ -99,6 +99,16 @@ BAD = [
     ("fault-wrong-key", BASE + FAULT.replace("at_s", "start_s"), "faults[0].start_s"),
     ("no-vehicles", BASE[:BASE.index("[[vehicles]]")] + BASE[BASE.index("[[targets]]"):],
      "vehicles"),
+    ("weights-nan", _edit("[0.3, 0.3, 0.4]", "[nan, 0.5, 0.5]"),
+     "planner.autonomous_weights[0]"),
+    ("sweep-nan", _edit("range_m = 0.0 }]", "range_m = 0.0 }]\nsweep_range_m = [0.0, nan]"),
+     "radio.sweep_range_m[1]"),
+    ("sigma0-huge", _edit("heading_deg = 45\n", "heading_deg = 45\nsigma0_m = 1e308\n"),
+     "targets[0].sigma0_m"),
+    ("sigma-e-huge", _edit("heading_deg = 45\n", "heading_deg = 45\nsigma_e_m = 1e200\n"),
+     "targets[0].sigma_e_m"),
+    ("step-huge", _edit("step_s = 5.0", "step_s = 1e300"), "time.step_s"),
+    ("vehicles-share-a-start", _edit("start = [8, 7]", "start = [1, 0]"), "vehicles[1].start"),
 ]
 
 
