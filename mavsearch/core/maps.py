@@ -16,8 +16,10 @@ says nothing once a target could have entered it since.  We let L decay
 exponentially toward 0 (i.e. p toward the prior) with time constant
 ``tau = cell_m / v`` where v is the fastest target speed the priors know of
 (class-2 targets count with their Wiener spread per step, sigma_e·sqrt(step)
-per step): tau is the time a target needs to cross one cell.  Static targets
-(all speeds 0) keep their evidence for ever.  This keeps the history in one
+per step): tau is the time a target needs to cross one cell.  Class-1 targets
+do not count: their prior knows nothing of them, speed included, and the
+scenario's class-1 speed is the world's truth.  Static targets (all speeds 0)
+keep their evidence for ever.  This keeps the history in one
 array instead of a list of past observations, and loses mass correctly:
 without evidence p equals the prior, including the mass the prior has lost
 across the border.
@@ -68,7 +70,7 @@ def posterior(prior: np.ndarray, llr: np.ndarray) -> np.ndarray:
 
 def evidence_tau(scenario: Scenario) -> float:
     """Decay time constant of the evidence (seconds; inf = no decay), see the module doc."""
-    speeds = [t.speed_mps for t in scenario.targets if t.target_class != 2]
+    speeds = [t.speed_mps for t in scenario.targets if t.target_class in (3, 4)]
     # Wiener spread expressed as an equivalent speed over one decision step.
     speeds += [t.sigma_e_m / math.sqrt(scenario.step_s)
                for t in scenario.targets if t.target_class == 2]

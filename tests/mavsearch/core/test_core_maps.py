@@ -82,6 +82,12 @@ def test_evidence_tau_from_the_fastest_target() -> None:
     assert evidence_tau(fast) == pytest.approx(100.0 / (20.0 / math.sqrt(5.0)))
     static = make_scenario(targets=[{"class": 2, "start": [1.0, 1.0]}])
     assert evidence_tau(static) == math.inf
+    # A class-1 target's speed is the world's secret: the prior knows nothing of it.
+    unknown = make_scenario(targets=[
+        {"class": 1, "start": [1.0, 1.0], "speed_mps": 50.0, "heading_deg": 0.0},
+        {"class": 3, "start": [1.0, 1.0], "speed_mps": 2.0},
+    ])
+    assert evidence_tau(unknown) == pytest.approx(100.0 / 2.0)
 
 
 def test_psi_eq23_n_observations_in_one_step() -> None:
