@@ -188,3 +188,43 @@ def test_horizon_covers_more_than_random() -> None:
     cover = {p: [simulate(sc, s, p, steps=150).coverage_curve[-1] for s in SEEDS]
              for p in ("horizon", "random")}
     assert np.mean(cover["horizon"]) > np.mean(cover["random"]), cover
+
+
+def test_min_separation_is_the_closest_approach_of_live_uavs() -> None:
+    sc = load_scenario(DEMO)
+    r = simulate(sc, seed=1, steps=60)
+    centres = (r.tracks[:, :, :2] + 0.5) * sc.area.cell_m
+    closest = min(
+        float(np.hypot(*(centres[k, i] - centres[k, j])))
+        for k in range(r.steps)
+        for i in range(r.n_uavs)
+        for j in range(i + 1, r.n_uavs)
+        if r.alive[k, i] and r.alive[k, j]
+    )
+    assert r.min_separation_m == pytest.approx(closest)
+    far = max(float(np.hypot(*(centres[k, 0] - centres[k, 1]))) for k in range(r.steps))
+    assert r.min_separation_m < far
+
+
+def test_timeline_alive_column_follows_failures(tmp_path: Path) -> None:
+    text = DEMO.read_text() + '\n[[faults]]\nkind = "vehicle_failure"\nvehicle = 3\nat_s = 50.0\n'
+    scen = tmp_path / "fail.toml"
+    scen.write_text(text)
+    assert cli.main(["simulate", str(scen), "--steps", "20", "--out", str(tmp_path / "o")]) == 0
+    with (tmp_path / "o" / "timeline.csv").open() as fh:
+        alive = [int(row["alive"]) for row in csv.DictReader(fh)]
+    assert alive == [3] * 10 + [2] * 10  # 50 s / 5 s steps
+
+
+def test_neighbours_in_range_decide_with_the_interactive_weights() -> None:
+    sc = load_scenario(DEMO)
+    other = dataclasses.replace(
+        sc, planner=dataclasses.replace(sc.planner, interactive_weights=(0.0, 1.0, 0.0, 0.0))
+    )
+    for a, b in ((sc, other), (sc.with_range(0.0), other.with_range(0.0))):
+        ra, rb = simulate(a, seed=0, steps=40), simulate(b, seed=0, steps=40)
+        same = np.array_equal(ra.tracks, rb.tracks)
+        if a.range_at(0.0) == 0.0:
+            assert same  # alone, only the autonomous weights count
+        else:
+            assert not same and ra.modes.get("interactive", 0) > 0

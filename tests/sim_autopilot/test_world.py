@@ -49,6 +49,13 @@ def test_observe_is_a_function_of_its_arguments() -> None:
     again = World(sc, 3).observe(2, 5, cells)
     np.testing.assert_array_equal(first.detected, w.observe(2, 5, cells).detected)
     np.testing.assert_array_equal(first.detected, again.detected)
+    # ... and of the seed, the step and the vehicle: false alarms at pf = 0.5 differ.
+    noisy = make([{"class": 1, "start": [3.5, 3.5]}], pf=0.5, pd=0.9)
+    many = footprint_cells(20, 15, 5, 40, 30)  # 121 cells
+    base = World(noisy, 3).observe(2, 5, many).detected
+    for seed, vehicle, step in ((4, 2, 5), (3, 1, 5), (3, 2, 6)):
+        other = World(noisy, seed).observe(vehicle, step, many).detected
+        assert not np.array_equal(base, other), (seed, vehicle, step)
 
 
 def test_class1_moves_straight_when_heading_given_else_still() -> None:
