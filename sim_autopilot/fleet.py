@@ -3,7 +3,7 @@
 Vehicle i (1-based) binds ``vehicle_port_base + i - 1`` (or an ephemeral port)
 and sends to its ground side at ``gcs_host:gcs_port_base + port_step*(i-1)``,
 the way PX4 SITL sends to a GCS on 14550; once someone talks to it, it answers
-whoever talked last.  The data path is sans-IO around one socket per vehicle::
+whoever last sent it an authentic message (``Link.peer``).  The data path is sans-IO around one socket per vehicle::
 
     datagram -> Link.receive -> Vehicle.handle -> Link.send -> socket (now or later)
 
@@ -261,9 +261,9 @@ class Fleet:
         v = self.vehicles[index]
         if not v.alive:
             return  # a dead vehicle hears nothing
-        self.peers[index] = addr  # PX4 answers whoever talked to it last
         now = self.clock.now()
-        for msg in self.links[index].receive(data, now):
+        # PX4 answers whoever talked to it last; the link decides who that was.
+        for msg in self.links[index].receive(data, now, source=addr):
             self._handle(index, msg, now)
 
     def _send_all(self, index: int, msgs: list[M.MAVLink_message], now: float) -> None:
@@ -303,7 +303,7 @@ class Fleet:
         if transport is None or transport.is_closing():
             return
         try:
-            transport.sendto(data, self.peers[index])
+            transport.sendto(data, self.links[index].peer or self.peers[index])
         except OSError:
             self.stats.socket_errors += 1
             return

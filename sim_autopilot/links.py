@@ -72,6 +72,7 @@ PROTECTED_MSG_IDS: frozenset[int] = frozenset(
 )
 
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z, MAVLink signing epoch
+Address = tuple[str, int]  # (host, port) of a UDP peer
 _V2_HEADER = 10
 _SIGNATURE_LEN = 13
 
@@ -224,7 +225,11 @@ class Link:
             "up": random.Random(f"{seed}/{sysid}/up"),
             "down": random.Random(f"{seed}/{sysid}/down"),
         }
-        self._inbound: list[tuple[float, int, bytes]] = []  # delayed datagrams from the ground
+        self._inbound: list[tuple[float, int, bytes, Address | None]] = []  # delayed, from ground
+        # Where the ground side is: the source of the last datagram that carried an
+        # authentic message (signed with the key, when there is one), so that
+        # garbage or an unsigned stranger cannot steer the downlink away.
+        self.peer: Address | None = None
         self._inbound_seq = 0
         self._reject_reason: str | None = None
         self.closed = False
@@ -262,8 +267,13 @@ class Link:
 
     # ------------------------------------------------------------------ inbound
 
-    def receive(self, data: bytes, now: float) -> list[MAVLink_message]:
-        """One datagram from the ground side -> the messages the vehicle should handle."""
+    def receive(
+        self, data: bytes, now: float, source: Address | None = None
+    ) -> list[MAVLink_message]:
+        """One datagram from the ground side -> the messages the vehicle should handle.
+
+        ``source`` (the datagram's address) becomes :attr:`peer` once the
+        datagram is parsed and holds an authentic message."""
         self.counters.rx_datagrams += 1
         self.counters.rx_bytes += len(data)
         if self.closed:
@@ -274,10 +284,10 @@ class Link:
             return []
         data = passed
         if delay > 0:
-            heapq.heappush(self._inbound, (now + delay, self._inbound_seq, bytes(data)))
+            heapq.heappush(self._inbound, (now + delay, self._inbound_seq, bytes(data), source))
             self._inbound_seq += 1
             return self.poll(now)
-        return self.poll(now) + self._parse(data)
+        return self.poll(now) + self._parse(data, source)
 
     def poll(self, now: float) -> list[MAVLink_message]:
         """Messages from datagrams that inbound latency held back and that are now due.
@@ -286,8 +296,8 @@ class Link:
         """
         out: list[MAVLink_message] = []
         while self._inbound and self._inbound[0][0] <= now:
-            _, _, data = heapq.heappop(self._inbound)
-            out.extend(self._parse(data))
+            _, _, data, source = heapq.heappop(self._inbound)
+            out.extend(self._parse(data, source))
         return out
 
     def next_inbound_due(self) -> float | None:
@@ -302,7 +312,7 @@ class Link:
         signing = self.mav.signing
         signing.timestamp = max(signing.timestamp, self._signing_ticks())
 
-    def _parse(self, data: bytes) -> list[MAVLink_message]:
+    def _parse(self, data: bytes, source: Address | None = None) -> list[MAVLink_message]:
         mav = self.mav
         if self.signing_key is not None:
             self._catch_up_signing()
@@ -333,6 +343,10 @@ class Link:
         if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
             self.counters.garbage += 1
         self.counters.delivered_messages += len(out)
+        if source is not None and any(
+            self.signing_key is None or m.get_signed() for m in out
+        ):
+            self.peer = source
         return out
 
     def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
