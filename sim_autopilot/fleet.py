@@ -3,7 +3,8 @@
 Vehicle i (1-based) binds ``vehicle_port_base + i - 1`` (or an ephemeral port)
 and sends to its ground side at ``gcs_host:gcs_port_base + port_step*(i-1)``,
 the way PX4 SITL sends to a GCS on 14550; once someone talks to it, it answers
-whoever last sent it an authentic message (``Link.peer``).  The data path is sans-IO around one socket per vehicle::
+whoever last sent it an authentic message (``Link.peer``).  The data path is
+sans-IO around one socket per vehicle::
 
     datagram -> Link.receive -> Vehicle.handle -> Link.send -> socket (now or later)
 
