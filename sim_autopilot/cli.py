@@ -18,6 +18,7 @@ import argparse
 import asyncio
 import hashlib
 import logging
+import socket
 import sys
 import time
 from collections.abc import Sequence
@@ -214,6 +215,13 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
     """Vehicles, links, clock and fleet from parsed arguments (raises UsageError/ScenarioError)."""
     if not args.speed > 0 or args.speed > 100_000:
         raise UsageError(f"--speed {args.speed:g}: must be > 0 and <= 100000")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration {args.duration:g}: must be > 0 seconds")
+    try:
+        socket.getaddrinfo(args.gcs_host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError):
+        raise UsageError(f"--gcs-host {args.gcs_host}: not an IPv4 address or a known host"
+                         ) from None
     scenario = load_scenario(args.scenario) if args.scenario else None
     key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
     epoch = time.time()

@@ -147,8 +147,8 @@ def _mission_start(v: Vehicle, c: Command, now: float) -> int:
     items = v.mission.items
     if not items:
         return M.MAV_RESULT_DENIED
-    first = c.p[0]
-    if math.isfinite(first) and 0 < first < len(items):
+    first = c.p[0]  # PX4: param1 >= 0 sets the first item (0 restarts); unset keeps it
+    if math.isfinite(first) and 0 <= first < len(items):
         v.mission.set_current(int(first))
     v._set_mode(modes.AUTO_MISSION, now)
     return _OK

@@ -261,7 +261,9 @@ class FleetControl:
             "mission_started": ext.clock.started,
             "range_m": _json_number(ext.radio.range_now(now)),
             "links": {str(i): ext.links[i].counters.as_dict() for i in ids},
-            "cameras": {str(i): ext.cameras[i].counters.as_dict() for i in ids},
+            # Without the emulated camera (--no-camera) a vehicle has no camera counters.
+            "cameras": {str(i): ext.cameras[i].counters.as_dict() for i in ids
+                        if i in ext.cameras},
             "radio": ext.radio.counters.as_dict(),
             "radio_delivered_to": {str(i): ext.radio.delivered_to.get(i, 0) for i in ids},
             "alive": {str(i): bool(ext.vehicles[i].alive) for i in ids},

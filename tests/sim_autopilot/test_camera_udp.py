@@ -52,3 +52,21 @@ def test_frames_at_the_interval_with_the_cell_and_the_worlds_detections(
     assert sum(len(f.detections) for f in got) > 0  # the comparison was not vacuous
     stop = gcs.command(M.MAV_CMD_IMAGE_STOP_CAPTURE)
     assert stop is not None and stop.result == M.MAV_RESULT_ACCEPTED
+
+
+def test_without_the_camera_the_command_is_unsupported_and_counters_still_answer(
+    emulator_factory: Any,
+) -> None:
+    from emulator_harness import control
+
+    emu = emulator_factory("--no-camera", "--control-port", "0", scenario=DEMO, vehicles=None,
+                           speed=5.0)
+    gcs = emu.gcs(2)
+    gcs.connect()
+    ack = gcs.command(M.MAV_CMD_IMAGE_START_CAPTURE, 0, 5.0, 0)
+    assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED
+    assert frames(gcs, 1.5) == []
+    for request in ({"cmd": "counters"}, {"cmd": "counters", "vehicle": 2}):
+        answer = control(emu, **request)
+        assert answer["cameras"] == {}
+        assert answer["links"]["2"]["delivered_messages"] >= 2

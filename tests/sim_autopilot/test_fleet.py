@@ -113,6 +113,8 @@ def test_sigint_exits_cleanly() -> None:
         (["--gcs-port-base", "65535", "--vehicles", "2"], "--gcs-port-base"),
         (["--vehicle-type", "blimp"], "--vehicle-type"),
         (["--signing-key-file", "/no/such/key"], "--signing-key-file"),
+        (["--gcs-host", "no.such.host.invalid"], "--gcs-host no.such.host.invalid"),
+        (["--duration", "-5"], "--duration -5"),
         (["--param", "NAV_DLL_ACT"], "--param NAV_DLL_ACT: expected NAME=VALUE"),
         (["--param", "NO_SUCH=1"], "no parameter NO_SUCH"),
         (["--param", "NAV_DLL_ACT=two"], "'two' is not a number"),

@@ -579,3 +579,14 @@ def test_hostile_command_parameters_never_break_the_vehicle() -> None:
             for m in out:
                 m.pack(_GCS)  # every field within its wire range
         assert math.isfinite(v.lat) and math.isfinite(v.lon) and math.isfinite(v.alt_amsl_m)
+
+
+@pytest.mark.parametrize(("first", "expected"), [(0.0, 0), (1.0, 1), (NAN, 2)])
+def test_mission_start_param1_picks_the_first_item_as_px4(first: float, expected: int) -> None:
+    v = make()
+    load_mission(v, [(0.0, 1000.0), (1000.0, 1000.0), (1000.0, 0.0), (0.0, 0.0)])
+    cmd(v, M.MAV_CMD_DO_SET_MISSION_CURRENT, 2)
+    assert v.mission.current == 2
+    cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack_of(cmd(v, M.MAV_CMD_MISSION_START, first, NAN), M.MAV_CMD_MISSION_START) == 0
+    assert v.mission.current == expected  # 0 restarts (MAVProxy's MISSION_START 0 0)
