@@ -11,10 +11,10 @@ time from ``/proc/<pid>/stat`` over the measured window (start-up excluded).
 
 Table 1: N vehicles at real time with PX4's default stream rates.
 Table 2: the paper's 4-vehicle scenario at increasing --speed: CPU of one core,
-and the heartbeat rate received against the nominal 1 Hz x speed (the
-emulator sends at most one message per stream per tick, so a ratio below 1
-means telemetry is thinned, not that vehicle time lags: kinematics, mission
-timers and camera frames follow vehicle time at any speed).
+and the heartbeats and all telemetry received against the nominal rates x speed
+(each stream sends at most telemetry.MAX_BURST messages per tick, so a ratio
+below 1 means telemetry is thinned, not that vehicle time lags: kinematics,
+mission timers and camera frames follow vehicle time at any speed).
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as M
+
+from sim_autopilot.telemetry import DEFAULT_RATES_HZ
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "missions" / "paper-5.2-moving-targets.toml"
@@ -158,14 +160,17 @@ def main() -> None:
         r = run(n, 1.0, secs)
         per_vehicle = 10 * r.cpu_pct / n
         print(f"| {n} | 1 | {r.cpu_pct:.1f} | {per_vehicle:.2f} | {r.datagrams / r.wall_s:.0f} |")
-    print("\n| paper 4 vehicles | speed | CPU % of a core | heartbeats/s | nominal | ratio |")
-    print("|---|---:|---:|---:|---:|---:|")
+    per_vehicle_hz = sum(DEFAULT_RATES_HZ.values())
+    print("\n| paper 4 vehicles | speed | CPU % of a core | heartbeats/s | ratio "
+          "| telemetry msgs/s | nominal | ratio |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for speed in (1, 10, 100, 200, 500, 1000):
         r = run(4, float(speed), secs, scenario=PAPER)
-        got = r.heartbeats / r.wall_s
-        nominal = 4.0 * speed
-        ratio = got / nominal
-        print(f"| §5.2 | {speed} | {r.cpu_pct:.1f} | {got:.0f} | {nominal:.0f} | {ratio:.2f} |")
+        hb = r.heartbeats / r.wall_s
+        msgs = r.datagrams / r.wall_s
+        nominal = 4.0 * speed * per_vehicle_hz
+        print(f"| §5.2 | {speed} | {r.cpu_pct:.1f} | {hb:.0f} | {hb / (4.0 * speed):.2f} "
+              f"| {msgs:.0f} | {nominal:.0f} | {msgs / nominal:.2f} |")
 
 
 if __name__ == "__main__":

@@ -61,6 +61,13 @@ _PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 release, PX4's
 # ================================================================ schedule
 
 
+# At most this many messages of one stream per tick.  The fleet's tick is at
+# most 0.5 s of vehicle time up to 250x (fleet.MAX_VEHICLE_STEP_S), so every
+# default rate (15 Hz the fastest) is kept up to there while the loop keeps up;
+# beyond, the fastest streams are thinned rather than flooding the ground side.
+MAX_BURST = 8
+
+
 @dataclass
 class _Stream:
     interval_s: float  # <= 0: off
@@ -75,16 +82,19 @@ class StreamSchedule:
         self.next_due = now
 
     def due(self, now: float) -> list[int]:
-        """The streams due at ``now``, each rescheduled."""
+        """The streams due at ``now``, each rescheduled; a stream appears once per
+        interval that has passed, up to MAX_BURST, so that a tick longer than the
+        interval (a fast clock) keeps the rate in vehicle time."""
         out = []
         next_due = math.inf
         for mid, s in self._streams.items():
             if s.interval_s <= 0:
                 continue
             if now >= s.next_due:
-                out.append(mid)
-                s.next_due += s.interval_s
-                if s.next_due <= now:  # at most one per tick: a fast clock drops the backlog
+                n = min(MAX_BURST, 1 + int((now - s.next_due) / s.interval_s))
+                out.extend([mid] * n)
+                s.next_due += n * s.interval_s
+                if s.next_due <= now:  # beyond the burst the backlog is dropped
                     s.next_due = now + s.interval_s
             next_due = min(next_due, s.next_due)
         self.next_due = next_due
