@@ -58,6 +58,7 @@ class Craft:
     lost_since_step: int | None = None
     lost_wall: float = 0.0  # monotonic time it was marked lost
     simulated_camera: bool = False
+    camera_frames: int = 0  # frames its own camera sent, ever (not only those kept)
     on_radio: Callable[[int, Message], None] | None = None
     on_frame: Callable[[Craft, CameraFrame], None] | None = None
     got_position: asyncio.Event = field(default_factory=asyncio.Event)
@@ -96,6 +97,7 @@ class Craft:
                 except PayloadError:
                     self.frame_garbage += 1
                     return
+                self.camera_frames += 1
                 self.add_frame(frame)
             elif self.on_radio is not None:
                 self.on_radio(self.index, msg)

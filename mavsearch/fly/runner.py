@@ -428,7 +428,7 @@ class Runner:
                 break
             if k >= NO_CAMERA_STEPS and self.mission_t0 is not None:
                 for c in waiting:
-                    if not c.frames and not c.simulated_camera:
+                    if not c.camera_frames and not c.simulated_camera:
                         self._simulate_camera(c, f"no camera frame after {k} steps")
             ev = [asyncio.create_task(c.new_frame.wait()) for c in waiting]
             await asyncio.wait(ev, timeout=min(0.05, step_wall / 4))
