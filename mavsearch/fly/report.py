@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from mavsearch.fly.craft import Craft
 from mavsearch.fly.runner import FlyResult, Runner
 from mavsearch.simulate import SimResult, summary_of, write_outputs
 
@@ -58,6 +59,17 @@ def sim_result_of(runner: Runner) -> SimResult:
     )
 
 
+def _last_heard_mission_s(c: Craft, step_s: float) -> float:
+    """Mission time of the last message from a vehicle, on its own clock: its
+    frames tie time_boot_ms to steps (frame k is taken at k * step_s).  Without
+    a frame, the step at which it was marked lost."""
+    if c.frames and c.link.vehicle_time_s > 0:
+        f = next(iter(c.frames.values()))
+        t0 = f.time_boot_ms / 1000.0 - f.frame * step_s
+        return round(max(c.link.vehicle_time_s - t0, 0.0), 1)
+    return max(c.lost_since_step or 0, 0) * step_s
+
+
 def fly_summary(runner: Runner, sim: SimResult | None = None) -> dict[str, Any]:
     sim = sim or sim_result_of(runner)
     res = runner.result
@@ -66,8 +78,7 @@ def fly_summary(runner: Runner, sim: SimResult | None = None) -> dict[str, Any]:
     failures = []
     for c in runner.crafts:
         if c.status == "lost":
-            since = c.lost_since_step if c.lost_since_step is not None else 0
-            failures.append({"vehicle": c.number, "time_s": max(since, 0) * step_s,
+            failures.append({"vehicle": c.number, "time_s": _last_heard_mission_s(c, step_s),
                              "seen": "link lost, not heard again"})
     out["failures"] = failures
     out["alive_end"] = len(runner.crafts) - len(failures)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from mavsearch.core.comm import comm_matrix
 from mavsearch.scenario import load_scenario
@@ -143,7 +144,10 @@ def test_member_failures_survivors_go_on(emulator_factory: Any, tmp_path: Path) 
     assert summary["steps"] == 60  # never stalled
     failed = {f["vehicle"]: f["time_s"] for f in summary["failures"]}
     assert set(failed) == {1, 3}
-    assert 100.0 <= failed[1] <= 200.0 and 200.0 <= failed[3] <= 300.0
+    # When each was last heard, on its own clock, as simulate reports the fault time;
+    # not when fly gave up on it (--link-timeout later).
+    assert failed[1] == pytest.approx(100.0, abs=1.0)
+    assert failed[3] == pytest.approx(200.0, abs=1.0)
     assert summary["alive_end"] == 1
     dec = decisions(records)
     assert all((k, 2) in dec for k in range(60))  # the survivor decided every step
