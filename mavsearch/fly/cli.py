@@ -126,7 +126,7 @@ async def fly(options: FlyOptions, out: str | None, show: bool) -> tuple[Runner,
             loop.remove_signal_handler(signal.SIGINT)
         log.close()
     summary = fly_summary(runner)
-    if out and runner.result.records:
+    if out:  # interrupted before step 0 too: the report says so (0 steps)
         write_fly_outputs(runner, out)
     return runner, summary
 

@@ -61,8 +61,10 @@ def emulator(scenario: str, n: int, speed: float, seed: int, extra: list[str] | 
            "--port-step", str(PORT_STEP), "--speed", f"{speed:g}", "--seed", str(seed),
            *(extra or [])]
     log = tempfile.TemporaryFile()  # noqa: SIM115 (closed in the finally below)
+    # Its own session: a Ctrl-C at the terminal is for fly (loiter, report), and
+    # the emulator must keep flying until fly has told the vehicles so.
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                            cwd=Path(__file__).resolve().parents[2])
+                            cwd=Path(__file__).resolve().parents[2], start_new_session=True)
     try:
         yield ports, proc
     finally:

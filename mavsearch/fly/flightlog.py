@@ -4,7 +4,9 @@ Every record has ``kind`` (telemetry, decision, upload, exchange, link, step,
 note), ``wall_s`` (seconds since the run began, for the operator) and, where
 it means something, ``vehicle`` (1-based) and ``mission_s`` (vehicle time
 since the search began).  Lines are buffered and flushed once per decision
-step, so a crash loses at most the step in flight.
+step, so a crash loses at most the step in flight; link events and notes,
+rare and what an operator looks for first (also before the search starts),
+are flushed as they come.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import math
 import time
 from pathlib import Path
 from typing import IO, Any
+
+FLUSHED_AT_ONCE = frozenset({"link", "note"})
 
 
 def _clean(value: Any) -> Any:
@@ -47,6 +51,8 @@ class FlightLog:
             self._fh = self.path.open("a", encoding="utf-8")
         rec = {"kind": kind, "wall_s": round(time.monotonic() - self._t0, 4), **fields}
         self._fh.write(json.dumps(_clean(rec), separators=(",", ":")) + "\n")
+        if kind in FLUSHED_AT_ONCE:
+            self._fh.flush()
 
     def flush(self) -> None:
         if self._fh is not None:

@@ -36,8 +36,9 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -141,6 +142,7 @@ class Runner:
         self._tasks: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
         self._speed_ref: tuple[float, float] | None = None  # (wall, vehicle) at first fix
+        self.launched = False  # armed and sent off by us: on exit, told to loiter/return
 
     # ------------------------------------------------------------------ helpers
 
@@ -171,14 +173,33 @@ class Runner:
 
     async def run(self) -> FlyResult:
         try:
-            await self._connect()
-            await self._prepare()
-            await self._search()
+            # stop() (Ctrl-C) ends connecting and launching at once; the search
+            # itself checks it between steps.
+            if await self._unless_stopped(self._connect()) and \
+                    await self._unless_stopped(self._prepare()):
+                await self._search()
         except asyncio.CancelledError:
             self.result.interrupted = True
         finally:
             await self._finish()
         return self.result
+
+    async def _unless_stopped(self, work: Coroutine[Any, Any, None]) -> bool:
+        """Run ``work`` unless stop() comes first (then cancel it): True if it ran."""
+        task = asyncio.ensure_future(work)
+        stop = asyncio.ensure_future(self._stop.wait())
+        try:
+            await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stop.cancel()
+        if task.done():
+            task.result()  # its exception, if any
+            return True
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        self.result.interrupted = True
+        return False
 
     async def _connect(self) -> None:
         sc = self.scenario
@@ -288,6 +309,7 @@ class Runner:
 
     async def _prepare(self) -> None:
         sc, timeout = self.scenario, self.opt.prepare_timeout_s
+        self.launched = True  # from here on the vehicles fly for us
         await asyncio.gather(*(launch(c, sc.vehicles[c.index], sc.area.cell_m, self.geo,
                                       self.log, timeout) for c in self.crafts))
         self.note("all vehicles at their holding points: timed run-in to the start cells")
@@ -589,7 +611,7 @@ class Runner:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self.result.wall_s = time.monotonic() - self._wall0
-        if self.crafts and self.mission_t0 is not None:
+        if self.crafts and self.launched:
             verbs = {"loiter": "loiter", "rtl": "return"}
             outcomes = await asyncio.gather(*(self._exit_action(c) for c in self.crafts
                                               if c.status != LOST), return_exceptions=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -112,6 +113,35 @@ def test_ctrl_c_loiters_and_writes_the_report(emulator_factory: Any, tmp_path: P
     assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"] for r in notes)
 
 
+def test_ctrl_c_during_takeoff_loiters_at_once_and_writes_the_report(emulator_factory: Any,
+                                                                     tmp_path: Path) -> None:
+    emu = emulator_factory(vehicles=3, speed=2.0, scenario=DEMO)  # a take-off of many seconds
+    out = tmp_path / "out"
+    proc = subprocess.Popen(_fly_cmd(emu, DEMO, "--json", "--out", str(out)), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "flight.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # until fly has all three vehicles ...
+        if log.exists() and log.read_text().count('"event":"connected"') == 3:
+            break
+        time.sleep(0.1)
+    time.sleep(2.0)  # ... and has armed them and sent them up
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["fly"]["interrupted"] is True and summary["steps"] == 0
+    assert json.loads((out / "summary.json").read_text())["steps"] == 0
+    records = [json.loads(x) for x in log.read_text().splitlines()]
+    assert not any(r["kind"] == "decision" for r in records)
+    assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"]
+               for r in records)
+    g = emu.gcs(1)  # the vehicle itself, once fly has gone
+    g.connect()
+    hb = g.wait("HEARTBEAT", cond=lambda m: m.custom_mode == 4 << 16 | 3 << 24)
+    assert hb is not None, "vehicle 1 is not in AUTO.LOITER"
+
+
 def test_demo_runs_the_bundled_emulator(tmp_path: Path) -> None:
     scen = _short(tmp_path, 10)
     out = tmp_path / "out"
@@ -122,6 +152,28 @@ def test_demo_runs_the_bundled_emulator(tmp_path: Path) -> None:
     summary = json.loads(proc.stdout)
     assert summary["steps"] == 10 and summary["uavs"] == 3
     assert (out / "flight.jsonl").exists() and (out / "coverage.png").exists()
+
+
+def test_ctrl_c_at_the_terminal_stops_demo_cleanly(tmp_path: Path) -> None:
+    # A terminal's Ctrl-C goes to the whole foreground process group: fly and the
+    # emulator it started. The vehicles must still be there to be told to loiter.
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "mavsearch", "demo", str(DEMO), "--speed",
+                             "20", "--json", "--out", str(out)], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    log = out / "flight.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if log.exists() and log.read_text().count('"kind":"decision"') >= 6:
+            break
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert json.loads(stdout)["fly"]["interrupted"] is True
+    notes = [json.loads(x) for x in log.read_text().splitlines()]
+    assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"] for r in notes)
 
 
 def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path) -> None:
