@@ -1,0 +1,78 @@
+"""The paper's §5.3 and §5.4 missions flown over MAVLink (multicopters, 100x).
+
+Trimmed with ``--steps`` to just past the events they are about; everything
+else is the mission file as it is.  The emulator plays the schedule (R(t),
+failures) on its own mission clock; fly only sees what comes over the wire.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mavsearch.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[3]
+MISSIONS = REPO / "missions"
+SPEED = 100.0
+
+
+def fly_paper(emulator_factory: Any, scenario: Path, out: Path,
+              steps: int) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, str]]]:
+    n = len(load_scenario(scenario).vehicles)
+    emu = emulator_factory("--vehicle-type", "multicopter", vehicles=n, speed=SPEED,
+                           scenario=scenario)
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
+         "--steps", str(steps), "--json", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    with (out / "timeline.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    return json.loads(proc.stdout), records, rows
+
+
+@pytest.mark.timeout(300)
+def test_paper_5_3_exchanges_stop_while_r_is_zero_and_resume(emulator_factory: Any,
+                                                              tmp_path: Path) -> None:
+    # R: 20 km, 10 km from 1500 s, 20 km from 2000 s, 0 from 3500 s, 20 km from 4500 s.
+    summary, _records, rows = fly_paper(
+        emulator_factory, MISSIONS / "paper-5.3-comm-dynamics.toml", tmp_path / "out", 470)
+    assert summary["steps"] == 470 and summary["failures"] == []
+    r = np.array([float(x["range_m"]) for x in rows])
+    ex = np.array([int(x["exchanges"]) for x in rows])
+    cov = np.array([float(x["coverage"]) for x in rows])
+    assert (r[150:200] == 10_000).all() and (r[350:450] == 0).all() and (r[450:] == 20_000).all()
+    assert ex[350:450].sum() == 0  # the radio carries nothing at R = 0
+    assert ex[:350].sum() > 0 and ex[450:].sum() > 0  # and resumes when R recovers
+    assert np.all(np.diff(cov) >= 0) and cov[449] > cov[349]  # the search goes on alone
+
+
+@pytest.mark.timeout(300)
+def test_paper_5_4_two_members_die_the_survivors_go_on(emulator_factory: Any,
+                                                       tmp_path: Path) -> None:
+    # UAV 1 dies at 1500 s, UAV 3 at 3500 s.
+    summary, records, rows = fly_paper(
+        emulator_factory, MISSIONS / "paper-5.4-member-failure.toml", tmp_path / "out", 400)
+    assert summary["steps"] == 400  # never stalled
+    failed = {f["vehicle"]: f["time_s"] for f in summary["failures"]}
+    assert set(failed) == {1, 3} and summary["alive_end"] == 2
+    assert failed[1] == pytest.approx(1500.0, abs=10.0)
+    assert failed[3] == pytest.approx(3500.0, abs=10.0)
+    decided: dict[int, set[int]] = {}
+    for rec in records:
+        if rec["kind"] == "decision":
+            decided.setdefault(rec["vehicle"], set()).add(rec["step"])
+    assert max(decided[1]) < 150 and max(decided[3]) < 350
+    assert decided[2] == decided[4] == set(range(400))  # the survivors decided every step
+    alive = [int(x["alive"]) for x in rows]
+    assert alive[149] == 4 and alive[200] == 3 and alive[399] == 2
