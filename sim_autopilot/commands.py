@@ -104,6 +104,21 @@ def answer(v: Vehicle, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_mes
     return [ack, *extra, *v._drain()]
 
 
+def answer_set_mode(v: Vehicle, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_message]:
+    """SET_MODE (11), as PX4 takes it: a DO_SET_MODE from the sender, ACKed as 176."""
+    mode = modes.decode_custom_mode(int(msg.custom_mode))
+    cmd = Command(
+        M.MAV_CMD_DO_SET_MODE,
+        (float(msg.base_mode), float(mode.main), float(mode.sub), 0.0, 0.0, 0.0, 0.0),
+        M.MAV_FRAME_GLOBAL,
+        (msg.get_srcSystem(), msg.get_srcComponent()),
+        msg,
+    )
+    result = _set_mode(v, cmd, now)
+    ack = M.MAVLink_command_ack_message(cmd.command, result, 0, 0, *cmd.sender)
+    return [ack, *v._drain()]
+
+
 def _arm(v: Vehicle, c: Command, now: float) -> int:
     if c.p[0] == 1.0:
         if not v.armed:

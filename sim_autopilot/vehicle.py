@@ -221,10 +221,7 @@ class Vehicle:
                 ]
             return []
         if kind == "SET_MODE":
-            mode = modes.decode_custom_mode(int(msg.custom_mode))
-            if mode in modes.MODE_NAMES:
-                self._set_mode(mode, now)
-            return []
+            return commands.answer_set_mode(self, msg, now)
         return []
 
     def tick(self, now: float) -> list[M.MAVLink_message]:

@@ -178,18 +178,20 @@ ALL_MODES = [
 ]
 
 
-@pytest.mark.parametrize("use_int", [False, True])
-def test_px4_modes_round_trip(use_int: bool) -> None:
+@pytest.mark.parametrize("how", ["long", "int", "set_mode"])
+def test_px4_modes_round_trip(how: str) -> None:
     v = make()
     load_mission(v, [(100.0, 0.0)])
     cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     for mode in ALL_MODES:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if use_int:
+        if how == "int":
             msg = M.MAVLink_command_int_message(
                 1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, base, mode.main, mode.sub, NAN, 0, 0, NAN
             )
             out = v.handle(gcs(msg), 0.0)
+        elif how == "set_mode":  # PX4 turns it into a DO_SET_MODE and ACKs that
+            out = v.handle(gcs(M.MAVLink_set_mode_message(1, base, mode.custom_mode)), 0.0)
         else:
             out = cmd(v, M.MAV_CMD_DO_SET_MODE, base, mode.main, mode.sub)
         assert ack_of(out, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
