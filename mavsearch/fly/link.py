@@ -46,6 +46,28 @@ GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 AUTOPILOT_COMPID = 1
 SERIAL_POLL_S = 0.01
 MAX_MESSAGES_PER_WAKEUP = 200  # keep one busy link from starving the others
+# Telemetry the planner never reads.  On UDP a datagram that is exactly one of
+# these (PX4 and the emulator send most messages alone) is dropped before
+# pymavlink decodes it: at 100x they are two thirds of all traffic.
+UNUSED_MSG_IDS = frozenset({
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+})
+_V2_MAGIC, _V2_FRAME, _V2_SIGNATURE = 0xFD, 12, 13  # header + CRC bytes; signature block
+
+
+def unused_telemetry(datagram: bytes) -> bool:
+    """True for a datagram holding exactly one MAVLink 2 frame of UNUSED_MSG_IDS."""
+    if len(datagram) < _V2_FRAME or datagram[0] != _V2_MAGIC:
+        return False
+    size = _V2_FRAME + datagram[1] + (_V2_SIGNATURE if datagram[2] & 0x01 else 0)
+    if len(datagram) != size:
+        return False
+    msg_id = datagram[7] | datagram[8] << 8 | datagram[9] << 16
+    return msg_id in UNUSED_MSG_IDS
 
 Message = Any  # a pymavlink MAVLink_message
 
@@ -177,6 +199,7 @@ class LinkCounters:
     foreign: int = 0  # good messages from some other system on the port
     errors: int = 0  # socket errors while reading (counted, the link stays up)
     sent: int = 0
+    skipped: int = 0  # telemetry we do not use, left undecoded (UNUSED_MSG_IDS)
 
     @property
     def dropped(self) -> int:
@@ -237,11 +260,26 @@ class VehicleLink:
             self._conn.setup_signing(
                 self.signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: True
             )
+        if isinstance(self._conn, mavutil.mavudp):
+            self._skip_unused_telemetry(self._conn)
         self._loop = asyncio.get_running_loop()
         if ep.pollable:
             self._loop.add_reader(self._conn.fd, self._drain)
         else:
             self._poller = self._loop.create_task(self._poll())
+
+    def _skip_unused_telemetry(self, conn: Any) -> None:
+        """Wrap the UDP socket's read so that unused telemetry never reaches the parser."""
+        read = conn.recv
+
+        def recv(n: int | None = None) -> Any:
+            while True:
+                data = read(n)
+                if not data or not unused_telemetry(data):
+                    return data
+                self.counters.skipped += 1
+
+        conn.recv = recv
 
     async def _poll(self) -> None:
         while True:

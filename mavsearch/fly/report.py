@@ -103,6 +103,7 @@ def fly_summary(runner: Runner, sim: SimResult | None = None) -> dict[str, Any]:
                 "upload_retries": c.upload_retries, "upload_failures": c.upload_failures,
                 "lost": c.lost_count, "rejoined": c.rejoined_count,
                 "garbage": c.link.counters.garbage, "dropped": c.dropped,
+                "skipped_unused": c.link.counters.skipped,
                 "simulated_camera": c.simulated_camera,
             }
             for c in runner.crafts

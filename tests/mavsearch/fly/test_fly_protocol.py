@@ -135,7 +135,26 @@ def test_handshake_times_out_and_craft_reads_telemetry(emulator_factory: Any) ->
             assert abs(pos.lat - HOME[0]) < 0.1 and abs(pos.lon - HOME[1]) < 0.1
             await asyncio.sleep(1.2)  # one heartbeat at 1 Hz of vehicle time is enough
             assert craft.mode.startswith("AUTO.") or craft.mode in ("MANUAL", "POSCTL")
+            # ATTITUDE, VFR_HUD ... are read off the socket but never decoded.
+            assert link.counters.skipped > link.counters.received > 0
         finally:
             link.close()
 
     asyncio.run(main())
+
+
+def test_unused_telemetry_is_recognised_from_the_raw_datagram() -> None:
+    from mavsearch.fly.link import unused_telemetry
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    attitude = mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)
+    heartbeat = mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3).pack(mav)
+    assert unused_telemetry(attitude)
+    assert not unused_telemetry(heartbeat)
+    assert not unused_telemetry(attitude + heartbeat)  # two frames: parsed as they are
+    assert not unused_telemetry(attitude[:-1])  # truncated: the parser counts it
+    assert not unused_telemetry(b"")
+    mav.signing.secret_key = bytes(32)
+    mav.signing.sign_outgoing = True
+    signed = mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)
+    assert len(signed) == len(attitude) + 13 and unused_telemetry(signed)
