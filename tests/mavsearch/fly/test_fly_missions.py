@@ -87,6 +87,7 @@ def fidelity(records: list[dict[str, Any]], scenario: Path) -> dict[str, float]:
             "cell_agreement": 1 - len(mism) / total}
 
 
+@pytest.mark.xdist_group("fast-clock-flights")  # see test_fly_paper.py
 def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory: Any,
                                                                 tmp_path: Path) -> None:
     out = tmp_path / "out"
@@ -103,7 +104,9 @@ def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory:
     # Same inputs, same decisions: nothing differs before a vehicle first reported a
     # cell other than its planned one (the only way flying differs from simulating).
     assert fid["first_diff"] >= fid["first_mismatch"]
-    assert fid["cell_agreement"] >= 0.95
+    # Flown on plan: nearly every frame over the decided cell.  (After the first
+    # frame off plan the searches part, so how much they still agree is chance.)
+    assert f["cell_mismatch"] <= 0.05 * 120 * 3
     if fid["first_mismatch"] == 120:  # flown exactly on plan: the very same search
         sim = simulate(load_scenario(DEMO), 0)
         assert fid["identical"] == 1.0

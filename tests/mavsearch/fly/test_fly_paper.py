@@ -22,6 +22,10 @@ from mavsearch.scenario import load_scenario
 REPO = Path(__file__).resolve().parents[3]
 MISSIONS = REPO / "missions"
 SPEED = 100.0
+# Flights at 100x want a core between fly and the emulator: under xdist's
+# loadgroup they run one after another (with the demo fidelity flight), never
+# side by side.
+pytestmark = pytest.mark.xdist_group("fast-clock-flights")
 
 
 def fly_paper(emulator_factory: Any, scenario: Path, out: Path,
