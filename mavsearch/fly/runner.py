@@ -190,6 +190,9 @@ class Runner:
         stop = asyncio.ensure_future(self._stop.wait())
         try:
             await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
+        except asyncio.CancelledError:  # a second Ctrl-C: nothing of it may run on
+            task.cancel()
+            raise
         finally:
             stop.cancel()
         if task.done():
