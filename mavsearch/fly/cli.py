@@ -7,7 +7,8 @@
 
 Exit status: 0 done (also after Ctrl-C, with the report written), 1 the
 flight could not be started (no takeoff, start cell never reached), 2 bad
-input or an unreachable vehicle (the message names the connection string).
+input or an unreachable vehicle (the message names the connection string),
+130 a second Ctrl-C (abort at once; flight.jsonl holds what was flown).
 """
 
 from __future__ import annotations
