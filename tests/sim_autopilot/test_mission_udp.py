@@ -118,6 +118,7 @@ def test_px4_mode_round_trips_on_the_wire(gcs: Gcs) -> None:
     gcs.upload(items(1))
     gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     for mode in (
+        modes.AUTO_TAKEOFF,
         modes.POSCTL,
         modes.AUTO_LOITER,
         modes.AUTO_MISSION,
