@@ -178,6 +178,9 @@ def _set_mode(v: Vehicle, c: Command, now: float) -> int:
         return M.MAV_RESULT_DENIED
     if mode == modes.AUTO_MISSION and not v.mission.items:
         return M.MAV_RESULT_DENIED
+    if mode == modes.OFFBOARD and v.armed and not v.offboard_signal(now):
+        # PX4: an armed vehicle enters OFFBOARD only while setpoints stream in.
+        return M.MAV_RESULT_TEMPORARILY_REJECTED
     v._set_mode(mode, now)
     return _OK
 

@@ -41,6 +41,10 @@ MULTICOPTER = "multicopter"
 VEHICLE_TYPES = (FIXED_WING, MULTICOPTER)
 MAX_ALT_M = 20_000.0  # above home: what a command or item may ask for
 BATTERY_DRAIN_PER_S = 0.5 / 60.0  # percent per second armed
+OFFBOARD_LOSS_S = 1.0  # PX4 COM_OF_LOSS_T: setpoints older than this are no signal
+OFFBOARD_SETPOINTS = frozenset(
+    {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"}
+)
 
 CommandHook = Callable[[M.MAVLink_message, float], int]
 TunnelHook = Callable[[M.MAVLink_message, float], None]
@@ -106,6 +110,7 @@ class Vehicle:
         self.link_lost = False
         self.datalink_losses = 0  # onsets of data-link loss while flying
         self.last_gcs_heartbeat: float | None = None
+        self.last_setpoint: float | None = None  # SET_POSITION/ATTITUDE_TARGET (offboard)
         self.boot = now
         self.last_tick = now
         self.mission = MissionServer(
@@ -222,6 +227,9 @@ class Vehicle:
             return []
         if kind == "SET_MODE":
             return commands.answer_set_mode(self, msg, now)
+        if kind in OFFBOARD_SETPOINTS:
+            self.last_setpoint = now  # counted as a signal only; the vehicle holds
+            return []
         return []
 
     def tick(self, now: float) -> list[M.MAVLink_message]:
@@ -648,6 +656,10 @@ class Vehicle:
             server.current += 1
         self._outbox.append(self._mission_current(self.last_tick))
         return self.mission_done
+
+    def offboard_signal(self, now: float) -> bool:
+        """Setpoints within PX4's COM_OF_LOSS_T (1 s): OFFBOARD may be entered."""
+        return self.last_setpoint is not None and now - self.last_setpoint <= OFFBOARD_LOSS_S
 
     # ================================================================ data-link loss
 

@@ -127,6 +127,9 @@ def test_px4_mode_round_trips_on_the_wire(gcs: Gcs) -> None:
         modes.OFFBOARD,
         modes.AUTO_LAND,
     ):
+        if mode == modes.OFFBOARD:  # armed: PX4 wants setpoints streaming first
+            gcs.send(M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 0, 0, -20, 0, 0, 0, 0, 0, 0, 0, 0))
         ack = gcs.command(M.MAV_CMD_DO_SET_MODE, 1, mode.main, mode.sub)
         assert ack.result == M.MAV_RESULT_ACCEPTED, mode.name
         hb = gcs.wait("HEARTBEAT", cond=lambda m, c=mode.custom_mode: m.custom_mode == c)

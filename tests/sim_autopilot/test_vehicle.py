@@ -185,6 +185,8 @@ def test_px4_modes_round_trip(how: str) -> None:
     cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     for mode in ALL_MODES:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if mode == modes.OFFBOARD:  # PX4 wants a setpoint stream first
+            v.handle(gcs(setpoint()), 0.0)
         if how == "int":
             msg = M.MAVLink_command_int_message(
                 1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, base, mode.main, mode.sub, NAN, 0, 0, NAN
@@ -204,6 +206,29 @@ def test_px4_modes_round_trip(how: str) -> None:
     assert (
         ack_of(cmd(v, M.MAV_CMD_DO_SET_MODE, 1, 4, 0), M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_DENIED
     )
+
+
+def setpoint() -> Any:
+    return M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 0, 0, -20, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+
+
+def test_offboard_needs_a_setpoint_stream_when_armed() -> None:
+    v = make()
+    off = modes.OFFBOARD
+    # Disarmed, the mode may be chosen ahead (PX4 checks it at arming).
+    assert ack_of(cmd(v, M.MAV_CMD_DO_SET_MODE, 1, off.main), M.MAV_CMD_DO_SET_MODE) == 0
+    cmd(v, M.MAV_CMD_DO_SET_MODE, 1, modes.AUTO_LOITER.main, modes.AUTO_LOITER.sub)
+    cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    rejected = M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert ack_of(cmd(v, M.MAV_CMD_DO_SET_MODE, 1, off.main), M.MAV_CMD_DO_SET_MODE) == rejected
+    v.handle(gcs(setpoint()), 10.0)
+    late = cmd(v, M.MAV_CMD_DO_SET_MODE, 1, off.main, now=11.5)  # beyond COM_OF_LOSS_T
+    assert ack_of(late, M.MAV_CMD_DO_SET_MODE) == rejected and v.mode == modes.AUTO_LOITER
+    v.handle(gcs(setpoint()), 12.0)
+    ok = cmd(v, M.MAV_CMD_DO_SET_MODE, 1, off.main, now=12.5)
+    assert ack_of(ok, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED and v.mode == off
 
 
 def test_mission_mode_needs_a_mission() -> None:
