@@ -40,7 +40,7 @@ def heard(gcs: Any, seconds: float) -> list[tuple[int, bytes]]:
 
 
 def test_radio_delivers_within_r_and_not_beyond(emulator_factory: Any, tmp_path: Path) -> None:
-    emu = emulator_factory(vehicles=None, scenario=line_scenario(tmp_path, 800.0), speed=20.0)
+    emu = emulator_factory(vehicles=None, scenario=line_scenario(tmp_path, 800.0), speed=5.0)
     gcs = [emu.gcs(i) for i in (1, 2, 3)]
     for g in gcs:
         g.connect()
@@ -54,7 +54,7 @@ def test_radio_delivers_within_r_and_not_beyond(emulator_factory: Any, tmp_path:
 
 
 def test_radio_delivers_nothing_while_r_is_zero(emulator_factory: Any, tmp_path: Path) -> None:
-    emu = emulator_factory(vehicles=None, scenario=line_scenario(tmp_path, 0.0), speed=20.0)
+    emu = emulator_factory(vehicles=None, scenario=line_scenario(tmp_path, 0.0), speed=5.0)
     gcs = [emu.gcs(i) for i in (1, 2)]
     for g in gcs:
         g.connect()
@@ -64,7 +64,7 @@ def test_radio_delivers_nothing_while_r_is_zero(emulator_factory: Any, tmp_path:
 
 def test_radio_range_flag_overrides_the_scenario(emulator_factory: Any, tmp_path: Path) -> None:
     emu = emulator_factory(
-        "--radio-range", "1000", vehicles=None, scenario=line_scenario(tmp_path, 0.0), speed=20.0
+        "--radio-range", "1000", vehicles=None, scenario=line_scenario(tmp_path, 0.0), speed=5.0
     )
     gcs = [emu.gcs(i) for i in (1, 2, 3)]
     for g in gcs:
