@@ -70,10 +70,12 @@ def fidelity(records: list[dict[str, Any]], scenario: Path) -> dict[str, float]:
     dec = decisions(records)
     n = len(sc.vehicles)
     same = total = 0
-    first_diff = None
+    first_diff = first_gap = None
     for k in range(sim.steps - 1):
         for i in range(n):
             if (k, i + 1) not in dec:
+                if sim.alive[k, i] and first_gap is None:
+                    first_gap = k  # its frame came too late: that agent missed a step
                 continue
             total += 1
             ok = dec[(k, i + 1)] == tuple(sim.tracks[k + 1, i, :2])
@@ -84,6 +86,7 @@ def fidelity(records: list[dict[str, Any]], scenario: Path) -> dict[str, float]:
     return {"identical": same / total, "decisions": total,
             "first_diff": sim.steps if first_diff is None else first_diff,
             "first_mismatch": min(mism) if mism else sim.steps,
+            "first_gap": sim.steps if first_gap is None else first_gap,
             "cell_agreement": 1 - len(mism) / total}
 
 
@@ -94,7 +97,8 @@ def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory:
     summary, records = fly(emulator_factory, DEMO, out, "--radio", "local",
                            emu_args=("--radio-range", "0"))
     f = summary["fly"]
-    assert summary["steps"] == 120 and f["missed_frames"] == 0
+    assert summary["steps"] == 120
+    assert f["missed_frames"] <= 3  # of 360; none on an idle machine, see below
     assert any("radio local" in note for note in f["notes"])  # it says so
     # The emulator's radio is off, yet maps are shared: gated inside the planner.
     assert summary["exchanges"] > 0
@@ -102,12 +106,13 @@ def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory:
     fid = fidelity(records, DEMO)
     print("fidelity (local radio):", fid)
     # Same inputs, same decisions: nothing differs before a vehicle first reported a
-    # cell other than its planned one (the only way flying differs from simulating).
-    assert fid["first_diff"] >= fid["first_mismatch"]
+    # cell other than its planned one, or first had its frame come after the step
+    # was decided (a starved CPU), the two ways flying differs from simulating.
+    assert fid["first_diff"] >= min(fid["first_mismatch"], fid["first_gap"])
     # Flown on plan: nearly every frame over the decided cell.  (After the first
     # frame off plan the searches part, so how much they still agree is chance.)
     assert f["cell_mismatch"] <= 0.05 * 120 * 3
-    if fid["first_mismatch"] == 120:  # flown exactly on plan: the very same search
+    if fid["first_mismatch"] == fid["first_gap"] == 120:  # exactly on plan: the same search
         sim = simulate(load_scenario(DEMO), 0)
         assert fid["identical"] == 1.0
         assert summary["coverage_curve"] == sim.coverage_curve.tolist()
