@@ -13,7 +13,6 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,7 @@ from mavsearch.protocol import RADIO_TX
 from sim_autopilot.links import Link, Window
 from sim_autopilot.radio import Radio
 from sim_autopilot.tunnel import tunnel
+from sim_autopilot.vehicle import Vehicle, VehicleConfig
 
 KEY = bytes(range(32))
 
@@ -77,18 +77,13 @@ def bench_receive(key: bytes | None) -> Callable[[int], Any]:
     return run
 
 
-@dataclass
-class Spot:
-    lat: float
-    lon: float
-    alive: bool = True
-    tunnel_hook: Any = None
-    command_hooks: dict[int, Any] = field(default_factory=dict)
-
-
 def bench_radio(k: int) -> Callable[[int], Any]:
     geo = GridGeo(47.397742, 8.545594, 100.0)
-    vehicles = {i + 1: Spot(*geo.metres_to_latlon(100.0 * i, 0.0)) for i in range(k + 1)}
+    vehicles = {
+        i + 1: Vehicle(VehicleConfig(i + 1, *geo.metres_to_latlon(100.0 * i, 0.0), 488.0, geo=geo),
+                       0.0)
+        for i in range(k + 1)
+    }
     links = {i: Link(i) for i in vehicles}
     radio = Radio(vehicles, lambda s, m, t: len(links[s].send(m, t)), default_range_m=1e9)
     radio.install()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import socket
-from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
@@ -15,6 +14,7 @@ from mavsearch.scenario import Fault
 from sim_autopilot.control import ControlServer, Extensions
 from sim_autopilot.faults import FaultSchedule
 from sim_autopilot.links import Link
+from sim_autopilot.vehicle import Vehicle, VehicleConfig
 
 
 def heartbeat() -> mavlink2.MAVLink_message:
@@ -94,22 +94,15 @@ def test_closed_link_passes_nothing_either_way() -> None:
 # --------------------------------------------------------------- runtime control
 
 
-@dataclass
-class Spot:
-    lat: float = 47.4
-    lon: float = 8.5
-    alive: bool = True
-    datalink_losses: int = 0
-    tunnel_hook: Any = None
-    command_hooks: dict[int, Any] = field(default_factory=dict)
-
-
 class Host:
     """What a fleet gives Extensions, with a settable clock."""
 
     def __init__(self, n: int = 3) -> None:
         self.t = 0.0
-        self.vehicles = {i: Spot() for i in range(1, n + 1)}
+        # Real sans-IO vehicles, on the ground side by side at one spot.
+        self.vehicles = {
+            i: Vehicle(VehicleConfig(i, 47.4, 8.5, 488.0), 0.0) for i in range(1, n + 1)
+        }
         self.links = {i: Link(i) for i in self.vehicles}
         self.killed: list[int] = []
         self.ext = Extensions(self.vehicles, self.links, self.emit, self.kill, lambda: self.t)
@@ -119,7 +112,7 @@ class Host:
         return len(self.links[sysid].send(msg, now))
 
     def kill(self, sysid: int, now: float) -> None:
-        self.vehicles[sysid].alive = False
+        self.vehicles[sysid].kill(now)
         self.links[sysid].close()
         self.killed.append(sysid)
 

@@ -1,13 +1,12 @@
 """Radio: RADIO_TX relayed as RADIO_RX within R(t), through the receivers' real Links.
 
-The vehicles here are stand-ins that only hold a position (all the radio reads
-of a vehicle); the bytes travel through real Links and are parsed by pymavlink
-on the ground side.
+The vehicles are real sans-IO vehicles standing on the ground (the radio reads
+their position and liveness); the bytes travel through real Links and are
+parsed by pymavlink on the ground side.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -18,24 +17,19 @@ from sim_autopilot.links import Link
 from sim_autopilot.mission_clock import MissionClock
 from sim_autopilot.radio import Radio
 from sim_autopilot.tunnel import tunnel
+from sim_autopilot.vehicle import Vehicle, VehicleConfig
 
 GEO = GridGeo(47.397742, 8.545594, 100.0)
-
-
-@dataclass
-class Spot:
-    lat: float
-    lon: float
-    alive: bool = True
-    tunnel_hook: Any = None
-    command_hooks: dict[int, Any] = field(default_factory=dict)
 
 
 class Net:
     """Vehicles at given east offsets (m), their Links, and a ground side per vehicle."""
 
     def __init__(self, east_m: list[float], **radio_kw: Any) -> None:
-        self.vehicles = {i + 1: Spot(*GEO.metres_to_latlon(e, 0.0)) for i, e in enumerate(east_m)}
+        self.vehicles = {
+            i + 1: Vehicle(VehicleConfig(i + 1, *GEO.metres_to_latlon(e, 0.0), 488.0, geo=GEO), 0.0)
+            for i, e in enumerate(east_m)
+        }
         self.links = {i: Link(i) for i in self.vehicles}
         self.ground = {i: mavlink2.MAVLink(None, 255, 190) for i in self.vehicles}
         self.inbox: dict[int, list[Any]] = {i: [] for i in self.vehicles}
