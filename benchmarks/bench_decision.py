@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
-from rich.table import Table
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from tables import markdown, rich_table  # noqa: E402  (benchmarks/tables.py)
 
 from mavsearch.core.agent import Agent  # noqa: E402
 from mavsearch.core.comm import comm_matrix  # noqa: E402
@@ -115,23 +116,17 @@ def main() -> int:
                      statistics.mean(de_evals), hits, len(probs)))
 
     machine = f"{platform.processor() or platform.machine()}, {platform.python_version()}"
-    table = Table(title=f"Decision time per UAV, {sc.name} ({sc.area.width}x{sc.area.height}, "
-                        f"{len(sc.vehicles)} UAVs, {len(probs)} problems) — {machine}")
-    for col in ("q", "sequences", "exhaustive ms", "DE ms", "DE evaluations", "DE optimal"):
-        table.add_column(col, justify="right")
-    for q, n, ex, de, ev, h, tot in rows:
-        table.add_row(str(q), str(n), f"{ex:.3f}", f"{de:.2f}", f"{ev:.0f}",
-                      f"{h}/{tot} ({100 * h / tot:.0f}%)")
+    columns = ("q", "sequences", "exhaustive ms", "DE ms", "DE evaluations", "DE optimal")
+    cells = [(str(q), str(n), f"{ex:.3f}", f"{de:.2f}", f"{ev:.0f}",
+              f"{h}/{tot} ({100 * h / tot:.0f}%)") for q, n, ex, de, ev, h, tot in rows]
     console = Console()
-    console.print(table)
+    console.print(rich_table(f"Decision time per UAV, {sc.name} ({sc.area.width}x"
+                             f"{sc.area.height}, {len(sc.vehicles)} UAVs, {len(probs)} problems)"
+                             f" — {machine}", columns, cells))
     console.print(f"Agent.decide at q = {sc.planner.horizon} (prior prediction + maps + "
                   f"exhaustive): {statistics.mean(agents_dt) * 1e3:.3f} ms per UAV")
     if args.markdown:
-        print("| q | sequences | exhaustive ms | DE ms | DE evaluations | DE optimal |")
-        print("|---:|---:|---:|---:|---:|---:|")
-        for q, n, ex, de, ev, h, tot in rows:
-            pct = f"{h}/{tot} ({100 * h / tot:.0f}%)"
-            print(f"| {q} | {n} | {ex:.3f} | {de:.2f} | {ev:.0f} | {pct} |")
+        print(markdown(columns, cells))
     return 0
 
 

@@ -24,10 +24,11 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
-from rich.table import Table
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from tables import markdown, rich_table  # noqa: E402  (benchmarks/tables.py)
 
 from mavsearch.fly.demo import free_port_base  # noqa: E402
 from mavsearch.scenario import load_scenario  # noqa: E402
@@ -120,23 +121,15 @@ def main() -> int:
             "coverage", "captured", "exchanges", "on_plan", "identical", "missed", "uploads",
             "retries",
             "bytes_per_msg"]
-    table = Table(title=f"fly {Path(args.scenario).name} over MAVLink "
-                        f"({args.vehicle_type}, radio {args.radio})")
-    for c in cols:
-        table.add_column(c, justify="right")
-
     def fmt(v: Any) -> str:
         return f"{v:.3g}" if isinstance(v, float) and abs(v) < 10 else (
             f"{v:.1f}" if isinstance(v, float) else str(v))
 
-    for r in rows:
-        table.add_row(*(fmt(r[c]) for c in cols))
-    Console().print(table)
+    cells = [[fmt(r[c]) for c in cols] for r in rows]
+    Console().print(rich_table(f"fly {Path(args.scenario).name} over MAVLink "
+                               f"({args.vehicle_type}, radio {args.radio})", cols, cells))
     if args.markdown:
-        print("| " + " | ".join(cols) + " |")
-        print("|" + "---:|" * len(cols))
-        for r in rows:
-            print("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
+        print(markdown(cols, cells))
     return 0
 
 

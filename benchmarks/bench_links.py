@@ -20,6 +20,8 @@ from pymavlink.dialects.v20 import common as M
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from anywhere, uninstalled
 
+from tables import markdown
+
 from mavsearch.geo import GridGeo
 from mavsearch.protocol import RADIO_TX
 from sim_autopilot.links import Link, Window
@@ -112,9 +114,8 @@ def main() -> None:
         ("radio relay to 19 receivers (per TX)", per_call_us(bench_radio(19), n // 20)),
     ]
     if args.markdown:
-        print("| operation | µs per call |\n|---|---:|")
-        for name, us in rows:
-            print(f"| {name} | {us:.1f} |")
+        print(markdown(("operation", "µs per call"), [(name, f"{us:.1f}") for name, us in rows],
+                       left=1))
     else:
         width = max(len(r[0]) for r in rows)
         for name, us in rows:
