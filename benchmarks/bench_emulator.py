@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import random
 import selectors
 import socket
 import subprocess
@@ -33,6 +32,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as M
 
+from mavsearch.fly.demo import free_port_base
 from sim_autopilot.telemetry import DEFAULT_RATES_HZ
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,25 +53,6 @@ class Result:
         return 100.0 * self.cpu_s / self.wall_s
 
 
-def _free_base(n: int) -> int:
-    for _ in range(200):
-        base = random.randrange(20000, 32000 - n)
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-        except OSError:
-            for s in socks:
-                s.close()
-            continue
-        for s in socks:
-            s.close()
-        return base
-    raise RuntimeError("no free ports")
-
-
 def _cpu_s(pid: int) -> float:
     """utime + stime of a live process (Linux /proc), seconds."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -79,7 +60,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def run(vehicles: int, speed: float, seconds: float, scenario: Path | None = None) -> Result:
-    base = _free_base(vehicles)
+    base = free_port_base(vehicles, step=1)
     sinks = []
     sel = selectors.DefaultSelector()
     for i in range(vehicles):
@@ -107,7 +88,6 @@ def run(vehicles: int, speed: float, seconds: float, scenario: Path | None = Non
     ]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL)
     mav = M.MAVLink(None, srcSystem=245, srcComponent=190)
-    peers: dict[int, tuple[str, int]] = {}
     commanded: set[int] = set()
     datagrams = heartbeats = 0
     t_start = time.monotonic()
@@ -134,7 +114,6 @@ def run(vehicles: int, speed: float, seconds: float, scenario: Path | None = Non
                 if len(data) > 9 and data[0] == 0xFD and data[7] == data[8] == data[9] == 0:
                     heartbeats += 1
                 if i not in commanded:
-                    peers[i] = addr
                     commanded.add(i)
                     for msg in (
                         M.MAVLink_command_long_message(i + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
