@@ -226,10 +226,8 @@ class Fleet:
         """Advance everything to vehicle time ``now`` (the tick loop calls this)."""
         self.stats.ticks += 1
         for i, (v, link) in enumerate(zip(self.vehicles, self.links, strict=True)):
-            due = link.next_inbound_due()
-            if due is not None and due <= now:  # latency held some ground datagrams back
-                for msg in link.poll(now):
-                    self._handle(i, msg, now)
+            for msg in link.poll(now):  # ground datagrams latency held back, now due
+                self._handle(i, msg, now)
             try:
                 out = v.tick(now)
             except Exception:

@@ -343,8 +343,8 @@ class Link:
         if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
             self.counters.garbage += 1
         self.counters.delivered_messages += len(out)
-        if source is not None and any(
-            self.signing_key is None or m.get_signed() for m in out
+        if source is not None and out and (
+            self.signing_key is None or any(m.get_signed() for m in out)
         ):
             self.peer = source
         return out
@@ -365,7 +365,7 @@ class Link:
 
     # ----------------------------------------------------------------- outbound
 
-    def pack(self, msg: MAVLink_message, now: float) -> bytes:
+    def pack(self, msg: MAVLink_message) -> bytes:
         """Pack one message as this vehicle (own sequence number, signed with a key)."""
         mav = self.mav
         if self.signing_key is not None:
@@ -377,7 +377,7 @@ class Link:
 
     def send(self, msg: MAVLink_message, now: float) -> list[tuple[float, bytes]]:
         """Pack ``msg`` and apply the outbound faults -> (send-at vehicle time, datagram) pairs."""
-        return self.send_bytes(self.pack(msg, now), now)
+        return self.send_bytes(self.pack(msg), now)
 
     def send_bytes(self, data: bytes, now: float) -> list[tuple[float, bytes]]:
         """Apply the outbound faults to an already packed datagram."""

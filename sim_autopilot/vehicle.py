@@ -143,8 +143,6 @@ class Vehicle:
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
         }
 
-    _commands = commands.HANDLERS  # COMMAND_LONG/INT dispatch table (sim_autopilot.commands)
-
     # ================================================================ facts
 
     def _position(self) -> tuple[float, float, float, float]:

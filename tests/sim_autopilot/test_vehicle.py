@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as M
 
 from mavsearch.geo import WGS84, GridGeo
 from sim_autopilot import modes
+from sim_autopilot.commands import HANDLERS
 from sim_autopilot.vehicle import Vehicle, VehicleConfig
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -580,7 +581,7 @@ def test_hostile_command_parameters_never_break_the_vehicle() -> None:
     odd = [0.0, 1.0, -1.0, -2.0, NAN, math.inf, -math.inf, 1e30, -1e30, 4.0, 21196.0, 47.4, 500.0]
     for vtype in ("fixed-wing", "multicopter"):
         v = make(vtype)
-        commands = [*v._commands, 31337]
+        commands = [*HANDLERS, 31337]
         t = 0.0
         for _ in range(1500):
             t += 0.2
