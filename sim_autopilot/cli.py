@@ -18,6 +18,7 @@ import argparse
 import asyncio
 import hashlib
 import logging
+import math
 import socket
 import sys
 import time
@@ -201,6 +202,8 @@ def boot_params(items: Sequence[str], store: ParamStore) -> dict[str, float]:
             value = float(text)
         except ValueError:
             raise UsageError(f"--param {item}: {text.strip()!r} is not a number") from None
+        if not math.isfinite(value):
+            raise UsageError(f"--param {item}: {name} must be a finite number")
         if spec.ptype == INT32 and value != int(value):
             raise UsageError(f"--param {item}: {name} is an integer")
         if not spec.lo <= value <= spec.hi:

@@ -120,7 +120,8 @@ def test_sigint_exits_cleanly() -> None:
         (["--param", "NAV_DLL_ACT=two"], "'two' is not a number"),
         (["--param", "NAV_DLL_ACT=1.5"], "NAV_DLL_ACT is an integer"),
         (["--param", "NAV_DLL_ACT=9"], "must lie in 0..6"),
-        (["--param", "NAV_ACC_RAD=nan"], "NAV_ACC_RAD must lie in"),
+        (["--param", "NAV_ACC_RAD=nan"], "NAV_ACC_RAD must be a finite number"),
+        (["--param", "NAV_DLL_ACT=inf"], "NAV_DLL_ACT must be a finite number"),
         (["--param", "MAV_SYS_ID=7"], "vehicle order"),
     ],
 )
