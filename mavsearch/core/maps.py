@@ -111,13 +111,18 @@ class BeliefMaps:
         return cls(scenario.area.width, scenario.area.height, scenario.planner.eta, s.pd, s.pf,
                    evidence_tau(scenario))
 
+    def _decay_factor(self, dt: float) -> float:
+        """How much evidence is left after dt seconds (1 for dt <= 0 or no decay)."""
+        return math.exp(-dt / self.tau_s) if dt > 0 and math.isfinite(self.tau_s) else 1.0
+
     def decay_to(self, t_s: float) -> None:
         """Let the evidence relax toward the prior from its time to t (no-op backwards)."""
         dt = t_s - self.t_s
         if dt <= 0:
             return
-        if math.isfinite(self.tau_s):
-            self.llr *= math.exp(-dt / self.tau_s)
+        factor = self._decay_factor(dt)
+        if factor != 1.0:
+            self.llr *= factor
         self.t_s = t_s
 
     def observe(self, t_s: float, cells: np.ndarray, detected: np.ndarray) -> None:
@@ -147,10 +152,8 @@ class BeliefMaps:
         Read-only: asking about a later time (a plot, a look-ahead) does not
         age the stored evidence.
         """
-        llr = self.llr
-        if t_s > self.t_s and math.isfinite(self.tau_s):
-            llr = llr * math.exp(-(t_s - self.t_s) / self.tau_s)
-        return posterior(prior, llr)
+        factor = self._decay_factor(t_s - self.t_s)
+        return posterior(prior, self.llr if factor == 1.0 else self.llr * factor)
 
     def fuse(self, counts: np.ndarray, llr: np.ndarray | None, t_s: float) -> None:
         """Eq. 25 as SPEC fixes it: min of psi = max of counts; evidence too when given."""
@@ -160,6 +163,7 @@ class BeliefMaps:
             # Bring both to the later time before comparing strengths.
             t = max(t_s, self.t_s)
             self.decay_to(t)
-            if math.isfinite(self.tau_s) and t > t_s:
-                other = other * math.exp(-(t - t_s) / self.tau_s)
+            factor = self._decay_factor(t - t_s)
+            if factor != 1.0:
+                other = other * factor
             self.llr = fuse_evidence(self.llr, other)

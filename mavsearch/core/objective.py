@@ -56,6 +56,7 @@ __all__ = ["Evaluation", "HorizonProblem", "normalise", "reach_cells", "rollout"
 
 _MIN_DIST_M = 1.0
 J4_SPAN_FLOOR = 1.0  # decades of mean neighbour distance (see module docstring)
+_SPAN_FLOORS = np.array([0.0, 0.0, 0.0, J4_SPAN_FLOOR])  # per term J1..J4; only J4 floored
 _BLOCK = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
 
 
@@ -198,9 +199,8 @@ class HorizonProblem:
                bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Weighted normalised objective (Eq. 6 / 13); -inf where illegal."""
         k = len(self.weights)
-        floors = np.array([0.0, 0.0, 0.0, J4_SPAN_FLOOR])[:k]
         norm = normalise(ev.terms[:, :k], ev.legal, None if bounds is None else
-                         (bounds[0][:k], bounds[1][:k]), floors)
+                         (bounds[0][:k], bounds[1][:k]), _SPAN_FLOORS[:k])
         s = norm @ np.asarray(self.weights, dtype=float)
         return np.where(ev.legal, s, -np.inf)
 

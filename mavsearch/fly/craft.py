@@ -9,7 +9,6 @@ holds no policy: the runner decides what to do with it.
 from __future__ import annotations
 
 import asyncio
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -31,7 +30,6 @@ class Position:
     alt_amsl_m: float
     heading_deg: float
     time_s: float  # vehicle time of the sample
-    ground_speed_mps: float = 0.0
 
 
 @dataclass
@@ -85,8 +83,7 @@ class Craft:
                 return  # ArduPilot before its EKF has a fix
             hdg = msg.hdg / 100.0 if msg.hdg != 65535 else float("nan")
             self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
-                                     msg.alt / 1000.0, hdg, msg.time_boot_ms / 1000.0,
-                                     math.hypot(msg.vx, msg.vy) / 100.0)
+                                     msg.alt / 1000.0, hdg, msg.time_boot_ms / 1000.0)
             self.got_position.set()
         elif mtype == "MISSION_CURRENT":
             self.mission_current = int(msg.seq)

@@ -15,7 +15,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from mavsearch.core.grid import UavState
+from mavsearch.core.grid import UavState, in_area
 from mavsearch.fly import commands, mission_protocol
 from mavsearch.fly.craft import SEARCHING, Craft, Position
 from mavsearch.fly.flightlog import FlightLog
@@ -43,7 +43,7 @@ def plan_cells(state: UavState, rest: Sequence[int], width: int,
     cells = [(state.x, state.y)]
     for u in rest:
         state = state.step(int(u))
-        if not (0 <= state.x < width and 0 <= state.y < height):
+        if not in_area(state.x, state.y, width, height):
             break
         cells.append((state.x, state.y))
     while len(cells) < 3:

@@ -581,12 +581,11 @@ class Runner:
 
     def _telemetry_logger(self, craft: Craft) -> Callable[[object], None]:
         """Every position sample and mission progress message goes to flight.jsonl."""
-        geo = self
 
         def log(msg: object) -> None:
             mtype = msg.get_type()  # type: ignore[attr-defined]
             if mtype == "GLOBAL_POSITION_INT" and self.k >= 0:
-                gx, gy = geo.geo.latlon_to_grid(msg.lat / 1e7, msg.lon / 1e7)  # type: ignore[attr-defined]
+                gx, gy = self.geo.latlon_to_grid(msg.lat / 1e7, msg.lon / 1e7)  # type: ignore[attr-defined]
                 self.log.write("telemetry", vehicle=craft.number, vehicle_s=msg.time_boot_ms / 1000,  # type: ignore[attr-defined]
                                grid=[round(gx, 3), round(gy, 3)], hdg=msg.hdg / 100)  # type: ignore[attr-defined]
             elif mtype in ("MISSION_ITEM_REACHED", "MISSION_CURRENT") and self.k >= 0:
