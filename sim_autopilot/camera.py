@@ -29,12 +29,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavsearch.geo import GridGeo
 from mavsearch.protocol import CAMERA_FRAME, MAX_DETECTIONS, CameraFrame, Detection
 from sim_autopilot.mission_clock import MissionClock
+from sim_autopilot.telemetry import clamp_i16
 from sim_autopilot.tunnel import Emit, tunnel
 from sim_autopilot.world import footprint_cells
 
 MAV_CMD_IMAGE_START_CAPTURE = mavlink2.MAV_CMD_IMAGE_START_CAPTURE  # 2000
 MAV_CMD_IMAGE_STOP_CAPTURE = mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE  # 2001
-INT16 = 1 << 15
 MIN_INTERVAL_S = 0.01  # vehicle time; a faster "camera" would only burn the tick loop
 
 
@@ -161,8 +161,8 @@ class Camera:
             time_boot_ms=round(at_s * 1000),
             # Far off the grid the cell may not fit the frame's int16: any
             # cell out there is equally "outside", so clamp rather than fail.
-            x=min(max(x, -INT16), INT16 - 1),
-            y=min(max(y, -INT16), INT16 - 1),
+            x=clamp_i16(x),
+            y=clamp_i16(y),
             detections=tuple(Detection(*d) for d in detections),
         )
 

@@ -197,7 +197,7 @@ def _reposition(v: Vehicle, c: Command, now: float) -> int:
     alt = v._alt_rel(c.p[6], c.frame, kin.alt if kin.airborne else v.takeoff_alt)
     speed = c.p[0]
     if math.isfinite(speed) and speed > 0:
-        v.speed_cmd = min(speed, MAX_SPEED_MPS)
+        v._change_speed(speed)
     v._set_mode(modes.AUTO_LOITER, now)
     v.hold = (e, n, alt)
     return _OK

@@ -154,9 +154,9 @@ def global_position_int(
         round(lon * 1e7),
         round(alt_amsl_m * 1000),
         round(kin.alt * 1000),
-        _i16(vn * 100),
-        _i16(ve * 100),
-        _i16(vd * 100),
+        clamp_i16(vn * 100),
+        clamp_i16(ve * 100),
+        clamp_i16(vd * 100),
         round(heading_deg * 100) % 36000,
     )
 
@@ -318,6 +318,6 @@ def autopilot_version(sysid: int, signing: bool) -> M.MAVLink_message:
     )
 
 
-def _i16(v: float) -> int:
+def clamp_i16(v: float) -> int:
     """Clamp to an int16 wire field (cm/s fields overflow above 327 m/s)."""
     return max(-32768, min(32767, round(v)))
