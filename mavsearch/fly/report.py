@@ -84,7 +84,7 @@ def fly_summary(runner: Runner, sim: SimResult | None = None) -> dict[str, Any]:
     out["alive_end"] = len(runner.crafts) - len(failures)
     radio = runner.radio
     out["fly"] = {
-        "radio": "mesh" if radio is not None else "local",  # what was flown
+        "radio": runner.radio_mode,  # what was flown
         "dispatch": runner.opt.dispatch,
         "mission_s": res.mission_s,
         "speed_factor": round(res.speed_factor, 2),

@@ -157,6 +157,11 @@ class Runner:
         self.log.write("link", **rec)
 
     @property
+    def radio_mode(self) -> str:
+        """What map sharing is flown: "mesh" (the vehicles' radios) or "local"."""
+        return "local" if self.radio is None else "mesh"
+
+    @property
     def speed_factor(self) -> float:
         """Vehicle time per wall second, as seen on the first live link."""
         return self.result.speed_factor or 1.0

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
-import socket
 from pathlib import Path
 from typing import Any
 
+from emulator_harness import control
 from pymavlink.dialects.v20 import common as M
 
 KEY = bytes(range(32))
@@ -14,11 +13,8 @@ OTHER_KEY = bytes(range(100, 132))
 
 
 def counters(emu: Any, vehicle: int = 1) -> dict[str, int]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.settimeout(5.0)
-        s.sendto(json.dumps({"cmd": "counters", "vehicle": vehicle}).encode(),
-                 ("127.0.0.1", emu.control_port))
-        return json.loads(s.recv(65536))["links"][str(vehicle)]
+    links: dict[str, dict[str, int]] = control(emu, cmd="counters", vehicle=vehicle)["links"]
+    return links[str(vehicle)]
 
 
 def arm(gcs: Any) -> Any:

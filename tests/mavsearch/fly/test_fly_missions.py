@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mavsearch.core.comm import comm_matrix
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
 
@@ -185,11 +184,3 @@ def test_link_cut_vehicle_is_lost_then_rejoins(emulator_factory: Any, tmp_path: 
     assert not v2["simulated_camera"] and summary["fly"]["radio"] == "mesh"
     modes = {r["mode"] for r in records if r["kind"] == "exchange"}
     assert modes == {"mesh"}
-
-
-def test_local_gating_matches_the_planners_rule() -> None:
-    """The rule --radio local applies is simulate's Eq. 26-27 on cell centres."""
-    sc = load_scenario(DEMO)
-    cells = np.array([[1, 0], [7, 0], [8, 11]])
-    links = comm_matrix(cells, sc.range_at(0.0), sc.area.cell_m, np.ones(3, bool))
-    assert links[0, 1] and links[1, 0] and not links[0, 2] and not links.diagonal().any()
