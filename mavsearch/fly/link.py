@@ -273,11 +273,13 @@ class VehicleLink:
         read = conn.recv
 
         def recv(n: int | None = None) -> Any:
-            while True:
+            # Bounded like _drain: a flood of skipped datagrams yields to the other links.
+            for _ in range(MAX_MESSAGES_PER_WAKEUP):
                 data = read(n)
                 if not data or not unused_telemetry(data):
                     return data
                 self.counters.skipped += 1
+            return b""
 
         conn.recv = recv
 
