@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "MAX_STEPS",
     "Area",
     "Fault",
     "PlannerSpec",
@@ -47,6 +48,8 @@ FAULT_KINDS = ("vehicle_failure", "link_cut", "link_loss", "link_latency", "link
 DIRECTIONS = ("both", "up", "down")  # up = vehicle -> ground, down = ground -> vehicle
 WEIGHT_TOLERANCE = 1e-6
 MAX_SIGMA_M = 1e7  # 10 000 km: wider than any search area
+MAX_STEPS = 1_000_000  # decision steps of one run
+MAX_CELLS_SIDE = 10_000
 
 
 class ScenarioError(ValueError):
@@ -334,7 +337,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     area = _area(top.sub("area"))
     time = top.sub("time")
     step_s = time.number("step_s", lo=0.0, lo_open=True, hi=86_400.0)
-    steps = time.integer("steps", lo=1, hi=1_000_000)
+    steps = time.integer("steps", lo=1, hi=MAX_STEPS)
     time.done()
 
     planner = _planner(top.sub("planner", {}))
@@ -387,8 +390,8 @@ def _area(r: _Reader) -> Area:
         origin_lon=r.number("origin_lon", lo=-180.0, hi=180.0),
         origin_alt_m=r.number("origin_alt_m", 0.0, lo=-500.0, hi=9000.0),
         cell_m=r.number("cell_m", lo=1.0, hi=100_000.0),
-        width=r.integer("width", lo=1, hi=10_000),
-        height=r.integer("height", lo=1, hi=10_000),
+        width=r.integer("width", lo=1, hi=MAX_CELLS_SIDE),
+        height=r.integer("height", lo=1, hi=MAX_CELLS_SIDE),
     )
     r.done()
     return area

@@ -10,51 +10,27 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mavsearch import argtypes
 from mavsearch.errors import UsageError
-from mavsearch.scenario import load_scenario
+from mavsearch.resources import check_memory
+from mavsearch.scenario import MAX_STEPS, load_scenario
 from mavsearch.simulate import POLICIES, simulate, summary_of, write_outputs
-
-
-def _int_at_least(lo: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= ``lo``, with a message naming the problem."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-        if value < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
-        return value
-
-    return parse
-
-
-def _range(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of metres, got {text!r}") from None
-    if math.isnan(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 metres, got {text}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario file (missions/*.toml)")
-    parser.add_argument("--seed", type=_int_at_least(0), default=0,
+    parser.add_argument("--seed", type=argtypes.integer(0), default=0,
                         help="world and planner seed (default 0)")
     parser.add_argument("--policy", choices=POLICIES, default="horizon",
                         help="decision policy (default horizon: exhaustive q-step search)")
-    parser.add_argument("--steps", type=_int_at_least(1), default=None,
+    parser.add_argument("--steps", type=argtypes.integer(1, MAX_STEPS), default=None,
                         help="decision steps to run (default: the scenario's)")
-    parser.add_argument("--range-m", type=_range, default=None, dest="range_m",
+    parser.add_argument("--range-m", type=argtypes.number(0.0, unit="metres"), default=None,
+                        dest="range_m",
                         help="constant communication distance R in metres (one point of a sweep)")
     parser.add_argument("--out", type=Path, default=None,
                         help="write summary.json, timeline.csv, map.png, coverage.png here")
@@ -69,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenario.with_range(args.range_m)
     if args.steps is not None:
         scenario = dataclasses.replace(scenario, steps=args.steps)
+    check_memory(scenario, what=f"simulate {args.scenario}")
 
     show_progress = not args.json and sys.stderr.isatty()
     if show_progress:

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-LEAVES = {"mavsearch.scenario", "mavsearch.geo", "mavsearch.protocol", "mavsearch.errors"}
+LEAVES = {"mavsearch.scenario", "mavsearch.geo", "mavsearch.protocol", "mavsearch.errors",
+          "mavsearch.argtypes"}
 STDLIB = set(sys.stdlib_module_names)
 
 

@@ -22,12 +22,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from mavsearch import argtypes
 from mavsearch.errors import UsageError
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.link import load_signing_key, parse_vehicles
 from mavsearch.fly.radio import MODES
 from mavsearch.fly.runner import FlyError, FlyOptions, Runner
-from mavsearch.scenario import load_scenario
+from mavsearch.resources import check_memory
+from mavsearch.scenario import Scenario, load_scenario
 
 POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
 
@@ -37,7 +39,8 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="write summary.json, timeline.csv, map.png, "
                         "coverage.png and flight.jsonl into DIR")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    parser.add_argument("--seed", type=int, default=0, help="planner/world seed (default 0)")
+    parser.add_argument("--seed", type=argtypes.integer(0), default=0,
+                        help="planner/world seed (default 0)")
     parser.add_argument("--policy", default="horizon", choices=POLICIES)
     parser.add_argument("--radio", default="mesh", choices=MODES,
                         help="mesh: share maps through the vehicles' radios (default); local: "
@@ -47,11 +50,16 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lookahead", default="straight", choices=("straight", "plan"),
                         help="waypoints uploaded after the decided cell: straight on (default) "
                              "or the rest of the planned sequence")
-    parser.add_argument("--link-timeout", type=float, default=3.0, metavar="S",
+    parser.add_argument("--link-timeout", type=argtypes.number(0.0, 3600.0, lo_open=True,
+                                                               unit="seconds"),
+                        default=3.0, metavar="S",
                         help="seconds of heartbeat silence before a vehicle is lost (default 3)")
-    parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+    parser.add_argument("--connect-timeout", type=argtypes.number(0.0, 3600.0, lo_open=True,
+                                                                  unit="seconds"),
+                        default=15.0, metavar="S",
                         help="seconds to wait for each vehicle's heartbeat (default 15)")
-    parser.add_argument("--steps", type=int, help="fly only the first K decision steps")
+    parser.add_argument("--steps", type=argtypes.integer(1), metavar="K",
+                        help="fly only the first K decision steps (at most the mission's)")
     parser.add_argument("--on-exit", default="loiter", choices=("loiter", "rtl"),
                         help="what vehicles are told at the end or on Ctrl-C")
 
@@ -66,16 +74,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_common(args: argparse.Namespace) -> None:
-    if args.link_timeout <= 0:
-        raise UsageError(f"--link-timeout must be > 0, got {args.link_timeout:g}")
-    if args.connect_timeout <= 0:
-        raise UsageError(f"--connect-timeout must be > 0, got {args.connect_timeout:g}")
-    if args.steps is not None and args.steps < 1:
-        raise UsageError(f"--steps must be >= 1, got {args.steps}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a directory")
+
+
+def check_scenario(args: argparse.Namespace, scenario: Scenario, command: str) -> None:
+    """What ``fly`` and ``demo`` check once the scenario is read: steps, memory."""
+    if args.steps is not None and args.steps > scenario.steps:
+        raise UsageError(f"--steps {args.steps}: {scenario.source} has only {scenario.steps} steps")
+    check_memory(scenario, args.steps, what=f"{command} {scenario.source}")
 
 
 def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
@@ -158,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
     check_common(args)
     endpoints = parse_vehicles(args.vehicles)
     scenario = load_scenario(args.mission)
+    check_scenario(args, scenario, "fly")
     key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
     options = options_from(args, scenario, endpoints, key)
     if len(endpoints) != len(scenario.vehicles):

@@ -22,7 +22,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from mavsearch.errors import UsageError
-from mavsearch.fly.cli import add_common, check_common, fly, options_from, print_summary
+from mavsearch.fly.cli import (
+    add_common,
+    check_common,
+    check_scenario,
+    fly,
+    options_from,
+    print_summary,
+)
 from mavsearch.fly.link import parse_url
 from mavsearch.fly.runner import FlyError
 from mavsearch.scenario import load_scenario
@@ -91,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < args.speed <= 1000:
         raise UsageError(f"--speed must be in (0, 1000], got {args.speed:g}")
     scenario = load_scenario(args.scenario)
+    check_scenario(args, scenario, "demo")
     n = len(scenario.vehicles)
     # --radio local: the planner gates sharing itself, so the emulator's radio is switched off.
     extra = ["--radio-range", "0"] if args.radio == "local" else []
