@@ -57,9 +57,15 @@ class RadioCounters:
 
 @dataclass
 class MeshRadio:
-    """Snapshots through the vehicles' radios; one inbox per receiving vehicle (0-based)."""
+    """Snapshots through the vehicles' radios; one inbox per receiving vehicle (0-based).
+
+    ``shape`` is the scenario's grid: a snapshot of another grid (another
+    scenario's swarm on the same radio channel) or from a cell outside it is
+    refused and counted as garbage, never handed to the agents.
+    """
 
     n: int
+    shape: tuple[int, int]
     counters: RadioCounters = field(default_factory=RadioCounters)
     _reassemblers: dict[int, Reassembler] = field(default_factory=dict)
     _inbox: dict[int, list[SharedState]] = field(default_factory=dict)
@@ -92,7 +98,9 @@ class MeshRadio:
         except (PayloadError, SharedStateError):
             self.counters.garbage += 1
             return
-        if state.index == receiver or not 0 <= state.index < self.n:
+        if (state.index == receiver or not 0 <= state.index < self.n
+                or state.counts.shape != self.shape
+                or not (0 <= state.cell[0] < self.shape[0] and 0 <= state.cell[1] < self.shape[1])):
             self.counters.garbage += 1
             return
         self.counters.messages_received += 1

@@ -132,7 +132,8 @@ class Runner:
         self.on_update = on_update
         self.say = say or (lambda _m: None)
         self.steps = sc.steps if options.steps is None else int(options.steps)
-        self.radio = MeshRadio(len(sc.vehicles)) if options.radio == "mesh" else None
+        self.radio = (MeshRadio(len(sc.vehicles), (sc.area.width, sc.area.height))
+                      if options.radio == "mesh" else None)
         self.crafts: list[Craft] = []
         self.result = FlyResult(sc, options)
         self.k = -1
