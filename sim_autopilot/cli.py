@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import hashlib
 import logging
 import math
 import socket
@@ -29,6 +28,7 @@ from typing import NoReturn
 from mavsearch.errors import USAGE_EXIT, UsageError
 from mavsearch.geo import GridGeo
 from mavsearch.scenario import Scenario, ScenarioError, load_scenario
+from mavsearch.signing import load_key as load_signing_key
 from sim_autopilot import control
 from sim_autopilot.clock import SimClock
 from sim_autopilot.fleet import Fleet, run_fleet
@@ -66,7 +66,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--signing-key-file",
         type=Path,
-        help="MAVLink 2 signing key: 64 hex digits, 32 raw bytes, or a passphrase (SHA-256)",
+        help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase "
+        "(docs/protocol.md); default $MAVSEARCH_SIGNING_KEY",
     )
     p.add_argument("--log", type=Path, help="write an event log here")
     p.add_argument("--seed", type=int, default=0, help="seed of the world and the link faults")
@@ -88,25 +89,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sim-autopilot", description=(__doc__ or "").splitlines()[0])
     add_arguments(parser)
     return parser
-
-
-def read_signing_key(path: Path) -> bytes:
-    """64 hex digits, exactly 32 raw bytes, or a passphrase hashed with SHA-256 (MAVProxy)."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise UsageError(f"--signing-key-file {path}: cannot be read ({exc.strerror})") from None
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return raw
-    if not text:
-        raise UsageError(f"--signing-key-file {path}: is empty")
-    return hashlib.sha256(text).digest()
 
 
 def compass_from_psi_deg(heading_deg: float) -> float:
@@ -226,7 +208,7 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
         raise UsageError(f"--gcs-host {args.gcs_host}: not an IPv4 address or a known host"
                          ) from None
     scenario = load_scenario(args.scenario) if args.scenario else None
-    key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
+    key = load_signing_key(args.signing_key_file)
     epoch = time.time()
     configs = vehicle_configs(
         scenario, args.vehicles, args.vehicle_type, signing=key is not None, unix_epoch_s=epoch

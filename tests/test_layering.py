@@ -10,7 +10,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 LEAVES = {"mavsearch.scenario", "mavsearch.geo", "mavsearch.protocol", "mavsearch.errors",
-          "mavsearch.argtypes"}
+          "mavsearch.argtypes", "mavsearch.signing"}
 STDLIB = set(sys.stdlib_module_names)
 
 

@@ -149,20 +149,6 @@ def test_bad_scenario_field_is_named(tmp_path: Path) -> None:
     assert "area.cell_m" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_signing_key_file_forms(tmp_path: Path) -> None:
-    hexkey = tmp_path / "hex"
-    hexkey.write_text("ab" * 32 + "\n")
-    assert cli.read_signing_key(hexkey) == bytes.fromhex("ab" * 32)
-    raw = tmp_path / "raw"
-    raw.write_bytes(bytes(range(32)))
-    assert cli.read_signing_key(raw) == bytes(range(32))
-    phrase = tmp_path / "phrase"
-    phrase.write_text("correct horse\n")
-    import hashlib
-
-    assert cli.read_signing_key(phrase) == hashlib.sha256(b"correct horse").digest()
-
-
 async def _in_process_fleet() -> dict[str, Any]:
     """The Python API: a fleet as a task on the test's own event loop."""
     import asyncio
