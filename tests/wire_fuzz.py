@@ -103,10 +103,14 @@ def _absurd(rng: random.Random, target: int) -> M.MAVLink_message:
         rng.randrange(256), target, 1, [rng.randrange(256) for _ in range(251)])
 
 
-def datagrams(seed: int, target: int = 1) -> Iterator[bytes]:
-    """An endless, repeatable stream of hostile datagrams for system ``target``."""
+def datagrams(seed: int, target: int = 1, source: int | None = None) -> Iterator[bytes]:
+    """An endless, repeatable stream of hostile datagrams for system ``target``.
+
+    Valid frames come from system ``source`` (default: one drawn from the seed).
+    """
     rng = random.Random(seed)
-    mav = M.MAVLink(None, srcSystem=rng.randrange(1, 256), srcComponent=190)
+    src = rng.randrange(1, 256) if source is None else source
+    mav = M.MAVLink(None, srcSystem=src, srcComponent=190)
     while True:
         shape = rng.randrange(8)
         if shape == 0:
@@ -132,10 +136,10 @@ def datagrams(seed: int, target: int = 1) -> Iterator[bytes]:
 
 def blast(sock: socket.socket, address: tuple[str, int], count: int, seed: int,
           target: int = 1, burst: int = 100, pause_s: float = 0.002,
-          on_burst: Callable[[int], None] | None = None) -> int:
+          on_burst: Callable[[int], None] | None = None, source: int | None = None) -> int:
     """Send ``count`` hostile datagrams to ``address`` in paced bursts; returns bytes sent."""
     sent = 0
-    stream = datagrams(seed, target)
+    stream = datagrams(seed, target, source)
     for i in range(count):
         data = next(stream)
         try:
