@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -97,3 +98,89 @@ def test_without_signing_garbage_does_not_move_the_downlink(emulator_factory: An
     stranger.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     assert _hears(stranger)  # any real MAVLink talker is answered, as PX4 does
     stranger.close()
+
+
+def _radio_tx(conn: Any, target: int) -> None:
+    from mavsearch.protocol import RADIO_TX, TUNNEL_PAYLOAD_MAX
+
+    payload = b"\x05\x00\x00\x01forged map"  # a chunk head and a body, as fly sends them
+    conn.mav.tunnel_send(target, 1, RADIO_TX, len(payload),
+                         list(payload) + [0] * (TUNNEL_PAYLOAD_MAX - len(payload)))
+
+
+def _upload_one(conn: Any, target: int, timeout: float = 3.0) -> Any:
+    """MISSION_COUNT 1 and the item; the vehicle's MISSION_ACK, or None."""
+    from emulator_harness import waypoint
+
+    conn.mav.mission_count_send(target, 1, 1, 0)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                              blocking=True, timeout=0.5)
+        if msg is None:
+            conn.mav.mission_count_send(target, 1, 1, 0)
+        elif msg.get_type() == "MISSION_ACK":
+            return msg
+        else:
+            conn.mav.send(waypoint(0, 47.0, 8.0, target=target))
+    return None
+
+
+def test_a_ground_station_without_the_key_can_neither_arm_nor_upload_nor_inject_maps(
+    emulator_factory: Any, tmp_path: Path,
+) -> None:
+    key_file = tmp_path / "key"
+    key_file.write_text(KEY.hex())
+    demo = Path(__file__).resolve().parents[2] / "missions" / "demo.toml"
+    emu = emulator_factory("--signing-key-file", str(key_file), "--control-port", "0",
+                           vehicles=3, scenario=demo, speed=2.0)
+    gcs = emu.gcs(1)
+    gcs.conn.setup_signing(KEY, sign_outgoing=True)
+    gcs.connect()
+    before = control(emu, cmd="counters", vehicle=1)
+
+    for key in (None, OTHER_KEY):  # no key, and the wrong key
+        stranger = _stranger(emu, key)
+        stranger.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert _upload_one(stranger, 1) is None
+        _radio_tx(stranger, 1)
+        stranger.close()
+    time.sleep(1.0)
+    after = control(emu, cmd="counters", vehicle=1)
+    hb = gcs.wait("HEARTBEAT", 5.0)
+    assert hb is not None and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert gcs.download() == []  # nothing was uploaded
+    assert after["radio"]["tx"] == before["radio"]["tx"]  # no map data went on the air
+    link0, link1 = before["links"]["1"], after["links"]["1"]
+    assert link1["unsigned"] - link0["unsigned"] >= 3  # arm, count, tunnel at least
+    assert link1["bad_signature"] - link0["bad_signature"] >= 3
+
+    # With the key, the same three things work.
+    friend = _stranger(emu, KEY)
+    ack = _upload_one(friend, 1)
+    assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
+    friend.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    armed = friend.recv_match(type="COMMAND_ACK", blocking=True, timeout=5.0)
+    assert armed is not None and armed.result == M.MAV_RESULT_ACCEPTED
+    _radio_tx(friend, 1)
+    time.sleep(1.0)
+    assert control(emu, cmd="counters", vehicle=1)["radio"]["tx"] > before["radio"]["tx"]
+    friend.close()
+
+
+def test_a_replayed_signed_command_is_stale(emulator_factory: Any, tmp_path: Path) -> None:
+    key_file = tmp_path / "key"
+    key_file.write_text(KEY.hex())
+    emu = emulator_factory("--signing-key-file", str(key_file), "--control-port", "0")
+    gcs = emu.gcs(1)
+    gcs.conn.setup_signing(KEY, sign_outgoing=True)
+    gcs.connect()
+    frame = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                           1, 0, 0, 0, 0, 0, 0).pack(gcs.conn.mav)
+    gcs.conn.write(frame)
+    ack = gcs.wait("COMMAND_ACK", 5.0)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    before = counters(emu)["stale"]
+    gcs.conn.write(frame)  # the very same bytes again: an attacker's replay
+    time.sleep(1.0)
+    assert counters(emu)["stale"] == before + 1
