@@ -55,7 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--gcs-port-base", type=int, default=14550, help="vehicle 1's ground port (14550)"
     )
-    p.add_argument("--port-step", type=int, default=10, help="ground port step per vehicle (10)")
+    p.add_argument("--port-step", type=int, default=10,
+                   help="ground port step per vehicle (10); 0: all send to one ground port, "
+                        "as multi-vehicle PX4 SITL does")
     p.add_argument(
         "--vehicle-port-base", type=int, help="vehicle 1's own UDP port (default: ephemeral)"
     )
@@ -214,8 +216,8 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
         scenario, args.vehicles, args.vehicle_type, signing=key is not None, unix_epoch_s=epoch
     )
     n = len(configs)
-    if args.port_step < 1 and n > 1:
-        raise UsageError(f"--port-step {args.port_step}: must be >= 1")
+    if args.port_step < 0 and n > 1:
+        raise UsageError(f"--port-step {args.port_step}: must be >= 0")
     _check_port("--gcs-port-base", args.gcs_port_base, args.port_step * (n - 1))
     _check_port("--vehicle-port-base", args.vehicle_port_base, n - 1)
     _check_port("--control-port", args.control_port, zero_ok=True)

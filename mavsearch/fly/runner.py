@@ -53,7 +53,7 @@ from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
 from mavsearch.fly.launch import FlyError, area_anchored_at, launch, run_in
-from mavsearch.fly.link import Endpoint, VehicleLink, mavlink
+from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
 from mavsearch.fly.radio import MeshRadio
 from mavsearch.geo import GridGeo, distance_m
 from mavsearch.protocol import CameraFrame, Detection
@@ -212,8 +212,9 @@ class Runner:
 
     async def _connect(self) -> None:
         sc = self.scenario
+        hub = LinkHub(self.opt.signing_key)  # entries on one connection share its socket
         for i, ep in enumerate(self.opt.endpoints):
-            link = VehicleLink(ep, signing_key=self.opt.signing_key)
+            link = VehicleLink(ep, signing_key=self.opt.signing_key, hub=hub)
             craft = Craft(i, link, Agent(i, sc, policy=self.opt.policy, seed=self.opt.seed))
             if self.radio is not None:
                 craft.on_radio = self.radio.on_tunnel
@@ -224,10 +225,13 @@ class Runner:
         self._tasks.append(asyncio.create_task(self._gcs_heartbeat()))
         t = self.opt.connect_timeout_s
         ok = await asyncio.gather(*(c.link.wait_heartbeat(t) for c in self.crafts))
-        missing = [c.link.url for c, good in zip(self.crafts, ok, strict=True) if not good]
+        missing = [c.link for c, good in zip(self.crafts, ok, strict=True) if not good]
         if missing:
-            raise UsageError(f"no heartbeat from {', '.join(missing)} within {t:g} s "
-                             "(is the vehicle running and sending to that address?)")
+            down = [f"{lk.url} ({lk.problem})" for lk in missing if lk.problem]
+            if down:
+                raise UsageError(f"cannot connect to {', '.join(down)} within {t:g} s")
+            raise UsageError(f"no heartbeat from {', '.join(lk.url for lk in missing)} within "
+                             f"{t:g} s (is the vehicle running and sending to that address?)")
         for c in self.crafts:
             hb = c.link.heartbeat
             assert hb is not None  # wait_heartbeat said so
@@ -235,9 +239,7 @@ class Runner:
             c.mode = c.dialect.mode_name(hb.base_mode, hb.custom_mode)
             self.log.write("link", event="connected", vehicle=c.number, url=c.link.url,
                            sysid=c.link.sysid, autopilot=c.dialect.name)
-        sysids = [c.link.sysid for c in self.crafts]
-        if len(set(sysids)) != len(sysids):
-            raise UsageError(f"--vehicles: two connections reach the same system id ({sysids})")
+        check_distinct_systems([c.link for c in self.crafts])
         await asyncio.gather(*(self._ask_position(c) for c in self.crafts))
         got = await asyncio.gather(*(self._wait_event(c.got_position, t) for c in self.crafts))
         missing = [c.link.url for c, good in zip(self.crafts, got, strict=True) if not good]

@@ -47,11 +47,13 @@ def test_refused_tcp_connection_exit_2() -> None:
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = _fly("--vehicles", f"tcp:127.0.0.1:{port},udp:14560,udp:14570", "--mission", DEMO)
+    # Tried again in the background until --connect-timeout, then named with its reason.
+    proc = _fly("--vehicles", f"tcp:127.0.0.1:{port},udp:14560,udp:14570", "--mission", DEMO,
+                "--connect-timeout", "1")
     assert proc.returncode == 2
     assert proc.stdout == ""
-    assert proc.stderr.strip() == (f"mavsearch fly: error: cannot open 'tcp:127.0.0.1:{port}': "
-                                   "Connection refused")
+    assert proc.stderr.strip() == (f"mavsearch fly: error: cannot connect to tcp:127.0.0.1:{port} "
+                                   "(Connection refused) within 1 s")
 
 
 def test_wrong_number_of_vehicles_exit_2() -> None:
