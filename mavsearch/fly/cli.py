@@ -4,6 +4,7 @@
                   [--radio mesh|local] [--dispatch mission|reposition]
                   [--signing-key-file F] [--out DIR] [--json] [--seed N]
                   [--link-timeout S] [--steps K] [--on-exit loiter|rtl]
+    mavsearch fly --vehicles udp:14550#1-3 ...   (three vehicles on one port, by system id)
 
 Exit status: 0 done (also after Ctrl-C, with the report written), 1 the
 flight could not be started (no takeoff, start cell never reached), 2 bad
@@ -65,8 +66,12 @@ def add_common(parser: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--vehicles", required=True, metavar="URL[,URL...]",
-                        help="pymavlink connection strings, one per scenario vehicle, in order")
+    parser.add_argument("--vehicles", required=True, metavar="URL[#ID|#A-B][,...]",
+                        help="connection strings, one per scenario vehicle, in order: udp:PORT, "
+                             "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+                             "serial:DEV[:BAUD]; several vehicles on one connection are told "
+                             "apart by system id: udp:14550#2 is system 2 on port 14550, "
+                             "udp:14550#1-3 stands for #1,#2,#3")
     parser.add_argument("--mission", required=True, metavar="SCENARIO", help="scenario TOML file")
     parser.add_argument("--signing-key-file", metavar="F",
                         help="MAVLink 2 signing key: 32 bytes, 64 hex digits or a passphrase")

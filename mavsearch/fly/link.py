@@ -24,7 +24,7 @@ vehicle on it that way.  Without ``#ID`` a connection serves one vehicle, the
 first autopilot whose HEARTBEAT arrives; other systems on it are counted
 (``foreign``) and ignored.
 
-I/O (docs/architecture.md, "fly"): each connection owns its socket, read
+I/O: each connection owns its socket (as sim_autopilot's links do), read
 from the asyncio loop with ``loop.add_reader`` and written without blocking;
 pymavlink is only the codec, one ``MAVLink`` object per connection (its
 sequence numbers and signing state are the connection's, as MAVLink defines
@@ -327,6 +327,7 @@ class LinkCounters:
     errors: int = 0  # socket errors, and messages that could not be sent (link down)
     sent: int = 0
     skipped: int = 0  # telemetry we do not use, left undecoded (UNUSED_MSG_IDS)
+    unsent: int = 0  # UDP: nowhere to send yet (the vehicle not heard, the host not resolved)
     reconnects: int = 0  # TCP: connections made again after a reset or close
 
     @property
@@ -428,8 +429,11 @@ class VehicleLink:
         except Exception:  # a message pymavlink cannot pack (bad field): ours to count
             self.counters.errors += 1
             return
-        if conn.write(data, self):
+        done = conn.write(data, self)
+        if done:
             self.counters.sent += 1
+        elif done is None:
+            self.counters.unsent += 1
         else:
             self.counters.errors += 1
 
@@ -512,7 +516,9 @@ class Connection:
     def stop(self) -> None:
         raise NotImplementedError
 
-    def write(self, data: bytes, link: VehicleLink) -> bool:
+    def write(self, data: bytes, link: VehicleLink) -> bool | None:
+        """Hand ``data`` for ``link``'s vehicle to the socket without blocking: True when
+        written (or queued), False when it failed, None when there is nowhere to send yet."""
         raise NotImplementedError
 
     # -------------------------------------------------------------- the codec
@@ -527,15 +533,19 @@ class Connection:
     def parse_datagram(self, data: bytes) -> list[Message]:
         """One UDP datagram -> its messages; it holds whole frames, so the parser
         starts afresh and a truncated frame at its end is garbage."""
+        self.reset_parser()
+        out = self.parse_stream(data)
+        if self.codec.buf_len() > 0:
+            out.append(mavlink.MAVLink_bad_data(bytearray(), "truncated frame"))
+        return out
+
+    def reset_parser(self) -> None:
+        """Forget any half-parsed frame (a new datagram, a new TCP stream)."""
         mav = self.codec
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
-        out = self.parse_stream(data)
-        if mav.buf_len() > 0:
-            out.append(mavlink.MAVLink_bad_data(bytearray(), "truncated frame"))
-        return out
 
     def parse_stream(self, data: bytes) -> list[Message]:
         try:
@@ -672,11 +682,13 @@ class UdpConnection(Connection):
                 continue
             self.deliver(self.parse_datagram(data), addr)
 
-    def write(self, data: bytes, link: VehicleLink) -> bool:
+    def write(self, data: bytes, link: VehicleLink) -> bool | None:
         sock = self.sock
         to = self._remote if self.endpoint.kind == "udpout" else link.peer
-        if sock is None or to is None:  # not heard yet: nowhere to answer
+        if sock is None:
             return False
+        if to is None:  # not heard yet: nowhere to answer
+            return None
         try:
             sock.sendto(data, to)
         except OSError:  # a full buffer or an unreachable peer: dropped, counted
@@ -750,10 +762,7 @@ class TcpConnection(Connection):
         if self.connects > 1:
             for link in self.links:
                 link.counters.reconnects += 1
-        # A fresh byte stream: whatever half-frame the old one ended with is gone.
-        self.codec.buf = bytearray()
-        self.codec.buf_index = 0
-        self.codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+        self.reset_parser()  # a fresh byte stream: the old one's half-frame is gone
         self._pending.clear()
         self._lost = self._loop.create_future()
         self._loop.add_reader(sock.fileno(), self._on_readable)
