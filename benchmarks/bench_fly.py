@@ -7,7 +7,7 @@ prints a rich table (``--markdown``: the rows for docs/performance.md, section
 wall time during the search), CPU seconds of the planner and of the emulator
 (from ``wait4``), and how closely the flight followed its plan.
 
-    python benchmarks/bench_fly.py [--speeds 50,100] [--steps 600] [--radio mesh]
+    python benchmarks/bench_fly.py [--speeds 50,100] [--steps 600] [--radio mesh] [--one-port]
 """
 
 from __future__ import annotations
@@ -53,17 +53,19 @@ def _identical(scenario: str, log: Path, steps: int) -> float:
 
 
 def fly_once(scenario: str, speed: float, steps: int | None, radio: str,
-             vehicle_type: str) -> dict[str, Any]:
+             vehicle_type: str, one_port: bool = False) -> dict[str, Any]:
     n = len(load_scenario(scenario).vehicles)
     base = free_port_base(n)
+    step = 0 if one_port else 10
     emu_cmd = [sys.executable, "-m", "sim_autopilot", scenario, "--gcs-port-base", str(base),
-               "--port-step", "10", "--speed", f"{speed:g}", "--vehicle-type", vehicle_type]
+               "--port-step", str(step), "--speed", f"{speed:g}", "--vehicle-type", vehicle_type]
     if radio == "local":
         emu_cmd += ["--radio-range", "0"]
     with tempfile.TemporaryDirectory() as tmp:
         emu = subprocess.Popen(emu_cmd, cwd=ROOT, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
-        urls = ",".join(f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n))
+        urls = (f"udpin:127.0.0.1:{base}#1-{n}" if one_port else
+                ",".join(f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n)))
         fly_cmd = [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission",
                    scenario, "--json", "--radio", radio, "--out", str(Path(tmp) / "out")]
         if steps:
@@ -113,9 +115,12 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--radio", default="mesh", choices=("mesh", "local"))
     ap.add_argument("--vehicle-type", default="fixed-wing", choices=("fixed-wing", "multicopter"))
+    ap.add_argument("--one-port", action="store_true",
+                    help="all vehicles on one ground port (--port-step 0, fly URL#1-N)")
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
-    rows = [fly_once(args.scenario, float(s), args.steps, args.radio, args.vehicle_type)
+    rows = [fly_once(args.scenario, float(s), args.steps, args.radio, args.vehicle_type,
+                     args.one_port)
             for s in args.speeds.split(",")]
     cols = ["speed", "steps", "mission_s", "wall_s", "speed_seen", "fly_cpu_s", "emu_cpu_s",
             "coverage", "captured", "exchanges", "on_plan", "identical", "missed", "uploads",
