@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import dataclasses
 import json
+import os
 import socket
 import struct
 import subprocess
@@ -48,7 +49,7 @@ async def until(cond: Callable[[], bool], what: str, timeout: float = WAIT_S) ->
 
 @contextlib.asynccontextmanager
 async def fleet(n: int, gcs_port: int, *, port_step: int = 0, sysids: list[int] | None = None,
-                speed: float = 20.0) -> AsyncIterator[Fleet]:
+                speed: float = 20.0, vehicle_port: int | None = None) -> AsyncIterator[Fleet]:
     """n emulated PX4 vehicles in this loop, all sending to ``gcs_port`` (port_step 0)."""
     clock = SimClock(speed)
     configs = emu_cli.vehicle_configs(None, n)
@@ -56,7 +57,7 @@ async def fleet(n: int, gcs_port: int, *, port_step: int = 0, sysids: list[int] 
         configs = [dataclasses.replace(c, sysid=s) for c, s in zip(configs, sysids, strict=True)]
     vehicles = [Vehicle(c, clock.now()) for c in configs]
     f = Fleet(vehicles, [Link(c.sysid) for c in configs], gcs_port_base=gcs_port,
-              port_step=port_step, clock=clock)
+              port_step=port_step, clock=clock, vehicle_port_base=vehicle_port)
     await f.start()
     try:
         yield f
@@ -401,6 +402,64 @@ async def _udp_garbage() -> VehicleLink:
 def test_udp_garbage_is_counted_and_dropped() -> None:
     link = asyncio.run(_udp_garbage())
     assert link.counters.garbage == 3 and link.counters.dropped >= 3
+
+
+# ------------------------------------------------------------------ udpout and serial
+
+async def _udpout() -> VehicleLink:
+    vehicle_port = free_port_base(2, 7)
+    nobody = vehicle_port + 7  # the vehicle's default ground port: nobody listens there
+    (link,) = open_links(f"udpout:127.0.0.1:{vehicle_port}")
+    try:
+        async with fleet(1, nobody, vehicle_port=vehicle_port):
+            # The vehicle only answers once it has heard us: our hello heartbeats.
+            assert await link.wait_heartbeat(WAIT_S)
+            link.send(link.mav.param_request_read_encode(1, 1, b"NAV_ACC_RAD", -1))
+            got: list[Any] = []
+            link.listeners.append(lambda m: got.append(m) if m.get_type() == "PARAM_VALUE"
+                                  else None)
+            await until(lambda: bool(got), "PARAM_VALUE over udpout")
+    finally:
+        link.close()
+    return link
+
+
+def test_udpout_says_hello_until_the_vehicle_answers() -> None:
+    link = asyncio.run(_udpout())
+    assert link.sysid == 1 and link.counters.sent == 1 and link.counters.received > 0
+
+
+async def _serial(path: str, master: int) -> tuple[VehicleLink, bytes]:
+    (link,) = open_links(f"serial:{path}:115200")
+    mav = mavlink.MAVLink(None, srcSystem=4, srcComponent=1)
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+                                           mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+    try:
+        frame = hb.pack(mav)
+        os.write(master, b"noise" + frame[:5])  # a frame cut in two, garbage before it
+        await asyncio.sleep(0.05)
+        os.write(master, frame[5:] + hb.pack(mav))
+        assert await link.wait_heartbeat(WAIT_S)
+        link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS,
+                                            mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        loop = asyncio.get_running_loop()
+        back = await asyncio.wait_for(loop.run_in_executor(None, os.read, master, 1024), WAIT_S)
+    finally:
+        link.close()
+    return link, back
+
+
+def test_serial_link_on_a_pty_is_polled_and_answered() -> None:
+    pytest.importorskip("serial")
+    master, slave = os.openpty()
+    try:
+        link, back = asyncio.run(_serial(os.ttyname(slave), master))
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert link.sysid == 4 and link.counters.received == 2 and link.counters.garbage >= 1
+    parsed = mavlink.MAVLink(None).parse_buffer(back)
+    assert parsed and parsed[0].get_type() == "HEARTBEAT" and parsed[0].get_srcSystem() == 255
 
 
 # ------------------------------------------------------------------ duplicate system ids
