@@ -56,7 +56,7 @@ def free_port_base(n: int, step: int = 1, tries: int = 200) -> int:
         base = rng.randrange(lo, hi - step * n)
         socks = []
         try:
-            for i in range(n if step else 1):  # step 0: all on one port
+            for i in range(n):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 socks.append(s)
                 s.bind(("127.0.0.1", base + step * i))

@@ -345,7 +345,7 @@ class VehicleLink:
     talking stops its clock too), everything mission-related uses
     :attr:`vehicle_time_s`, the vehicle's own ``time_boot_ms``.
 
-    Links made with the same :class:`LinkHub` share the connection of equal
+    Links opened with the same :class:`LinkHub` share the connection of equal
     endpoints (``udp:14550#1``, ``udp:14550#2``); without a hub each link has
     a connection of its own.
     """
@@ -353,7 +353,6 @@ class VehicleLink:
     endpoint: Endpoint
     signing_key: bytes | None = None
     sysid: int | None = None
-    hub: LinkHub | None = None
     counters: LinkCounters = field(default_factory=LinkCounters)
     listeners: list[Callable[[Message], None]] = field(default_factory=list)
     heartbeat: Message | None = None
@@ -382,14 +381,13 @@ class VehicleLink:
         """Why the connection is not up, if it is not (e.g. the last TCP connect error)."""
         return None if self._conn is None else self._conn.problem
 
-    def open(self) -> None:
-        """Open (or join) the connection and start reading it from the running loop.
+    def open(self, hub: LinkHub | None = None) -> None:
+        """Open (or join, in ``hub``) the connection and start reading it from the running loop.
 
         A connection string that cannot be opened at all (a port in use, no such
         serial device) is a :class:`UsageError`; a TCP peer that is not there yet
         is tried again in the background (see :attr:`problem`)."""
-        hub = self.hub or LinkHub(self.signing_key)
-        self._conn = hub.attach(self)
+        self._conn = (hub or LinkHub(self.signing_key)).attach(self)
 
     def _dispatch(self, msg: Message) -> None:
         """A good message from this vehicle's system (the connection routed it here)."""

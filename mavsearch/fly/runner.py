@@ -214,14 +214,14 @@ class Runner:
         sc = self.scenario
         hub = LinkHub(self.opt.signing_key)  # entries on one connection share its socket
         for i, ep in enumerate(self.opt.endpoints):
-            link = VehicleLink(ep, signing_key=self.opt.signing_key, hub=hub)
+            link = VehicleLink(ep, signing_key=self.opt.signing_key)
             craft = Craft(i, link, Agent(i, sc, policy=self.opt.policy, seed=self.opt.seed))
             if self.radio is not None:
                 craft.on_radio = self.radio.on_tunnel
             craft.attach()
             link.listeners.append(self._telemetry_logger(craft))
             self.crafts.append(craft)
-            link.open()
+            link.open(hub)
         self._tasks.append(asyncio.create_task(self._gcs_heartbeat()))
         t = self.opt.connect_timeout_s
         ok = await asyncio.gather(*(c.link.wait_heartbeat(t) for c in self.crafts))

@@ -67,9 +67,9 @@ async def fleet(n: int, gcs_port: int, *, port_step: int = 0, sysids: list[int] 
 
 def open_links(urls: str, hub: LinkHub | None = None) -> list[VehicleLink]:
     hub = hub or LinkHub()
-    links = [VehicleLink(ep, hub=hub) for ep in parse_vehicles(urls)]
+    links = [VehicleLink(ep) for ep in parse_vehicles(urls)]
     for link in links:
-        link.open()
+        link.open(hub)
     return links
 
 
@@ -502,7 +502,8 @@ def test_two_connections_to_one_system_id_stop_before_takeoff_naming_both() -> N
 @pytest.mark.xdist_group("fast-clock-flights")  # see test_fly_paper.py
 def test_fly_the_demo_with_all_vehicles_on_one_ground_port(emulator_factory: Any,
                                                            tmp_path: Path) -> None:
-    emu = emulator_factory(vehicles=None, speed=40.0, scenario=DEMO, port_step=0)
+    # The harness probes base, base+1, base+2; the last --port-step given wins: all on base.
+    emu = emulator_factory("--port-step", "0", vehicles=None, speed=40.0, scenario=DEMO)
     assert len(set(emu.gcs_ports)) == 1 and len(emu.gcs_ports) == 3
     out = tmp_path / "out"
     proc = subprocess.run(
