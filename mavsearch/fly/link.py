@@ -283,18 +283,26 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode("utf-8")).digest()
 
 
+SYSID_ADVICE = ("give every vehicle its own MAV_SYSID (ArduPilot SITL: --sysid N; "
+                "PX4: parameter MAV_SYS_ID)")
+
+
 def check_distinct_systems(links: list[VehicleLink]) -> None:
-    """Two connections that reach the same system id: one line naming both, exit 2."""
+    """Two connections that reach the same system id, or two vehicles sending as one
+    system id on one UDP port: one line naming them, exit 2."""
     seen: dict[int, VehicleLink] = {}
     for link in links:
         if link.sysid is None:
             continue
+        if link.twins is not None:
+            a, b = (f"{h}:{p}" for h, p in link.twins)
+            raise UsageError(f"--vehicles: {link.url}: two vehicles send as system id "
+                             f"{link.sysid} (from {a} and {b}); {SYSID_ADVICE}")
         other = seen.setdefault(link.sysid, link)
         if other is not link:
             raise UsageError(
                 f"--vehicles: {other.url} and {link.url} both reach system id {link.sysid}; "
-                "give every vehicle its own MAV_SYSID (ArduPilot SITL: --sysid N; "
-                "PX4: parameter MAV_SYS_ID), or drop the entry that reaches it twice"
+                f"{SYSID_ADVICE}, or drop the entry that reaches it twice"
             )
 
 
@@ -359,6 +367,8 @@ class VehicleLink:
     last_heard: float | None = None
     vehicle_time_s: float = 0.0
     peer: Address | None = None  # where this vehicle sends from (UDP): we answer there
+    twins: tuple[Address, Address] | None = None  # two senders of this system id (UDP)
+    _last_peer: Address | None = None
     _vehicle_time_wall: float = 0.0
     _conn: Connection | None = None
     _first_heartbeat: asyncio.Event = field(default_factory=asyncio.Event)
@@ -577,9 +587,18 @@ class Connection:
                     blame.counters.foreign += 1
                 continue
             if addr is not None and link.peer != addr:
-                link.peer = addr
-                self._by_addr[addr] = link
+                self._moved(link, addr)
             link._dispatch(msg)
+
+    def _moved(self, link: VehicleLink, addr: Address) -> None:
+        """Its system id now sends from ``addr``.  A vehicle that moves once (a reboot,
+        a new port) is followed; one that flips back to where it was is two vehicles
+        with the same system id (:func:`check_distinct_systems` names them)."""
+        if addr == link._last_peer and link.peer is not None and link.twins is None:
+            link.twins = (link.peer, addr)
+        link._last_peer = link.peer
+        link.peer = addr
+        self._by_addr[addr] = link
 
     def _claim(self, msg: Message, src: int) -> VehicleLink | None:
         """An unbound link takes the system id of the first autopilot heartbeat."""

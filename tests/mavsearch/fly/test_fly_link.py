@@ -27,7 +27,14 @@ from emulator_harness import free_port_base
 
 from mavsearch.errors import UsageError
 from mavsearch.fly import link as link_module
-from mavsearch.fly.link import LinkHub, VehicleLink, mavlink, parse_url, parse_vehicles
+from mavsearch.fly.link import (
+    LinkHub,
+    VehicleLink,
+    check_distinct_systems,
+    mavlink,
+    parse_url,
+    parse_vehicles,
+)
 from sim_autopilot import cli as emu_cli
 from sim_autopilot.clock import SimClock
 from sim_autopilot.fleet import Fleet
@@ -158,6 +165,7 @@ def test_three_vehicles_on_one_udp_port_are_told_apart_by_system_id() -> None:
     assert {s: m.get_srcSystem() for s, m in r["replies"].items()} == {1: 1, 2: 2, 3: 3}
     assert all(lk.counters.foreign == 0 and lk.counters.garbage == 0 for lk in links)
     assert all(lk.counters.sent == 1 for lk in links)
+    assert all(lk.twins is None for lk in links)  # three addresses, none claimed twice
 
 
 async def _one_link_two_vehicles() -> tuple[VehicleLink, set[int]]:
@@ -486,6 +494,27 @@ async def _two_ports_same_sysid() -> str:
             for c in runner.crafts:
                 c.link.close()
     raise AssertionError("two connections to system 1 were accepted")
+
+
+async def _two_vehicles_as_one_sysid_on_one_port() -> tuple[VehicleLink, str, list[int]]:
+    port = free_port_base(1)
+    (link,) = open_links(f"udpin:127.0.0.1:{port}#1")
+    try:
+        async with fleet(1, port, sysids=[1]) as a, fleet(1, port, sysids=[1]) as b:
+            await until(lambda: link.twins is not None, "both senders seen")
+            with pytest.raises(UsageError) as err:
+                check_distinct_systems([link])
+            ports = [a.endpoints()[0].port, b.endpoints()[0].port]
+    finally:
+        link.close()
+    return link, str(err.value), ports
+
+
+def test_two_vehicles_with_one_system_id_on_one_port_are_named() -> None:
+    link, msg, ports = asyncio.run(_two_vehicles_as_one_sysid_on_one_port())
+    assert sorted(p for _, p in link.twins) == sorted(ports)
+    assert msg.startswith(f"--vehicles: {link.url}: two vehicles send as system id 1 (from ")
+    assert all(f"127.0.0.1:{p}" in msg for p in ports) and "MAV_SYS_ID" in msg
 
 
 def test_two_connections_to_one_system_id_stop_before_takeoff_naming_both() -> None:
