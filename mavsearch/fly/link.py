@@ -22,7 +22,9 @@ the same connection share one socket; each vehicle is answered at the
 address it sends from.  A connection named with ``#ID`` must name every
 vehicle on it that way.  Without ``#ID`` a connection serves one vehicle, the
 first autopilot whose HEARTBEAT arrives; other systems on it are counted
-(``foreign``) and ignored.
+(``foreign``) and ignored.  Two entries that reach one system id, or one
+system id sending from two addresses in turn (two vehicles left at the same
+MAV_SYSID), are named by :func:`check_distinct_systems` before take-off.
 
 I/O: each connection owns its socket (as sim_autopilot's links do), read
 from the asyncio loop with ``loop.add_reader`` and written without blocking;
