@@ -72,6 +72,7 @@ TCP_CONNECT_TIMEOUT_S = 5.0  # one attempt; a peer that never accepts is tried a
 RECONNECT_BACKOFF_S = (0.1, 2.0)  # first and longest wait between TCP attempts
 HELLO_PERIOD_S = 1.0  # udpout: GCS heartbeat until the vehicle answers
 MAX_PENDING_BYTES = 1 << 20  # TCP write backlog beyond which messages are dropped
+UDP_RCVBUF_BYTES = 1 << 20
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink signing epoch
 # Telemetry the planner never reads.  On UDP a datagram that is exactly one of
 # these (PX4 and the emulator send most messages alone) is dropped before
@@ -121,10 +122,6 @@ class Endpoint:
     sysid: int | None = None  # ``#ID``: this vehicle's system id on a shared connection
     host: str = ""
     port: int = 0
-
-    @property
-    def pollable(self) -> bool:
-        return self.kind != "serial"
 
 
 def _port(url: str, text: str) -> int:
@@ -511,8 +508,7 @@ class Connection:
         self.links.append(link)
 
     def detach(self, link: VehicleLink) -> None:
-        with contextlib.suppress(ValueError):
-            self.links.remove(link)
+        self.links = [lk for lk in self.links if lk is not link]
         self._by_sysid = {s: lk for s, lk in self._by_sysid.items() if lk is not link}
         self._by_addr = {a: lk for a, lk in self._by_addr.items() if lk is not link}
         if not self.links:
@@ -649,6 +645,10 @@ class UdpConnection(Connection):
                              "(e.g. udpin:0.0.0.0:PORT), not a host name")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
+        # Room for a burst while the loop plans (several vehicles may share this socket);
+        # the kernel caps it at net.core.rmem_max.
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
         try:
             if listen:
                 sock.bind((ep.host, ep.port))
