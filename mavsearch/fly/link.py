@@ -640,7 +640,9 @@ class UdpConnection(Connection):
     def start(self) -> None:
         ep = self.endpoint
         listen = ep.kind == "udpin"
-        if listen and not _numeric(ep.host):
+        # Binding never waits for a name server: an address, or localhost.
+        bind_host = "127.0.0.1" if ep.host == "localhost" else ep.host
+        if listen and not _numeric(bind_host):
             raise UsageError(f"cannot open {ep.url!r}: listen on an IP address "
                              "(e.g. udpin:0.0.0.0:PORT), not a host name")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -651,7 +653,7 @@ class UdpConnection(Connection):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
         try:
             if listen:
-                sock.bind((ep.host, ep.port))
+                sock.bind((bind_host, ep.port))
             else:
                 sock.bind(("", 0))
         except OSError as exc:

@@ -407,6 +407,27 @@ async def _udp_garbage() -> VehicleLink:
     return link
 
 
+async def _open_udp(url: str) -> str | None:
+    try:
+        (link,) = open_links(url)
+    except UsageError as exc:
+        return str(exc)
+    link.close()
+    return None
+
+
+def test_udp_listens_on_addresses_and_localhost_never_on_names_to_look_up() -> None:
+    port = free_port_base(1)
+    assert asyncio.run(_open_udp(f"udpin:localhost:{port}")) is None
+    err = asyncio.run(_open_udp(f"udpin:gcs.example:{port}"))
+    assert err == (f"cannot open 'udpin:gcs.example:{port}': listen on an IP address "
+                   "(e.g. udpin:0.0.0.0:PORT), not a host name")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", port))
+        err = asyncio.run(_open_udp(f"udpin:127.0.0.1:{port}"))
+    assert err == f"cannot open 'udpin:127.0.0.1:{port}': Address already in use"
+
+
 def test_udp_garbage_is_counted_and_dropped() -> None:
     link = asyncio.run(_udp_garbage())
     assert link.counters.garbage == 3 and link.counters.dropped >= 3
