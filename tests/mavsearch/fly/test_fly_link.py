@@ -569,3 +569,100 @@ def test_fly_the_demo_with_all_vehicles_on_one_ground_port(emulator_factory: Any
     decided = {r["vehicle"] for r in records if r["kind"] == "decision"}
     assert decided == {1, 2, 3}
 
+
+
+# ------------------------------------------------------------------ a flight over a reset TCP link
+
+class TcpRelay:
+    """Vehicle 1's UDP ground port offered as a TCP server (as a serial-to-TCP bridge or
+    ArduPilot SITL offer it): datagrams from the vehicle go down the TCP stream, frames
+    from the stream go to the vehicle as datagrams.  ``reset_after`` camera frames into
+    the flight it resets the TCP connection (RST) and takes the next one."""
+
+    def __init__(self, udp_port: int, reset_after: int) -> None:
+        self.udp_port = udp_port
+        self.reset_after = reset_after
+        self.connections = 0
+        self.resets = 0
+        self.tunnels = 0
+        self.vehicle: tuple[str, int] | None = None
+        self.writer: asyncio.StreamWriter | None = None
+        self.udp: asyncio.DatagramTransport | None = None
+        self.server: asyncio.AbstractServer | None = None
+
+    async def start(self) -> int:
+        relay = self
+
+        class FromVehicle(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                relay.vehicle = addr[:2]
+                if len(data) > 9 and data[0] == 0xFD and data[7] == 129:  # TUNNEL (385)
+                    relay.tunnels += 1
+                if relay.writer is not None:
+                    relay.writer.write(data)
+                if relay.tunnels >= relay.reset_after and not relay.resets and relay.writer:
+                    relay.resets += 1
+                    sock = relay.writer.get_extra_info("socket")
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+                    relay.writer.transport.abort()
+                    relay.writer = None
+
+        loop = asyncio.get_running_loop()
+        self.udp, _ = await loop.create_datagram_endpoint(
+            FromVehicle, local_addr=("127.0.0.1", self.udp_port))
+        self.server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
+        return int(self.server.sockets[0].getsockname()[1])
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.connections += 1
+        self.writer = writer
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        with contextlib.suppress(ConnectionError, OSError):
+            while data := await reader.read(4096):
+                for msg in parser.parse_buffer(data) or []:
+                    if msg.get_type() != "BAD_DATA" and self.vehicle and self.udp:
+                        self.udp.sendto(bytes(msg.get_msgbuf()), self.vehicle)
+        if self.writer is writer:
+            self.writer = None
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.close()
+        if self.udp is not None:
+            self.udp.close()
+        if self.writer is not None:
+            self.writer.transport.abort()
+
+
+async def _fly_with_a_reset(emu: Any, scenario: Path, out: Path) -> tuple[int, str, TcpRelay]:
+    relay = TcpRelay(emu.gcs_ports[0], reset_after=4)
+    tcp_port = await relay.start()
+    urls = [f"tcp:127.0.0.1:{tcp_port}"] + [f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports[1:]]
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "mavsearch", "fly", "--vehicles", ",".join(urls),
+            "--mission", str(scenario), "--json", "--out", str(out), "--link-timeout", "5",
+            cwd=REPO, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        stdout, stderr = await asyncio.wait_for(proc.communicate(), 150)
+    finally:
+        relay.close()
+    assert proc.returncode == 0, stderr.decode()
+    return proc.returncode, stdout.decode(), relay
+
+
+@pytest.mark.xdist_group("fast-clock-flights")  # see test_fly_paper.py
+def test_a_flight_goes_on_through_a_tcp_reset(emulator_factory: Any, tmp_path: Path) -> None:
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(DEMO.read_text().replace("steps = 120", "steps = 12"))
+    emu = emulator_factory(vehicles=None, speed=20.0, scenario=scenario)
+    out = tmp_path / "out"
+    _, stdout, relay = asyncio.run(_fly_with_a_reset(emu, scenario, out))
+    assert relay.resets == 1 and relay.connections == 2  # reset mid-search, then reconnected
+    summary = json.loads(stdout)
+    assert summary["steps"] == 12 and not summary["failures"]
+    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    last = max(r["step"] for r in records if r["kind"] == "decision")
+    # Vehicle 1 (the TCP one) was heard again: it decides to the end, as do the others.
+    assert {r["vehicle"] for r in records if r["kind"] == "decision" and r["step"] == last} == \
+        {1, 2, 3}
