@@ -4,6 +4,8 @@ reconnect, a slow TCP peer that must not hold up the others, garbage, duplicate 
 The vehicles are the emulator's sans-IO ones (sim_autopilot Vehicle/Fleet) run in the
 test's own event loop, so the test sees both sides; the TCP peer is a small asyncio
 server that speaks MAVLink with pymavlink as codec, as an ArduPilot SITL port would.
+Two flights end to end: the demo with all vehicles on one ground port, and one with
+vehicle 1 behind a TCP relay that resets mid-search.
 """
 
 from __future__ import annotations
