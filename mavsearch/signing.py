@@ -29,6 +29,20 @@ KEY_BYTES = 32
 _HEX = set(string.hexdigits)
 
 
+def is_signed(frame: bytes | bytearray) -> bool:
+    """Whether a MAVLink frame carries a signature block (MAVLink 2, incompat flag 1)."""
+    return len(frame) > 2 and frame[0] == 0xFD and bool(frame[2] & 0x01)
+
+
+def signature_matches(key: bytes, frame: bytes | bytearray) -> bool:
+    """Whether a signed MAVLink 2 frame carries ``key``'s signature (its last 6 bytes
+    are the first 6 of SHA-256(key + the frame up to them), as the spec defines)."""
+    h = hashlib.sha256()
+    h.update(key)
+    h.update(frame[:-6])
+    return h.digest()[:6] == bytes(frame[-6:])
+
+
 def key_from_text(text: str) -> bytes | None:
     """The key a text names (hex or passphrase), or None for empty text."""
     text = text.strip()

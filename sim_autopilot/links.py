@@ -32,7 +32,6 @@ They never affect what the simulation does.
 
 from __future__ import annotations
 
-import hashlib
 import heapq
 import random
 import time
@@ -42,6 +41,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.dialects.v20.common import MAVLink_message
+
+from mavsearch.signing import signature_matches
 
 DIRECTIONS = ("up", "down")
 
@@ -250,7 +251,7 @@ class Link:
                 # pymavlink records a stream's timestamp before it checks the
                 # signature, so one forged frame with a huge timestamp would
                 # lock out the real sender; verify the HMAC first.
-                if not _signature_matches(signing_key, msgbuf):
+                if not signature_matches(signing_key, msgbuf):
                     self._reject_reason = "bad_signature"
                     return False
                 if not original(msgbuf, src_system, src_component):
@@ -424,13 +425,6 @@ def _delay(eff: Effective, rng: random.Random) -> float:
         return 0.0
     jitter = rng.uniform(-eff.jitter_s, eff.jitter_s) if eff.jitter_s > 0 else 0.0
     return max(0.0, eff.latency_s + jitter)
-
-
-def _signature_matches(key: bytes, msgbuf: bytearray) -> bool:
-    h = hashlib.sha256()
-    h.update(key)
-    h.update(msgbuf[:-6])
-    return h.digest()[:6] == bytes(msgbuf[-6:])
 
 
 def corrupt_datagram(data: bytes, rng: random.Random) -> bytes:

@@ -26,11 +26,12 @@ from typing import Any
 from mavsearch import argtypes
 from mavsearch.errors import UsageError
 from mavsearch.fly.flightlog import FlightLog
-from mavsearch.fly.link import load_signing_key, parse_vehicles
+from mavsearch.fly.link import parse_vehicles
 from mavsearch.fly.radio import MODES
 from mavsearch.fly.runner import FlyError, FlyOptions, Runner
 from mavsearch.resources import check_memory
 from mavsearch.scenario import Scenario, load_scenario
+from mavsearch.signing import load_key as load_signing_key
 
 POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
 
@@ -74,7 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "udp:14550#1-3 stands for #1,#2,#3")
     parser.add_argument("--mission", required=True, metavar="SCENARIO", help="scenario TOML file")
     parser.add_argument("--signing-key-file", metavar="F",
-                        help="MAVLink 2 signing key: 32 bytes, 64 hex digits or a passphrase")
+                        help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase "
+                             "(docs/protocol.md); default $MAVSEARCH_SIGNING_KEY")
+    parser.add_argument("--require-signing", action="store_true",
+                        help="ignore what vehicles send unsigned or signed with another key "
+                             "(needs a key)")
     add_common(parser)
 
 
@@ -95,7 +100,8 @@ def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
     return FlyOptions(scenario=scenario, endpoints=endpoints, seed=args.seed, policy=args.policy,
                       radio=args.radio, dispatch=args.dispatch, signing_key=key,
                       link_timeout_s=args.link_timeout, connect_timeout_s=args.connect_timeout,
-                      steps=args.steps, on_exit=args.on_exit, lookahead=args.lookahead)
+                      steps=args.steps, on_exit=args.on_exit, lookahead=args.lookahead,
+                      require_signed=getattr(args, "require_signing", False))
 
 
 async def fly(options: FlyOptions, out: str | None, show: bool) -> tuple[Runner, dict[str, Any]]:
@@ -171,7 +177,10 @@ def run(args: argparse.Namespace) -> int:
     endpoints = parse_vehicles(args.vehicles)
     scenario = load_scenario(args.mission)
     check_scenario(args, scenario, "fly")
-    key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
+    key = load_signing_key(args.signing_key_file)
+    if args.require_signing and key is None:
+        raise UsageError("--require-signing needs a key (--signing-key-file F or "
+                         "$MAVSEARCH_SIGNING_KEY)")
     options = options_from(args, scenario, endpoints, key)
     if len(endpoints) != len(scenario.vehicles):
         raise UsageError(f"--vehicles gives {len(endpoints)} connection(s) but {args.mission} "

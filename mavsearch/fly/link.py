@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import ipaddress
 import os
 import socket
@@ -55,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from mavsearch.errors import UsageError
+from mavsearch.signing import ENV_VAR, is_signed, signature_matches
 
 # MAVLink 2 must be chosen before pymavlink loads its dialect module.
 os.environ.setdefault("MAVLINK20", "1")
@@ -257,31 +257,6 @@ def parse_vehicles(text: str) -> list[Endpoint]:
     return endpoints
 
 
-def load_signing_key(path: str | Path) -> bytes:
-    """A MAVLink 2 signing key: 32 raw bytes, 64 hex digits, or a passphrase.
-
-    A passphrase becomes SHA-256(passphrase), as MAVProxy's ``signing setup``
-    does, so one key file works for both tools.
-    """
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise UsageError(f"--signing-key-file {p}: cannot be read ({exc.strerror})") from None
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", errors="replace").strip()
-    if not text:
-        raise UsageError(f"--signing-key-file {p}: the file is empty")
-    try:
-        key = bytes.fromhex(text)
-        if len(key) == 32:
-            return key
-    except ValueError:
-        pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
-
-
 SYSID_ADVICE = ("give every vehicle its own MAV_SYSID (ArduPilot SITL: --sysid N; "
                 "PX4: parameter MAV_SYS_ID)")
 
@@ -336,6 +311,11 @@ class LinkCounters:
     skipped: int = 0  # telemetry we do not use, left undecoded (UNUSED_MSG_IDS)
     unsent: int = 0  # UDP: nowhere to send yet (the vehicle not heard, the host not resolved)
     reconnects: int = 0  # TCP: connections made again after a reset or close
+    # How the vehicle signs (docs/protocol.md, "Signing"); with a key of ours:
+    signed: int = 0  # signed with our key
+    bad_signature: int = 0  # signed with another key
+    unsigned: int = 0  # not signed (dropped with require_signed)
+    signed_unchecked: int = 0  # signed, and we have no key to check it
 
     @property
     def dropped(self) -> int:
@@ -359,6 +339,7 @@ class VehicleLink:
 
     endpoint: Endpoint
     signing_key: bytes | None = None
+    require_signed: bool = False  # drop what the vehicle sends unsigned or wrongly signed
     sysid: int | None = None
     counters: LinkCounters = field(default_factory=LinkCounters)
     listeners: list[Callable[[Message], None]] = field(default_factory=list)
@@ -398,8 +379,49 @@ class VehicleLink:
         is tried again in the background (see :attr:`problem`)."""
         self._conn = (hub or LinkHub(self.signing_key)).attach(self)
 
+    @property
+    def key(self) -> bytes | None:
+        """The key this link signs and checks with (its own or its connection's)."""
+        if self._conn is None:
+            return self.signing_key
+        key: bytes | None = self._conn.codec.signing.secret_key
+        return key
+
+    @property
+    def signing_problem(self) -> str | None:
+        """A signing mismatch, named, once the vehicle's messages have shown one."""
+        c = self.counters
+        who = f"vehicle {self.sysid} ({self.url})"
+        if self.key is None and c.signed_unchecked:
+            return (f"{who} signs its messages and fly has no key "
+                    f"(--signing-key-file, or ${ENV_VAR})")
+        if self.key is not None and c.bad_signature and not c.signed:
+            return f"{who} signs with another key, so it rejects our signature"
+        return None
+
+    def _signature_ok(self, msg: Message) -> bool:
+        """Count how the vehicle signs ``msg``; False drops it (``require_signed``)."""
+        key, c = self.key, self.counters
+        frame = msg.get_msgbuf()
+        if not is_signed(frame):
+            if key is not None:
+                c.unsigned += 1
+            return not self.require_signed
+        if key is None:
+            c.signed_unchecked += 1
+            return True
+        # pymavlink admits a wrongly signed frame through our allow-unsigned callback
+        # (and marks both unsigned), so check the HMAC here to tell the two apart.
+        if signature_matches(key, frame):
+            c.signed += 1
+            return True
+        c.bad_signature += 1
+        return not self.require_signed
+
     def _dispatch(self, msg: Message) -> None:
         """A good message from this vehicle's system (the connection routed it here)."""
+        if not self._signature_ok(msg):
+            return
         self.counters.received += 1
         mtype = msg.get_type()
         now = time.monotonic()

@@ -76,6 +76,7 @@ class FlyOptions:
     radio: str = "mesh"
     dispatch: str = "mission"
     signing_key: bytes | None = None
+    require_signed: bool = False  # drop unsigned or wrongly signed vehicle messages
     link_timeout_s: float = 3.0
     connect_timeout_s: float = 15.0
     prepare_timeout_s: float = 120.0
@@ -214,7 +215,8 @@ class Runner:
         sc = self.scenario
         hub = LinkHub(self.opt.signing_key)  # entries on one connection share its socket
         for i, ep in enumerate(self.opt.endpoints):
-            link = VehicleLink(ep, signing_key=self.opt.signing_key)
+            link = VehicleLink(ep, signing_key=self.opt.signing_key,
+                               require_signed=self.opt.require_signed)
             craft = Craft(i, link, Agent(i, sc, policy=self.opt.policy, seed=self.opt.seed))
             if self.radio is not None:
                 craft.on_radio = self.radio.on_tunnel
@@ -226,6 +228,9 @@ class Runner:
         t = self.opt.connect_timeout_s
         ok = await asyncio.gather(*(c.link.wait_heartbeat(t) for c in self.crafts))
         missing = [c.link for c, good in zip(self.crafts, ok, strict=True) if not good]
+        mismatch = [p for c in self.crafts if (p := c.link.signing_problem)]
+        if mismatch:  # its commands would go unanswered: say why now
+            raise UsageError("; ".join(mismatch))
         if missing:
             down = [f"{lk.url} ({lk.problem})" for lk in missing if lk.problem]
             if down:

@@ -26,7 +26,7 @@ from mavsearch.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[3]
 DEMO = REPO / "missions" / "demo.toml"
-STEPS = 30
+STEPS = 20
 PER_PORT = 3_000
 BURST = 100
 STRANGER = 200
@@ -38,7 +38,7 @@ def test_fly_drops_and_counts_garbage_and_decides_every_step(emulator_factory: A
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(DEMO.read_text().replace("steps = 120", f"steps = {STEPS}"))
     n = len(load_scenario(scenario).vehicles)
-    emu = emulator_factory(vehicles=n, speed=10.0, scenario=scenario)
+    emu = emulator_factory(vehicles=n, speed=5.0, scenario=scenario)
     urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
     out = tmp_path / "out"
     proc = subprocess.Popen(

@@ -29,24 +29,31 @@ def _fly_cmd(emu: Any, scenario: Path, *args: str) -> list[str]:
             "--mission", str(scenario), *args]
 
 
-def test_signed_links_fly_and_unsigned_commands_are_refused(emulator_factory: Any,
-                                                            tmp_path: Path) -> None:
+def test_signed_links_fly_and_a_signing_mismatch_is_named(emulator_factory: Any,
+                                                          tmp_path: Path) -> None:
     key = tmp_path / "key"
     key.write_text("correct horse battery staple\n")  # a passphrase: SHA-256 on both sides
     scen = _short(tmp_path, 8)
     emu = emulator_factory("--signing-key-file", str(key), vehicles=3, speed=40.0,
                            scenario=scen)
-    ok = subprocess.run(_fly_cmd(emu, scen, "--signing-key-file", str(key), "--json"),
-                        cwd=REPO, capture_output=True, text=True, timeout=120)
+    ok = subprocess.run(_fly_cmd(emu, scen, "--signing-key-file", str(key), "--require-signing",
+                                 "--json"), cwd=REPO, capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0, ok.stderr
-    assert json.loads(ok.stdout)["steps"] == 8
-    # Without the key the vehicles ignore our commands: a clear failure, not a hang.
-    bad = subprocess.run(_fly_cmd(emu, scen, "--json"), cwd=REPO, capture_output=True,
-                         text=True, timeout=120)
-    assert bad.returncode == 1
-    last = bad.stderr.strip().splitlines()[-1]
-    assert last.startswith("mavsearch fly: error: vehicle 1 (udpin:127.0.0.1:")
-    assert "no COMMAND_ACK" in last or "failed after" in last
+    summary = json.loads(ok.stdout)
+    assert summary["steps"] == 8
+    # Without the key, or with another, the vehicles would ignore our commands: fly
+    # says which it is before it sends any, instead of "no COMMAND_ACK".
+    other = tmp_path / "other"
+    other.write_text("another passphrase\n")
+    for args, why in [((), "signs its messages and fly has no key"),
+                      (("--signing-key-file", str(other)), "signs with another key")]:
+        bad = subprocess.run(_fly_cmd(emu, scen, *args, "--json"), cwd=REPO,
+                             capture_output=True, text=True, timeout=120)
+        assert bad.returncode == 2, bad.stderr
+        last = bad.stderr.strip().splitlines()[-1]
+        assert last.startswith("mavsearch fly: error: vehicle 1 (udpin:127.0.0.1:"), last
+        assert why in last, last
+        assert "correct horse" not in bad.stderr + bad.stdout  # the key is never printed
 
 
 def test_ground_station_heartbeat_keeps_pace_with_vehicle_time(emulator_factory: Any,
