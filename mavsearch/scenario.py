@@ -1,12 +1,13 @@
 """Scenario files: the one schema every part of the project reads.
 
-A scenario (``missions/*.toml``) fixes a whole run: the area and its geographic
+A scenario (``missions/*.toml``, shipped as package data: a bare name such
+as ``demo`` finds it, see :func:`find_scenario`) fixes a whole run: the area and its geographic
 origin, the grid, the vehicles, the true targets with their prior class, the
 sensor, the planner's weights and horizon, the radio range schedule R(t) and
 the fault schedule.  This is a leaf module: the planner core, both drivers and
 the emulator read scenarios through it, and it imports nothing of ours.
 
-Conventions (see also ``docs/conventions.md``):
+Conventions (see also ``docs/architecture.md``, "Conventions"):
 
 - Cells are ``(x, y)`` with x east ``0..width-1`` and y north ``0..height-1``;
   cell ``(0, 0)`` has its south-west corner at ``area.origin``.
@@ -22,6 +23,7 @@ field and what is wrong; the CLIs turn it into exit status 2.
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -40,6 +42,8 @@ __all__ = [
     "SensorSpec",
     "TargetSpec",
     "VehicleSpec",
+    "bundled_scenarios",
+    "find_scenario",
     "load_scenario",
     "parse_scenario",
 ]
@@ -308,14 +312,38 @@ class _Reader:
             raise self.fail(unknown[0], "unknown key")
 
 
+BUNDLED = "mavsearch.missions"  # the top-level missions/ folder, mapped in pyproject.toml
+
+
+def bundled_scenarios() -> dict[str, Path]:
+    """The scenarios shipped with the package: name (file stem) -> file, sorted by name."""
+    root = importlib.resources.files(BUNDLED)
+    found = {Path(str(entry)).stem: Path(str(entry)) for entry in root.iterdir()
+             if entry.name.endswith(".toml") and entry.is_file()}
+    return dict(sorted(found.items()))
+
+
+def find_scenario(name: str | Path) -> Path:
+    """A scenario argument as a file: a path that exists is used as given; a bare
+    name (``demo``, ``paper-5.2-moving-targets``, with or without ``.toml``)
+    that is not a file here is the bundled scenario of that name.  Anything
+    else is returned unchanged, for :func:`load_scenario` to report."""
+    path = Path(name)
+    if path.exists() or len(path.parts) != 1:
+        return path
+    return bundled_scenarios().get(path.name.removesuffix(".toml"), path)
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; raises :class:`ScenarioError`."""
-    path = Path(path)
+    """Read and validate a scenario file or bundled scenario name; raises :class:`ScenarioError`."""
+    path = find_scenario(path)
     source = str(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ScenarioError(source, "<file>", "no such file") from None
+        names = ", ".join(bundled_scenarios())
+        hint = f" (nor a bundled scenario: {names})" if len(path.parts) == 1 else ""
+        raise ScenarioError(source, "<file>", f"no such file{hint}") from None
     except OSError as exc:
         raise ScenarioError(source, "<file>", f"cannot be read ({exc.strerror})") from None
     except UnicodeDecodeError:

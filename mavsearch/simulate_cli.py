@@ -20,9 +20,16 @@ from mavsearch.resources import check_memory
 from mavsearch.scenario import MAX_STEPS, load_scenario
 from mavsearch.simulate import POLICIES, simulate, summary_of, write_outputs
 
+EXAMPLES = """\
+examples:
+  mavsearch simulate demo
+  mavsearch simulate paper-5.2-moving-targets --seed 1 --out out/5.2
+  mavsearch simulate missions/paper-5.5-comm-sweep.toml --range-m 20000 --json
+"""
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="scenario file (missions/*.toml)")
+    parser.add_argument("scenario",
+                        help="scenario file, or a bundled scenario's name (mavsearch missions)")
     parser.add_argument("--seed", type=argtypes.integer(0), default=0,
                         help="world and planner seed (default 0)")
     parser.add_argument("--policy", choices=POLICIES, default="horizon",

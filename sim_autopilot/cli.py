@@ -40,6 +40,12 @@ PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat, lon, AM
 DEFAULT_SPACING_M = 20.0
 MAX_VEHICLES = 250  # system ids 1..250
 
+EXAMPLES = """\
+examples:
+  sim-autopilot demo --speed 20          # the bundled demo's three vehicles -> udp 14550/60/70
+  sim-autopilot --vehicles 2 --vehicle-type multicopter --control-port 0
+"""
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit 2
@@ -47,7 +53,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", help="scenario TOML (missions/*.toml)")
+    p.add_argument("scenario", nargs="?",
+                   help="scenario TOML or bundled scenario name (mavsearch missions)")
     p.add_argument(
         "--vehicles", type=int, help="number of vehicles (default: the scenario's, else 1)"
     )
@@ -88,7 +95,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="sim-autopilot", description=(__doc__ or "").splitlines()[0])
+    parser = _Parser(prog="sim-autopilot", description=(__doc__ or "").splitlines()[0],
+                     epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
     return parser
 

@@ -35,6 +35,13 @@ from mavsearch.signing import load_key as load_signing_key
 
 POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
 
+EXAMPLES = """\
+examples:
+  sim-autopilot demo --speed 20 &    # three emulated vehicles -> udp 14550, 14560, 14570
+  mavsearch fly --vehicles udp:14550,udp:14560,udp:14570 --mission demo --out out/fly
+  mavsearch fly --vehicles tcp:127.0.0.1:5760 --mission my-area.toml --radio local
+"""
+
 
 def add_common(parser: argparse.ArgumentParser) -> None:
     """Flags ``fly`` and ``demo`` share."""
@@ -73,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "serial:DEV[:BAUD]; several vehicles on one connection are told "
                              "apart by system id: udp:14550#2 is system 2 on port 14550, "
                              "udp:14550#1-3 stands for #1,#2,#3")
-    parser.add_argument("--mission", required=True, metavar="SCENARIO", help="scenario TOML file")
+    parser.add_argument("--mission", required=True, metavar="SCENARIO",
+                        help="scenario TOML file, or a bundled scenario's name")
     parser.add_argument("--signing-key-file", metavar="F",
                         help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase "
                              "(docs/protocol.md); default $MAVSEARCH_SIGNING_KEY")

@@ -34,9 +34,16 @@ from mavsearch.fly.link import parse_url
 from mavsearch.fly.runner import FlyError
 from mavsearch.scenario import load_scenario
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "missions" / "demo.toml"
+DEFAULT_SCENARIO = "demo"  # the bundled missions/demo.toml
 DEFAULT_SPEED = 30.0
 PORT_STEP = 10
+
+EXAMPLES = """\
+examples:
+  mavsearch demo
+  mavsearch demo paper-5.4-member-failure --speed 100 --out out/5.4
+  mavsearch demo --steps 20 --json
+"""
 
 
 def _udp_free(port: int) -> bool:
@@ -86,8 +93,8 @@ def emulator(scenario: str, n: int, speed: float, seed: int, extra: list[str] | 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
-                        help="scenario TOML (default missions/demo.toml)")
+    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                        help="scenario TOML or bundled scenario name (default demo)")
     parser.add_argument("--speed", type=float, default=DEFAULT_SPEED,
                         help=f"emulator speed factor (default {DEFAULT_SPEED:g})")
     add_common(parser)
@@ -103,7 +110,9 @@ def run(args: argparse.Namespace) -> int:
     # --radio local: the planner gates sharing itself, so the emulator's radio is switched off.
     extra = ["--radio-range", "0"] if args.radio == "local" else []
     show = not args.json and sys.stderr.isatty()
-    with emulator(args.scenario, n, args.speed, args.seed, extra) as (ports, proc):
+    # The emulator runs in another directory: give it the file, absolute.
+    with emulator(str(Path(scenario.source).resolve()), n, args.speed, args.seed,
+                  extra) as (ports, proc):
         endpoints = [parse_url(f"udpin:127.0.0.1:{p}") for p in ports]
         options = options_from(args, scenario, endpoints, None)
         try:

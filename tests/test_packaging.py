@@ -1,0 +1,113 @@
+"""mavsearch installs like any other package: a wheel in a fresh venv, no checkout.
+
+The wheel is built from a copy of the source tree, installed into a new venv
+without system site packages (dependencies from pip's cache), and its
+commands are run from an empty directory: the bundled scenarios must come
+from the installed package, not from the checkout.  Building and installing
+takes about a minute, so it is done once (one module fixture, one xdist group).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+from setuptools import find_packages
+
+REPO = Path(__file__).resolve().parents[1]
+SOURCES = ("mavsearch", "sim_autopilot", "missions", "mavsearch_launcher.py", "pyproject.toml",
+           "README.md", "LICENSE")
+
+pytestmark = pytest.mark.xdist_group("wheel-venv")
+
+
+def test_pyproject_lists_every_package_of_the_tree() -> None:
+    """Packages are listed by hand (missions/ is mapped to mavsearch.missions): a new
+    sub-package left off the list would be missing from the wheel."""
+    tool = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]
+    listed = set(tool["setuptools"]["packages"])
+    found = set(find_packages(str(REPO), include=["mavsearch*", "sim_autopilot*"]))
+    assert listed == found | {"mavsearch.missions"}
+    assert tool["setuptools"]["package-dir"] == {"mavsearch.missions": "missions"}
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+    assert out.returncode == 0, f"{cmd}: exit {out.returncode}\n{out.stdout}\n{out.stderr}"
+    return out
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("wheel")
+    src = root / "src"
+    src.mkdir()
+    junk = shutil.ignore_patterns("__pycache__", "*.egg-info")
+    for name in SOURCES:
+        if (REPO / name).is_dir():
+            shutil.copytree(REPO / name, src / name, ignore=junk)
+        else:
+            shutil.copy2(REPO / name, src / name)
+    dist = root / "dist"
+    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(dist),
+          str(src)], cwd=root)
+    wheels = list(dist.glob("mavsearch-*.whl"))
+    assert len(wheels) == 1, wheels
+    venv = root / "venv"
+    _run([sys.executable, "-m", "venv", str(venv)], cwd=root)  # no system site packages
+    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", str(wheels[0])],
+         cwd=root)
+    work = root / "elsewhere"  # not the checkout: nothing of it on the path
+    work.mkdir()
+    return {"bin": venv / "bin", "work": work, "wheel": wheels[0]}
+
+
+@pytest.mark.timeout(900)
+def test_wheel_holds_the_scenarios_and_no_test_dependency(installed: dict[str, Any]) -> None:
+    import zipfile
+
+    names = zipfile.ZipFile(installed["wheel"]).namelist()
+    assert "mavsearch/missions/demo.toml" in names
+    assert "mavsearch/missions/paper-5.2-moving-targets.toml" in names
+    meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
+    requires = [line for line in zipfile.ZipFile(installed["wheel"]).read(meta).decode()
+                .splitlines() if line.startswith("Requires-Dist:")]
+    runtime = [r for r in requires if "extra ==" not in r]
+    assert not any("mavsdk" in r.lower() for r in runtime), runtime
+    assert any("mavsdk" in r.lower() and "extra == \"test\"" in r for r in requires), requires
+    py = str(installed["bin"] / "python")
+    where = _run([py, "-c", "import mavsearch.scenario as s; print(s.__file__)"],
+                 cwd=installed["work"]).stdout.strip()
+    assert where.startswith(str(installed["bin"].parent)), where
+    missing = subprocess.run([py, "-c", "import mavsdk"], capture_output=True,
+                             cwd=installed["work"])
+    assert missing.returncode != 0  # a test extra, not installed by a plain install
+
+
+@pytest.mark.timeout(900)
+def test_installed_commands_run_from_anywhere(installed: dict[str, Any]) -> None:
+    exe, work = str(installed["bin"] / "mavsearch"), installed["work"]
+    assert _run([exe, "--version"], cwd=work).stdout.strip() == "mavsearch 0.1.0"
+    listed = json.loads(_run([exe, "missions", "--json"], cwd=work).stdout)
+    assert {m["name"] for m in listed} >= {"demo", "paper-5.2-moving-targets"}
+    assert all(Path(m["file"]).is_relative_to(installed["bin"].parent) for m in listed)
+
+    sim = json.loads(_run([exe, "simulate", "paper-5.2-moving-targets", "--steps", "5",
+                           "--json"], cwd=work).stdout)
+    assert sim["scenario"] == "paper-5.2-moving-targets"
+    assert sim["steps"] == 5 and sim["uavs"] == 4
+
+    demo = json.loads(_run([exe, "demo", "--speed", "50", "--steps", "3", "--json",
+                            "--out", "demo-out"], cwd=work).stdout)
+    assert demo["scenario"] == "demo" and demo["steps"] == 3
+    assert demo["fly"]["speed_factor"] > 1
+    assert {p.name for p in (work / "demo-out").iterdir()} >= {
+        "summary.json", "timeline.csv", "map.png", "flight.jsonl"}
