@@ -9,45 +9,100 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from mavsearch.report.writers import MapData, TimelineData
 
-CLASS_COLOURS = {1: "tab:red", 2: "tab:orange", 3: "tab:purple", 4: "tab:green"}
+# Prior classes (scenario.TargetSpec): warm colours and a marker each; vehicles
+# get cool colours and markers of their own, so no vehicle looks like a class.
+CLASS_STYLE = {  # class -> (colour, capture marker, what the planner was told)
+    1: ("tab:red", "*", "nothing known"),
+    2: ("tab:orange", "P", "start known"),
+    3: ("tab:purple", "D", "start + speed known"),
+    4: ("tab:green", "^", "start, speed + heading known"),
+}
+UAV_COLOURS = ("tab:blue", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "navy", "gold",
+               "teal")
+UAV_MARKERS = ("o", "s", "v", "<", ">", "p", "h", "8")
 
 
-def plot_map(path: Path, d: MapData) -> None:
-    """UAV tracks and true target tracks over the final fused uncertainty map."""
+def uav_style(i: int) -> tuple[str, str, str]:
+    """Colour, track marker and line style of 0-based UAV i (styles change after 8 UAVs)."""
+    n = len(UAV_COLOURS)
+    return UAV_COLOURS[i % n], UAV_MARKERS[i % n], ("-", "--", "-.", ":")[(i // n) % 4]
+
+
+def draw_map(d: MapData) -> Figure:
+    """UAV tracks and true target tracks over the final fused uncertainty map, with captures."""
     aspect = d.height / max(d.width, 1)
-    fig, ax = plt.subplots(figsize=(9, 7.5 * aspect + 2.2), dpi=100, layout="constrained")
+    fig, (ax, keys) = plt.subplots(2, 1, figsize=(9.5, 7.5 * aspect + 2.0), dpi=100,
+                                   layout="constrained", height_ratios=(7.5 * aspect, 1.35))
+    keys.axis("off")
     im = ax.imshow(d.uncertainty.T, origin="lower", extent=(0, d.width, 0, d.height),
                    cmap="Greys", vmin=0.0, vmax=1.0, interpolation="nearest")
-    fig.colorbar(im, ax=ax, fraction=0.035, label="uncertainty ψ (Eq. 23)")
+    fig.colorbar(im, ax=ax, fraction=0.035,
+                 label="uncertainty ψ (Eq. 23): white = well searched, black = never seen")
+    classes = sorted({int(c) for c in d.target_classes})
     for j in range(d.target_tracks.shape[1]):
         live = d.target_alive[:, j]
         if live.any():
             tr = d.target_tracks[live, j]
-            colour = CLASS_COLOURS[int(d.target_classes[j])]
-            ax.plot(tr[:, 0], tr[:, 1], ls="--", lw=1.8, color=colour)
-            ax.plot(*tr[0], "x", ms=7, color=colour)
-    cmap = plt.get_cmap("tab10")
+            colour = CLASS_STYLE[int(d.target_classes[j])][0]
+            ax.plot(tr[:, 0], tr[:, 1], ls=(0, (4, 2)), lw=1.6, color=colour, zorder=3)
+            ax.plot(*tr[0], "x", ms=8, mew=2, color=colour, zorder=3)
+    uav_handles = []
     for i, tr in enumerate(d.uav_tracks):
+        colour, marker, ls = uav_style(i)
         if len(tr):
             c = tr + 0.5
-            ax.plot(c[:, 0], c[:, 1], lw=1.4, color=cmap(i % 10), label=f"UAV {i + 1}")
-            ax.plot(*c[0], "o", color=cmap(i % 10))
-            ax.plot(*c[-1], "s", color=cmap(i % 10))
-    for cls, colour in CLASS_COLOURS.items():
+            every = max(1, len(c) // 12)
+            ax.plot(c[:, 0], c[:, 1], ls=ls, lw=1.6, color=colour, marker=marker, ms=4,
+                    markevery=every, zorder=4)
+            ax.plot(*c[0], "o", ms=10, color=colour, mec="white", mew=1.5, zorder=5)
+            ax.plot(*c[-1], "s", ms=10, color=colour, mec="white", mew=1.5, zorder=5)
+        uav_handles.append(Line2D([], [], color=colour, ls=ls, marker=marker, ms=5, lw=1.6,
+                                  label=f"UAV {i + 1}"))
+    for cls in classes:
         pts = [(x, y) for x, y, c in d.captures if c == cls]
         if pts:
+            colour, marker, _ = CLASS_STYLE[cls]
             xy = np.asarray(pts)
-            ax.plot(xy[:, 0], xy[:, 1], "*", ms=14, color=colour, mec="k",
-                    label=f"captured, class {cls}")
+            ax.plot(xy[:, 0], xy[:, 1], marker, ls="none", ms=14, color=colour, mec="k",
+                    zorder=6)
+    target_handles = [
+        Line2D([], [], color=CLASS_STYLE[c][0], ls=(0, (4, 2)), marker=CLASS_STYLE[c][1],
+               ms=10, mec="k", label=f"class {c}: {CLASS_STYLE[c][2]} "
+               f"({sum(1 for x, y, k in d.captures if k == c)}/"
+               f"{int(np.sum(d.target_classes == c))} captured)")
+        for c in classes
+    ]
+    key_handles = [
+        Line2D([], [], ls="none", marker="o", ms=9, color="0.4", mec="white", label="UAV start"),
+        Line2D([], [], ls="none", marker="s", ms=9, color="0.4", mec="white", label="UAV end"),
+        Line2D([], [], ls="none", marker="x", ms=8, mew=2, color="0.3", label="target start"),
+        Line2D([], [], color="0.3", ls=(0, (4, 2)), label="true target track"),
+        Line2D([], [], ls="none", marker="*", ms=12, color="0.6", mec="k",
+               label="capture (marker of its class)"),
+    ]
     ax.set_xlim(0, d.width)
     ax.set_ylim(0, d.height)
     ax.set_xlabel("x (cells, east)")
     ax.set_ylabel("y (cells, north)")
-    ax.set_title("UAV tracks (o start, ■ end), true targets (dashed, x start), captures (*)")
-    ax.legend(loc="upper center", fontsize=8, bbox_to_anchor=(0.5, -0.09), ncol=4)
+    ax.set_title("Where the UAVs flew, where the targets went, where they were captured")
+    # Three legends side by side under the map, tops aligned.
+    for handles, title, loc in ((uav_handles, "vehicles (solid tracks)", "upper left"),
+                                (target_handles, "targets by prior class (dashed tracks)",
+                                 "upper center"),
+                                (key_handles, "key", "upper right")):
+        keys.add_artist(keys.legend(handles=handles, title=title, loc=loc, fontsize=8,
+                                    title_fontsize=8, ncol=2 if len(handles) > 6 else 1,
+                                    borderaxespad=0))
+    return fig
+
+
+def plot_map(path: Path, d: MapData) -> None:
+    fig = draw_map(d)
     fig.savefig(path, format="png")
     plt.close(fig)
 
