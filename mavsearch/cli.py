@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("mavsearch.simulate_cli", "run a scenario headless on the world model"),
     "fly": ("mavsearch.fly.cli", "fly a scenario over MAVLink with real or emulated vehicles"),
     "demo": ("mavsearch.fly.demo", "start the bundled emulator and fly a scenario on it"),
+    "export": ("mavsearch.export_cli", "a run's output as QGC .plan, WPL, KML or GeoJSON"),
+    "plan": ("mavsearch.plan_cli", "write a conventional survey (lawnmower) for a ground station"),
     "missions": ("mavsearch.missions_cli", "list the bundled scenarios"),
     "completion": ("mavsearch.completion", "print a shell-completion script"),
 }

@@ -69,6 +69,12 @@ class GridGeo:
         gx, gy = self.latlon_to_grid(lat, lon)
         return math.floor(gx), math.floor(gy)
 
+    def grid_to_latlon_many(self, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised :meth:`grid_to_latlon`: arrays of grid coordinates to (lat, lon) arrays."""
+        lon, lat = self._to_geo.transform(np.asarray(gx) * self.cell_m,
+                                          np.asarray(gy) * self.cell_m)
+        return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+
     def latlon_to_grid_many(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
         """Vectorised: arrays of lat/lon to an (n, 2) array of grid coordinates."""
         east, north = self._to_plane.transform(np.asarray(lon), np.asarray(lat))

@@ -30,7 +30,8 @@ import numpy as np
 
 from mavsearch.core.agent import POLICIES, Agent
 from mavsearch.core.comm import comm_matrix, distances_m
-from mavsearch.report import MapData, TimelineData, build_summary, write_report
+from mavsearch.geo import GridGeo
+from mavsearch.report import MapData, TimelineData, TrackData, build_summary, write_report
 from mavsearch.scenario import Scenario
 from sim_autopilot.world import Capture, World, footprint_cells
 
@@ -246,9 +247,24 @@ def map_of(result: SimResult) -> MapData:
     )
 
 
+def tracks_of(result: SimResult, map_data: MapData) -> TrackData:
+    return TrackData(
+        time_s=result.time_s,
+        uav_cells=result.tracks[:, :, :2],
+        uav_headings=result.tracks[:, :, 2],
+        uav_alive=result.alive,
+        target_xy=map_data.target_tracks,
+        target_alive=map_data.target_alive,
+        target_classes=map_data.target_classes,
+        geo=GridGeo.from_area(result.scenario.area),
+    )
+
+
 def write_outputs(
     result: SimResult, out_dir: str | Path, summary: dict[str, Any] | None = None
 ) -> Path:
-    """summary.json, timeline.csv, map.png, coverage.png into ``out_dir`` (all or nothing)."""
+    """summary.json, timeline.csv, map.png, coverage.png, tracks.csv and scenario.toml
+    into ``out_dir`` (all or nothing)."""
+    map_data = map_of(result)
     return write_report(out_dir, summary or summary_of(result), timeline_of(result),
-                        map_of(result), result.n_uavs)
+                        map_data, result.n_uavs, tracks_of(result, map_data))

@@ -111,3 +111,14 @@ def test_installed_commands_run_from_anywhere(installed: dict[str, Any]) -> None
     assert demo["fly"]["speed_factor"] > 1
     assert {p.name for p in (work / "demo-out").iterdir()} >= {
         "summary.json", "timeline.csv", "map.png", "flight.jsonl"}
+
+    # .plan needs nothing optional; KML needs the export extra, which a plain install
+    # lacks: one line naming it, exit 2, no file.
+    _run([exe, "export", "demo-out", "--format", "plan"], cwd=work)
+    assert json.loads((work / "demo-out" / "uav1.plan").read_text())["fileType"] == "Plan"
+    kml = subprocess.run([exe, "export", "demo-out", "--format", "kml"], cwd=work,
+                         capture_output=True, text=True, timeout=120)
+    assert kml.returncode == 2
+    assert kml.stderr.strip() == ("mavsearch export: error: KML export needs simplekml: "
+                                  "pip install 'mavsearch[export]'")
+    assert not (work / "demo-out" / "run.kml").exists()

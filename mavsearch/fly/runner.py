@@ -243,7 +243,8 @@ class Runner:
             c.dialect = dialect_for(hb.autopilot, hb.type)
             c.mode = c.dialect.mode_name(hb.base_mode, hb.custom_mode)
             self.log.write("link", event="connected", vehicle=c.number, url=c.link.url,
-                           sysid=c.link.sysid, autopilot=c.dialect.name)
+                           sysid=c.link.sysid, autopilot=c.dialect.name,
+                           mav_autopilot=hb.autopilot, mav_type=hb.type)
         check_distinct_systems([c.link for c in self.crafts])
         await asyncio.gather(*(self._ask_position(c) for c in self.crafts))
         got = await asyncio.gather(*(self._wait_event(c.got_position, t) for c in self.crafts))

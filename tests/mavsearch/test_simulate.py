@@ -64,13 +64,13 @@ def test_coverage_monotone_and_under_the_physical_bound(policy: str) -> None:
     assert r.tracks[..., 0].min() >= 0 and r.tracks[..., 0].max() < sc.area.width
 
 
-def test_out_writes_the_four_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_out_writes_the_report_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run"
     assert cli.main(["simulate", str(DEMO), "--steps", "30", "--seed", "2", "--out", str(out),
                      "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert sorted(p.name for p in out.iterdir()) == [
-        "coverage.png", "map.png", "summary.json", "timeline.csv"]
+        "coverage.png", "map.png", "scenario.toml", "summary.json", "timeline.csv", "tracks.csv"]
     assert json.loads((out / "summary.json").read_text()) == printed
     for png in ("map.png", "coverage.png"):
         img = matplotlib.image.imread(out / png)
