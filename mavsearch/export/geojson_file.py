@@ -8,24 +8,12 @@ per vertex), ``target_track`` (LineString), ``capture`` and ``target_start``
 
 from __future__ import annotations
 
-from typing import Any
-
-from mavsearch.errors import UsageError
+from mavsearch.export.output import optional
 from mavsearch.export.run import Run, area_ring
-
-MISSING = "GeoJSON export needs geojson: pip install 'mavsearch[export]'"
-
-
-def _geojson() -> Any:
-    try:
-        import geojson
-    except ImportError:
-        raise UsageError(MISSING) from None
-    return geojson
 
 
 def run_geojson(run: Run) -> str:
-    gj = _geojson()
+    gj = optional("geojson", "GeoJSON export")
     sc = run.scenario
     feats = [gj.Feature(geometry=gj.Polygon([[(lon, lat) for lat, lon in area_ring(sc.area)]],
                                             precision=7),

@@ -12,19 +12,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from mavsearch.errors import UsageError
+from mavsearch.export.output import optional
 from mavsearch.export.run import Run, area_ring
 from mavsearch.report.plots import CLASS_STYLE, uav_style
-
-MISSING = "KML export needs simplekml: pip install 'mavsearch[export]'"
-
-
-def _simplekml() -> Any:
-    try:
-        import simplekml
-    except ImportError:
-        raise UsageError(MISSING) from None
-    return simplekml
 
 
 def _kml_colour(simplekml: Any, name: str) -> str:
@@ -44,7 +34,7 @@ def _point(folder: Any, name: str, lat: float, lon: float, time_s: float, **data
 
 
 def run_kml(run: Run) -> str:
-    simplekml = _simplekml()
+    simplekml = optional("simplekml", "KML export")
     sc = run.scenario
     doc = simplekml.Kml(name=f"mavsearch: {sc.name}")
     doc.document.description = (f"{sc.description} (seed {run.summary.get('seed')}, "

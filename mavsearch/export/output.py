@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from mavsearch.errors import UsageError
 
 EXTENSIONS = {"plan": ".plan", "wpl": ".waypoints", "kml": ".kml", "geojson": ".geojson"}
+
+
+def optional(module: str, what: str) -> Any:
+    """Import a library of the ``export`` extra, or say in one line how to install it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise UsageError(f"{what} needs {module}: pip install 'mavsearch[export]'") from None
 
 
 def per_vehicle(out: Path, vehicles: list[int]) -> dict[int, Path]:
