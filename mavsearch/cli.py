@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mavsearch.fly.demo", "start the bundled emulator and fly a scenario on it"),
     "export": ("mavsearch.export_cli", "a run's output as QGC .plan, WPL, KML or GeoJSON"),
     "plan": ("mavsearch.plan_cli", "write a conventional survey (lawnmower) for a ground station"),
+    "view": ("mavsearch.view_cli", "replay a finished run in the browser, with a time slider"),
     "missions": ("mavsearch.missions_cli", "list the bundled scenarios"),
     "completion": ("mavsearch.completion", "print a shell-completion script"),
 }

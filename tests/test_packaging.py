@@ -77,6 +77,9 @@ def test_wheel_holds_the_scenarios_and_no_test_dependency(installed: dict[str, A
     names = zipfile.ZipFile(installed["wheel"]).namelist()
     assert "mavsearch/missions/demo.toml" in names
     assert "mavsearch/missions/paper-5.2-moving-targets.toml" in names
+    for static in ("index.html", "app.js", "leaflet/leaflet.js", "leaflet/leaflet.css",
+                   "leaflet/LICENSE", "leaflet/images/marker-icon.png"):
+        assert f"mavsearch/web/static/{static}" in names  # the map works offline
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     requires = [line for line in zipfile.ZipFile(installed["wheel"]).read(meta).decode()
                 .splitlines() if line.startswith("Requires-Dist:")]

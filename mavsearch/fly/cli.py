@@ -71,6 +71,17 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                         help="fly only the first K decision steps (at most the mission's)")
     parser.add_argument("--on-exit", default="loiter", choices=("loiter", "rtl"),
                         help="what vehicles are told at the end or on Ctrl-C")
+    add_web(parser, None, "show the flight live in a browser at http://HOST:PORT/ (HOST "
+                          "defaults to 127.0.0.1, loopback only; 0.0.0.0 listens on every "
+                          "interface)")
+
+
+def add_web(parser: argparse.ArgumentParser, default: str | None, help_text: str) -> None:
+    """``--web [HOST:]PORT`` and ``--tiles URL``: the browser map (mavsearch/web)."""
+    parser.add_argument("--web", metavar="[HOST:]PORT", default=default, help=help_text)
+    parser.add_argument("--tiles", metavar="URL", help="base-map tile URL template for the "
+                        "browser map, e.g. http://tiles.local/{z}/{x}/{y}.png (default: "
+                        "none, the grid over plain coordinates)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,6 +105,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def check_common(args: argparse.Namespace) -> None:
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a directory")
+    if args.web:  # before anything flies: a bad address or a missing extra is exit 2
+        from mavsearch.web.server import aiohttp_web, parse_address
+
+        parse_address(args.web)
+        aiohttp_web()
 
 
 def check_scenario(args: argparse.Namespace, scenario: Scenario, command: str) -> None:
@@ -112,8 +128,10 @@ def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
                       require_signed=getattr(args, "require_signing", False))
 
 
-async def fly(options: FlyOptions, out: str | None, show: bool) -> tuple[Runner, dict[str, Any]]:
-    """Fly, then write the report; Ctrl-C ends the search cleanly (report still written)."""
+async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None = None,
+              tiles: str | None = None) -> tuple[Runner, dict[str, Any]]:
+    """Fly, then write the report; Ctrl-C ends the search cleanly (report still written).
+    With ``web`` ([HOST:]PORT) the browser map shows the flight (mavsearch.web.live)."""
     from mavsearch.fly.report import fly_summary, write_fly_outputs
 
     log = FlightLog(Path(out) / "flight.jsonl" if out else None)
@@ -146,8 +164,14 @@ async def fly(options: FlyOptions, out: str | None, show: bool) -> tuple[Runner,
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGINT, on_sigint)
     try:
+        web_cm: Any = contextlib.nullcontext()
+        if web:
+            from mavsearch.web.live import live_map
+
+            web_cm = live_map(runner, web, tiles)
         with live_cm:
-            await runner.run()
+            async with web_cm:
+                await runner.run()
     finally:
         with contextlib.suppress(Exception):
             loop.remove_signal_handler(signal.SIGINT)
@@ -195,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
                          f"has {len(scenario.vehicles)} vehicles")
     show = not args.json and sys.stderr.isatty()
     try:
-        _runner, summary = asyncio.run(fly(options, args.out, show))
+        _runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
     except FlyError as exc:
         print(f"mavsearch fly: error: {exc}", file=sys.stderr)
         return 1

@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         endpoints = [parse_url(f"udpin:127.0.0.1:{p}") for p in ports]
         options = options_from(args, scenario, endpoints, None)
         try:
-            _runner, summary = asyncio.run(fly(options, args.out, show))
+            _runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
         except FlyError as exc:
             print(f"mavsearch demo: error: {exc}", file=sys.stderr)
             return 1
