@@ -148,10 +148,10 @@ def replay_frames(run: Any) -> list[dict[str, Any]]:
                 counts[fp[:, 0], fp[:, 1]] += 1
             if last is None:
                 continue
+            # No "track": the page builds it from the frames before (a frame per step
+            # carrying every track would make a replay quadratic in its length).
             vehicles.append({"n": v, "x": _r(last[0]), "y": _r(last[1]), "hdg": None,
-                             "status": SEARCHING if here else LOST, "mode": "",
-                             "track": [[int(p[0]), int(p[1])] for p in tr.xy[:upto]],
-                             "plan": []})
+                             "status": SEARCHING if here else LOST, "mode": "", "plan": []})
         r = sc.range_at(t_s)
         caps = [c for c in all_caps if c["t"] <= t_s + 1e-9]
         frames.append({

@@ -95,17 +95,27 @@ window.mavsearch = state;
     const slider = document.getElementById("slider"), play = document.getElementById("play");
     document.getElementById("replay").hidden = false;
     slider.max = Math.max(frames.length - 1, 0);
-    slider.addEventListener("input", () => draw(frames[+slider.value]));
+    const at = (i) => {  // a replay frame with its tracks: where each vehicle was, steps 0..i
+      const f = frames[i];
+      for (const v of f.vehicles) {
+        if (v.track) continue;
+        v.track = frames.slice(0, i + 1).flatMap((g) => g.vehicles
+          .filter((u) => u.n === v.n && u.status === "searching")
+          .map((u) => [Math.floor(u.x), Math.floor(u.y)]));
+      }
+      return f;
+    };
+    slider.addEventListener("input", () => draw(at(+slider.value)));
     let timer = null;
     play.addEventListener("click", () => {
       if (timer) { clearInterval(timer); timer = null; play.textContent = "play"; return; }
       play.textContent = "pause";
       timer = setInterval(() => {
         if (+slider.value >= frames.length - 1) { clearInterval(timer); timer = null; play.textContent = "play"; return; }
-        slider.value = +slider.value + 1; draw(frames[+slider.value]);
+        slider.value = +slider.value + 1; draw(at(+slider.value));
       }, 250);
     });
-    if (frames.length) draw(frames[0]);
+    if (frames.length) draw(at(0));
   } else {
     const connect = () => {
       const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
