@@ -102,13 +102,21 @@ def live_frame(runner: Any) -> dict[str, Any]:
         p_map = _map(np.max([a.p_map() for a in live], axis=0))
     caps = [{"x": _r(c.x), "y": _r(c.y), "cls": c.target_class, "vehicle": c.vehicle,
              "t": c.step * sc.step_s} for c in res.captures.values()]
+    # The newest camera frame of each vehicle: what its sensor reported at that step.
+    detections = []
+    for c in runner.crafts:
+        if c.frames:
+            f = c.frames[max(c.frames)]
+            detections += [{"x": d.x, "y": d.y, "vehicle": c.number, "false": d.target_id < 0}
+                           for d in f.detections]
     return {
         "k": k, "t": t_s, "steps": runner.steps, "speed": _r(res.speed_factor, 1),
         "coverage": _r(res.coverage[-1], 4) if res.coverage else 0.0,
         "exchanges": int(sum(rec.exchanges for rec in res.records)),
         "captured": per_class([c["cls"] for c in caps]), "range_m": _range(r),
         "vehicles": vehicles, "links": _links(np.floor(pts), alive, r, sc.area.cell_m),
-        "captures": caps, "failures": [c.number for c in runner.crafts if c.status == LOST],
+        "captures": caps, "detections": detections,
+        "failures": [c.number for c in runner.crafts if c.status == LOST],
         "psi": psi, "p": p_map,
     }
 
@@ -160,7 +168,8 @@ def replay_frames(run: Any) -> list[dict[str, Any]]:
             "exchanges": None, "captured": per_class([c["cls"] for c in caps]),
             "range_m": _range(r), "vehicles": vehicles,
             "links": _links(np.floor(np.array(xy)), np.array(alive), r, a.cell_m),
-            "captures": caps, "failures": [v for v in range(1, n + 1) if not alive[v - 1]],
+            "captures": caps, "detections": [],
+            "failures": [v for v in range(1, n + 1) if not alive[v - 1]],
             "psi": _map(np.power(sc.planner.eta, counts.astype(np.float64))), "p": None,
         })
     return frames

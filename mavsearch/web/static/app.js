@@ -67,6 +67,11 @@ window.mavsearch = state;
         fillOpacity: 1, className: "vehicle" + (lost ? " lost" : "") })
         .bindTooltip(`UAV ${v.n}: ${v.status} ${v.mode}`).addTo(dyn);
     }
+    for (const d of f.detections || []) {  // this step's sensor reports: a square on the cell
+      L.rectangle([g2ll(d.x, d.y), g2ll(d.x + 1, d.y + 1)], { color: d.false ? "#888" : "#d00", weight: 2,
+        fill: false, dashArray: d.false ? "3 3" : null, className: "detection" })
+        .bindTooltip(`${d.false ? "false alarm" : "detection"} by UAV ${d.vehicle}`).addTo(dyn);
+    }
     for (const cap of f.captures) {
       L.circleMarker(g2ll(cap.x, cap.y), { radius: 6, color: "#000", weight: 1, fillColor: setup.class_colours[cap.cls], fillOpacity: 1, className: "capture" })
         .bindTooltip(`captured: class ${cap.cls} by UAV ${cap.vehicle} at ${cap.t} s`).addTo(dyn);
