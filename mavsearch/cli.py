@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("mavsearch.view_cli", "replay a finished run in the browser, with a time slider"),
     "missions": ("mavsearch.missions_cli", "list the bundled scenarios"),
     "completion": ("mavsearch.completion", "print a shell-completion script"),
+    "sweep": ("mavsearch.sweep.cli", "many seeded headless runs of a scenario with varied keys"),
 }
 
 

@@ -44,6 +44,7 @@ __all__ = [
     "VehicleSpec",
     "bundled_scenarios",
     "find_scenario",
+    "load_document",
     "load_scenario",
     "parse_scenario",
 ]
@@ -337,6 +338,13 @@ def find_scenario(name: str | Path) -> Path:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file or bundled scenario name; raises :class:`ScenarioError`."""
     path = find_scenario(path)
+    return parse_scenario(load_document(path), source=str(path))
+
+
+def load_document(path: str | Path) -> dict[str, Any]:
+    """A scenario file's (or bundled name's) TOML document, unvalidated: a sweep edits it
+    before parsing."""
+    path = find_scenario(path)
     source = str(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -349,10 +357,9 @@ def load_scenario(path: str | Path) -> Scenario:
     except UnicodeDecodeError:
         raise ScenarioError(source, "<file>", "is not UTF-8 text") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "<toml>", f"not valid TOML ({exc})") from None
-    return parse_scenario(data, source=source)
 
 
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
