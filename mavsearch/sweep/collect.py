@@ -43,9 +43,9 @@ class Stat:
             return cls(0, math.nan, math.nan)
         if n == 1:
             return cls(1, float(x[0]), math.nan)
-        from scipy import stats  # slow to import: only when summarising
+        from scipy.special import stdtrit  # Student's t quantile (scipy.stats is slow to load)
 
-        half = float(stats.t.ppf(0.975, n - 1) * x.std(ddof=1) / math.sqrt(n))
+        half = float(stdtrit(n - 1, 0.975) * x.std(ddof=1) / math.sqrt(n))
         return cls(n, float(x.mean()), half)
 
 
