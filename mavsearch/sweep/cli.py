@@ -14,7 +14,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from mavsearch.core.agent import POLICIES
+from mavsearch.simulate import POLICIES
 from mavsearch.simulate_cli import _int_at_least
 from mavsearch.sweep.collect import print_table, read_rows, summarise, write_summary
 from mavsearch.sweep.plan import Plan, build_plan, parse_vary

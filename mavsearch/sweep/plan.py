@@ -2,7 +2,8 @@
 
 A KEY is a dotted path into the scenario's TOML document (``planner.horizon``,
 ``sensor.pd``, ``time.steps``; ``vehicles.speed_mps`` sets the field in every
-``[[vehicles]]`` entry, ``vehicles[1].speed_mps`` in one).  Three keys are
+``[[vehicles]]`` entry, ``vehicles[1].speed_mps`` in one; ``planner={eta=0.4,horizon=4}`` sets
+several fields of a table together, one point per inline table).  Three keys are
 not fields of the file (docs/sweeps.md):
 
 - ``radio.range_m``: a constant communication distance R (replaces the R(t)
@@ -29,9 +30,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mavsearch.core.agent import POLICIES
 from mavsearch.errors import UsageError
 from mavsearch.scenario import Scenario, ScenarioError, load_document, parse_scenario
+from mavsearch.simulate import POLICIES
 
 __all__ = ["CHECKPOINTS", "PLAN_FORMAT", "Plan", "Point", "Run", "Vary", "build_plan",
            "parse_vary"]
@@ -157,7 +158,10 @@ def _set(node: Any, parts: list[str], value: Any, where: str) -> None:
     if not isinstance(node, dict):
         raise UsageError(f"{where} is not a table")
     if len(parts) == 1 and index is None:
-        node[name] = value
+        if isinstance(value, dict) and isinstance(node.get(name), dict):
+            node[name] = {**node[name], **value}  # an inline table sets several fields at once
+        else:
+            node[name] = value
         return
     child = node.get(name)
     if child is None and index is None:

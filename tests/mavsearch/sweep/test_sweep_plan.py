@@ -51,6 +51,14 @@ def test_list_fields_apply_to_every_entry_or_to_one() -> None:
     assert [v.speed_mps for v in one.scenario.vehicles] == [29.0, 40.0, 29.0]
     pd = build_plan(DEMO, [parse_vary("sensor.pd=0.6,0.8")], seeds=1)
     assert [p.scenario.sensor.pd for p in pd.points] == [0.6, 0.8]
+    weights = build_plan(DEMO, [parse_vary(
+        "planner={autonomous_weights=[0.0,1.0,0.0], interactive_weights=[0.0,0.5,0.0,0.5]},"
+        "{horizon=4}")], seeds=1).points
+    assert weights[0].scenario.planner.autonomous_weights == (0.0, 1.0, 0.0)
+    assert weights[0].scenario.planner.interactive_weights == (0.0, 0.5, 0.0, 0.5)
+    assert weights[0].scenario.planner.horizon == 3  # the fields not named stay as in the file
+    assert weights[1].scenario.planner.horizon == 4
+    assert weights[1].scenario.planner.autonomous_weights == (0.3, 0.3, 0.4)
 
 
 def test_the_checkpoints_spread_over_the_longest_mission() -> None:
