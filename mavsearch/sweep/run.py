@@ -163,9 +163,15 @@ class DaskBackend:
         import logging
 
         if self.address == "local":
-            self._cluster = distributed.LocalCluster(
-                n_workers=self.workers, threads_per_worker=1, processes=True,
-                dashboard_address=None, silence_logs=logging.ERROR)
+            # The worker processes inherit an ignored SIGINT, so that a terminal's Ctrl-C
+            # (sent to the whole process group) reaches only this process, which stops them.
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                self._cluster = distributed.LocalCluster(
+                    n_workers=self.workers, threads_per_worker=1, processes=True,
+                    dashboard_address=None, silence_logs=logging.ERROR)
+            finally:
+                signal.signal(signal.SIGINT, previous)
             self._client = distributed.Client(self._cluster)
             self.description = f"Dask LocalCluster, {self.workers} workers"
         else:

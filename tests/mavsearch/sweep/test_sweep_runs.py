@@ -75,10 +75,11 @@ def _count_rows(path: Path) -> int:
         return -1
 
 
-def _start(out: Path, seeds: int) -> subprocess.Popen[str]:
+def _start(out: Path, seeds: int, backend: tuple[str, ...] = ("--workers", "2")
+           ) -> subprocess.Popen[str]:
     # A session of its own: signals go to the sweep and its workers, as from a terminal.
     return subprocess.Popen([sys.executable, "-m", "mavsearch", "sweep", str(DEMO), *SMALL,
-                             "--seeds", str(seeds), "--workers", "2", "--out", str(out)],
+                             "--seeds", str(seeds), *backend, "--out", str(out)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
 
@@ -146,9 +147,14 @@ def rows_of(data: bytes) -> list[dict[str, str]]:
                   key=lambda r: int(r["run"]))
 
 
-def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path: Path) -> None:
+@pytest.mark.parametrize("backend", [("--workers", "2"), ("--dask", "local")],
+                         ids=["pool", "dask"])
+def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path: Path,
+                                                     backend: tuple[str, ...]) -> None:
+    if backend[0] == "--dask":
+        pytest.importorskip("distributed")
     out = tmp_path / "sweep"
-    proc = _start(out, SEEDS)
+    proc = _start(out, SEEDS, backend)
     _wait_rows(proc, out / "runs.csv", 2)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
     _, err = proc.communicate(timeout=60)
