@@ -12,6 +12,7 @@ import argparse
 import os
 import shlex
 import sys
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from mavsearch.simulate import POLICIES
@@ -88,6 +89,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"\nmavsearch sweep: interrupted; {len(store.done)} of {total} runs are in "
                   f"{store.runs_path}. To finish: {_resume_command()}", file=sys.stderr)
             return 130
+        except BrokenProcessPool:
+            print(f"mavsearch sweep: a worker process died (killed? out of memory?); "
+                  f"{len(store.done)} of {total} runs are in {store.runs_path}. To finish: "
+                  f"{_resume_command()}", file=sys.stderr)
+            return 1
     if failed:
         task, exc = failed[0]
         where = ", ".join(f"{k}={v}" for k, v in zip(plan.keys, task.labels, strict=True))

@@ -30,7 +30,6 @@ from mavsearch.simulate import simulate, summary_of
 __all__ = ["DaskBackend", "PoolBackend", "Task", "columns", "run_one"]
 
 COVERAGE_GOAL = 0.95  # k95: the first decision step k with coverage >= 95 %
-Outcome = tuple["Task", "list[str] | BaseException"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +40,9 @@ class Task:
     scenario: Scenario
     policy: str
     checkpoints: tuple[int, ...]
+
+
+Outcome = tuple[Task, list[str] | BaseException]  # a run's row, or what it raised
 
 
 def columns(keys: Iterable[str], checkpoints: Iterable[int]) -> list[str]:
@@ -88,6 +90,7 @@ class PoolBackend:
         self.workers = workers
         self.description = f"{workers} local process{'es' if workers > 1 else ''}"
         self._pool: ProcessPoolExecutor | None = None
+        self._children: list[multiprocessing.process.BaseProcess] = []
 
     def __enter__(self) -> PoolBackend:
         # fork where it is safe (Linux) is the cheapest start; the workers start here, before
@@ -95,6 +98,7 @@ class PoolBackend:
         ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else None)
         self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_ignore_sigint)
         self._pool.submit(int).result()
+        self._children = multiprocessing.active_children()  # the workers, to stop on Ctrl-C
         return self
 
     def results(self, tasks: Iterable[Task]) -> Iterator[Outcome]:
@@ -123,8 +127,9 @@ class PoolBackend:
             return
         if exc_type is not None:  # Ctrl-C or an error: abandon the runs in flight
             pool.shutdown(wait=False, cancel_futures=True)
-            for child in multiprocessing.active_children():
-                child.terminate()
+            for child in self._children:
+                if child.is_alive():
+                    child.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
 
 

@@ -169,3 +169,19 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path: Path,
     resumed = sweep(out, "--resume", seeds=SEEDS)
     assert f"{4 * SEEDS - done} to run" in resumed.stderr
     assert len(rows(out / "runs.csv")) == 4 * SEEDS
+
+
+def test_a_worker_killed_mid_sweep_is_exit_1_and_resume_finishes(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    proc = _start(out, SEEDS)
+    _wait_rows(proc, out / "runs.csv", 2)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    os.kill(int(children[0]), signal.SIGKILL)  # a worker, as the OOM killer would
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and "--resume" in err.splitlines()[-1]
+    assert _group_gone(proc.pid)
+    done = len(rows(out / "runs.csv"))
+    assert done < 4 * SEEDS
+    resumed = sweep(out, "--resume", seeds=SEEDS)
+    assert f"{4 * SEEDS - done} to run" in resumed.stderr
