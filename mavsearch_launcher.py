@@ -34,3 +34,10 @@ def sim_autopilot() -> int:
     from sim_autopilot.cli import main
 
     return main()
+
+
+def dask_setup(*_args: object, **_kwargs: object) -> None:
+    """``dask scheduler|worker --preload mavsearch_launcher``: the same fix for a Dask
+    cluster's processes, whose script (``bin/dask``) sits beside pymavlink's tool too, so
+    that the tasks of ``mavsearch sweep --dask`` import our package (docs/sweeps.md)."""
+    _unshadow()

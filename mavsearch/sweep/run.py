@@ -185,9 +185,33 @@ class DaskBackend:
             except (OSError, TimeoutError) as exc:
                 raise UsageError(f"--dask: cannot reach a Dask scheduler at {self.address} "
                                  f"({exc})") from None
+            try:
+                self._check_cluster()
+            except BaseException:
+                self._client.close()
+                raise
             self.workers = max(1, sum(self._client.nthreads().values()))
             self.description = f"Dask cluster at {self.address}, {self.workers} threads"
         return self
+
+    def _check_cluster(self) -> None:
+        """Every process of a remote cluster must import our package, or the first task
+        kills it (the scheduler unpickles tasks too): refuse such a cluster up front."""
+        from importlib.util import find_spec
+
+        client = self._client
+        specs = {f"scheduler at {self.address}": client.run_on_scheduler(find_spec, "mavsearch")}
+        specs.update({f"worker {a}": s for a, s in client.run(find_spec, "mavsearch").items()})
+        if len(specs) == 1:
+            raise UsageError(f"--dask: the scheduler at {self.address} has no workers")
+        for who, spec in specs.items():
+            if spec is None:
+                raise UsageError(f"--dask: the {who} has no mavsearch: "
+                                 f"pip install 'mavsearch[dask]' there")
+            if spec.submodule_search_locations is None:  # a module, not our package
+                raise UsageError(f"--dask: the {who} imports {spec.origin} as mavsearch, not "
+                                 f"our package: start it with --preload mavsearch_launcher "
+                                 f"(docs/sweeps.md)")
 
     def results(self, tasks: Iterable[Task]) -> Iterator[Outcome]:
         from distributed import as_completed

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -185,3 +186,49 @@ def test_a_worker_killed_mid_sweep_is_exit_1_and_resume_finishes(tmp_path: Path)
     assert done < 4 * SEEDS
     resumed = sweep(out, "--resume", seeds=SEEDS)
     assert f"{4 * SEEDS - done} to run" in resumed.stderr
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_dask_cluster_started_with_the_preload_gives_the_same_rows(tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    dask = Path(sys.executable).parent / "dask"
+    if not dask.exists():
+        pytest.skip("the dask command is not installed beside this Python")
+    address = f"tcp://127.0.0.1:{_free_tcp_port()}"
+    logs = tmp_path / "worker.log"
+    # Started from bin/, beside pymavlink's mavsearch.py: the preload makes them import ours.
+    sched = subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port",
+                              address.rsplit(":", 1)[1], "--dashboard-address", ":0",
+                              "--preload", "mavsearch_launcher"], start_new_session=True,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with logs.open("w") as log:
+        worker = subprocess.Popen([str(dask), "worker", address, "--nthreads", "1",
+                                   "--no-dashboard", "--preload", "mavsearch_launcher"],
+                                  start_new_session=True, stdout=log, stderr=log)
+    try:
+        deadline = time.monotonic() + 120
+        while "Registered to" not in logs.read_text():
+            assert worker.poll() is None and sched.poll() is None, logs.read_text()
+            assert time.monotonic() < deadline, "the worker never joined"
+            time.sleep(0.2)
+        args = ["--vary", "radio.range_m=0,300", "--steps", "8"]
+        out = tmp_path / "sweep"
+        proc = sweep(out, "--dask", address, seeds=2, args=args)
+        assert "Dask cluster at" in proc.stderr
+        plan = build_plan(DEMO, [parse_vary("radio.range_m=0,300")], seeds=2, steps=8)
+        header = columns(plan.keys, plan.checkpoints)
+        here = []
+        for r in plan.runs:
+            p = plan.points[r.point]
+            row = run_one(Task(r.index, p.labels, r.seed, p.scenario, p.policy, plan.checkpoints))
+            here.append({k: v for k, v in zip(header, row, strict=True) if k != "wall_s"})
+        assert rows(out / "runs.csv") == here
+    finally:
+        for p in (worker, sched):
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait(timeout=60)
