@@ -83,8 +83,11 @@ class RunStore:
         except (OSError, ValueError) as exc:
             raise UsageError(f"--resume: cannot read {plan_file} ({exc})") from None
         ours = self.plan.identity()
+        if recorded.get("scenario_sha256") != ours["scenario_sha256"]:
+            raise UsageError(f"--resume: {self.out} holds a sweep of another scenario (or the "
+                             f"file changed since: {recorded.get('scenario')})")
         for key, value in ours.items():
-            if recorded.get(key) != value:
+            if key != "scenario" and recorded.get(key) != value:  # the path may be spelt anew
                 raise UsageError(f"--resume: {self.out} holds a different sweep ({key} was "
                                  f"{recorded.get(key)!r}, now {value!r})")
         if self.runs_path.exists():
