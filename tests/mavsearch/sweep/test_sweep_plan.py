@@ -121,3 +121,19 @@ def test_dask_missing_says_which_extra_to_install(
                      "--steps", "3", "--dask", "local", "--out", str(out)]) == 2
     assert "pip install 'mavsearch[dask]'" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_resume_refuses_a_changed_scenario_file(tmp_path: Path) -> None:
+    from mavsearch.sweep.store import RunStore
+
+    scenario = tmp_path / "demo.toml"
+    scenario.write_text(DEMO.read_text())
+    varies = [parse_vary("planner.horizon=2,3")]
+    store = RunStore(tmp_path / "out", build_plan(scenario, varies, seeds=2))
+    store.check(resume=False)
+    with store:
+        store.open()  # sweep.json and the header, as a sweep killed before its first row
+    RunStore(tmp_path / "out", build_plan(scenario, varies, seeds=2)).check(resume=True)
+    scenario.write_text(DEMO.read_text().replace("pd = 0.9", "pd = 0.8"))
+    with pytest.raises(UsageError, match="file changed since"):
+        RunStore(tmp_path / "out", build_plan(scenario, varies, seeds=2)).check(resume=True)
