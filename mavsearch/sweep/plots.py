@@ -116,6 +116,8 @@ def _against(path: Path, plan: Plan, points: list[PointSummary], metric: str, yl
         ax.text(0.5, 0.5, f"no run has a {metric}", transform=ax.transAxes, ha="center")
     if not numeric:
         ax.set_xticks(range(len(plan.varies[0].labels)), plan.varies[0].labels)
+    elif len(plan.varies[0].labels) <= 12:  # the swept values themselves, not 1.5 between 1 and 2
+        ax.set_xticks([float(v) for v in plan.varies[0].labels], plan.varies[0].labels)
     if extra is not None:
         extra(ax)
     ax.set_xlabel(plan.keys[0])
