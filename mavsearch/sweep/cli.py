@@ -15,8 +15,10 @@ import sys
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
+from mavsearch import argtypes
+from mavsearch.resources import check_memory, run_bytes
+from mavsearch.scenario import MAX_STEPS
 from mavsearch.simulate import POLICIES
-from mavsearch.simulate_cli import _int_at_least
 from mavsearch.sweep.collect import print_table, read_rows, summarise, write_summary
 from mavsearch.sweep.plan import Plan, build_plan, parse_vary
 from mavsearch.sweep.run import DaskBackend, PoolBackend, Task, check_dask_address
@@ -29,14 +31,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a dotted scenario key and its values (radio.range_m, "
                              "planner.horizon, sensor.pd, planner.policy, vehicles.count, ...); "
                              "repeat for a cross product")
-    parser.add_argument("--seeds", type=_int_at_least(1), required=True, metavar="N",
+    parser.add_argument("--seeds", type=argtypes.integer(1, 1_000_000), required=True, metavar="N",
                         help="seeds 0..N-1 for every point")
     parser.add_argument("--policy", choices=POLICIES, default=None,
                         help="decision policy of every run (default horizon)")
-    parser.add_argument("--steps", type=_int_at_least(1), default=None,
+    parser.add_argument("--steps", type=argtypes.integer(1, MAX_STEPS), default=None,
                         help="decision steps per run (default: the scenario's)")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_int_at_least(1), default=None, metavar="K",
+    where.add_argument("--workers", type=argtypes.integer(1, 1024), default=None, metavar="K",
                        help="local worker processes (default: one per core)")
     where.add_argument("--dask", default=None, metavar="ADDRESS|local",
                        help="run on Dask: 'local' starts a LocalCluster, tcp://host:8786 uses "
@@ -67,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
     if args.dask is not None:
         check_dask_address(args.dask)
     plan = build_plan(args.scenario, varies, args.seeds, args.policy, args.steps)
+    if args.dask is None or args.dask == "local":  # a remote cluster has its own memory
+        biggest = max(plan.points, key=lambda p: run_bytes(p.scenario))
+        where = ", ".join(f"{k}={v}" for k, v in zip(plan.keys, biggest.labels, strict=True))
+        check_memory(biggest.scenario, what=f"a run of the sweep ({where})")
     out = args.out if args.out is not None else Path("out") / f"sweep-{Path(args.scenario).stem}"
     store = RunStore(out, plan)
     store.check(args.resume)  # read only: nothing is written before the backend is up

@@ -125,12 +125,20 @@ class PoolBackend:
         pool, self._pool = self._pool, None
         if pool is None:
             return
+        manager = getattr(pool, "_executor_manager_thread", None)
         if exc_type is not None:  # Ctrl-C or an error: abandon the runs in flight
             pool.shutdown(wait=False, cancel_futures=True)
             for child in self._children:
                 if child.is_alive():
                     child.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
+        if manager is not None and not manager.is_alive():
+            # CPython 3.11 wakes every pool's manager thread at exit, through a pipe that a
+            # pool broken by a dead worker may have closed already ("Exception ignored ...
+            # Bad file descriptor" on stderr); this one has ended, there is nothing to wake.
+            from concurrent.futures import process
+
+            process._threads_wakeups.pop(manager, None)
 
 
 _ADDRESS = re.compile(r"^(?:(tcp|tls|ucx|ws|wss)://)?[A-Za-z0-9._\-\[\]:]+:\d{1,5}$")
