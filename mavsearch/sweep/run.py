@@ -182,7 +182,9 @@ class DaskBackend:
             try:
                 self._cluster = distributed.LocalCluster(
                     n_workers=self.workers, threads_per_worker=1, processes=True,
-                    dashboard_address=None, silence_logs=logging.ERROR)
+                    # A run's error comes back with its future; the cluster's own logs are
+                    # noise here (a worker's heartbeat error while the sweep stops, say).
+                    dashboard_address=None, silence_logs=logging.CRITICAL)
             finally:
                 signal.signal(signal.SIGINT, previous)
             self._client = distributed.Client(self._cluster)
