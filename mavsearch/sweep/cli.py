@@ -24,9 +24,16 @@ from mavsearch.sweep.plan import Plan, build_plan, parse_vary
 from mavsearch.sweep.run import DaskBackend, PoolBackend, Task, check_dask_address
 from mavsearch.sweep.store import RunStore
 
+EXAMPLES = """\
+examples:
+  mavsearch sweep paper-5.5-comm-sweep --vary radio.range_m=0,10000,20000,30000,40000 --seeds 20
+  mavsearch sweep demo --vary planner.policy=horizon,random,lawnmower --seeds 10 --dask local
+  mavsearch sweep demo --vary planner.horizon=2,3,4 --vary vehicles.count=1,2,3 --seeds 5
+"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="scenario file (missions/*.toml)")
+    parser.add_argument("scenario", help="scenario file, or a bundled scenario's name")
     parser.add_argument("--vary", action="append", required=True, metavar="KEY=V1,V2,...",
                         help="a dotted scenario key and its values (radio.range_m, "
                              "planner.horizon, sensor.pd, planner.policy, vehicles.count, ...); "

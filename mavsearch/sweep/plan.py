@@ -31,7 +31,13 @@ from pathlib import Path
 from typing import Any
 
 from mavsearch.errors import UsageError
-from mavsearch.scenario import Scenario, ScenarioError, load_document, parse_scenario
+from mavsearch.scenario import (
+    Scenario,
+    ScenarioError,
+    find_scenario,
+    load_document,
+    parse_scenario,
+)
 from mavsearch.simulate import POLICIES
 
 __all__ = ["CHECKPOINTS", "PLAN_FORMAT", "Plan", "Point", "Run", "Vary", "build_plan",
@@ -223,7 +229,7 @@ def build_plan(
 ) -> Plan:
     """Every point of the cross product, each parsed by the schema; raises UsageError or
     ScenarioError (both exit 2) naming the key and value that are wrong."""
-    source = str(scenario_path)
+    source = str(find_scenario(scenario_path))  # a path, or a bundled scenario's name
     document = load_document(scenario_path)
     parse_scenario(document, source)  # the file itself is valid, before any --vary
     keys = [v.key for v in varies]
