@@ -2,6 +2,7 @@
 
     sim-autopilot [SCENARIO] [--vehicles N] [--gcs-port-base 14550] [--port-step 10]
                   [--vehicle-port-base P] [--speed FACTOR] [--vehicle-type fixed-wing|multicopter]
+                  [--autopilot px4|ardupilot] [--px4-strict]
                   [--signing-key-file F] [--log FILE] [--seed N] [--control-port P]
                   [--param NAME=VALUE ...]
 
@@ -31,6 +32,7 @@ from mavsearch.scenario import Scenario, ScenarioError, load_scenario
 from mavsearch.signing import load_key as load_signing_key
 from sim_autopilot import control
 from sim_autopilot.clock import SimClock
+from sim_autopilot.dialects import AUTOPILOTS, PX4
 from sim_autopilot.fleet import Fleet, run_fleet
 from sim_autopilot.links import Link
 from sim_autopilot.params import INT32, ParamStore
@@ -73,6 +75,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--vehicle-type", choices=VEHICLE_TYPES, default=FIXED_WING)
     p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOTS,
+        default=PX4,
+        help="whose behaviour the vehicles have: PX4 (default) or ArduPilot "
+        "(ArduCopter / ArduPlane by --vehicle-type)",
+    )
+    p.add_argument(
+        "--px4-strict",
+        action="store_true",
+        help="PX4 also as its SITL does after boot: legacy MISSION_REQUEST until the client "
+        "sends MISSION_ITEM_INT, a mission startable about 1 s after its ACK, SET_CURRENT "
+        "onto a DO item runs it",
+    )
+    p.add_argument(
         "--signing-key-file",
         type=Path,
         help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase "
@@ -113,6 +129,8 @@ def vehicle_configs(
     *,
     signing: bool = False,
     unix_epoch_s: float | None = None,
+    autopilot: str = PX4,
+    strict: bool = False,
 ) -> list[VehicleConfig]:
     """Where and how each vehicle starts; raises UsageError on a bad count."""
     epoch = time.time() if unix_epoch_s is None else unix_epoch_s
@@ -138,6 +156,8 @@ def vehicle_configs(
                     signing=signing,
                     geo=geo,
                     unix_epoch_s=epoch,
+                    autopilot=autopilot,
+                    strict=strict,
                 )
             )
         return out
@@ -146,7 +166,6 @@ def vehicle_configs(
         raise UsageError(f"--vehicles {n}: must be 1..{MAX_VEHICLES}")
     lat0, lon0, alt0 = PX4_HOME
     geo = GridGeo(lat0, lon0, 1.0)
-    speed = 20.0 if vehicle_type == FIXED_WING else 5.0
     out = []
     for i in range(1, n + 1):
         lat, lon = geo.metres_to_latlon(DEFAULT_SPACING_M * (i - 1), 0.0)
@@ -158,11 +177,13 @@ def vehicle_configs(
                 alt0,
                 0.0,
                 vehicle_type,
-                speed,
-                100.0 if vehicle_type == FIXED_WING else 20.0,
+                None,  # the autopilot's own default speeds and take-off altitude
+                None,
                 signing=signing,
                 geo=geo,
                 unix_epoch_s=epoch,
+                autopilot=autopilot,
+                strict=strict,
             )
         )
     return out
@@ -200,7 +221,7 @@ def boot_params(items: Sequence[str], store: ParamStore) -> dict[str, float]:
             raise UsageError(f"--param {item}: {name} is an integer")
         if not spec.lo <= value <= spec.hi:
             raise UsageError(f"--param {item}: {name} must lie in {spec.lo:g}..{spec.hi:g}")
-        if name == "MAV_SYS_ID":
+        if name in ("MAV_SYS_ID", "MAV_SYSID"):
             raise UsageError(f"--param {item}: system ids are given by the vehicle order")
         out[name] = value
     return out
@@ -221,7 +242,13 @@ def build(args: argparse.Namespace) -> tuple[Fleet, Scenario | None]:
     key = load_signing_key(args.signing_key_file)
     epoch = time.time()
     configs = vehicle_configs(
-        scenario, args.vehicles, args.vehicle_type, signing=key is not None, unix_epoch_s=epoch
+        scenario,
+        args.vehicles,
+        args.vehicle_type,
+        signing=key is not None,
+        unix_epoch_s=epoch,
+        autopilot=args.autopilot,
+        strict=args.px4_strict,
     )
     n = len(configs)
     if args.port_step < 0 and n > 1:

@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as M
 
 from sim_autopilot import modes
-from sim_autopilot import telemetry as T
 from sim_autopilot.mission_server import GLOBAL_FRAMES
 
 if TYPE_CHECKING:
@@ -31,6 +30,7 @@ log = logging.getLogger("sim_autopilot.vehicle")
 FORCE_DISARM = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 magic (PX4)
 MAX_SPEED_MPS = 1_000.0  # what a command may ask for
 _OK = M.MAV_RESULT_ACCEPTED
+NO_ANSWER = -1  # a personality's verdict: no COMMAND_ACK at all (the autopilot died)
 
 
 @dataclass
@@ -90,7 +90,12 @@ def answer(v: Vehicle, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_mes
     sender = cmd.sender
     hook = v.command_hooks.get(cmd.command)
     extra: list[M.MAVLink_message] = []
-    if hook is not None:
+    screened = v.dialect.screen(v, cmd, now)  # the autopilot's own rules come first
+    if screened == NO_ANSWER:
+        return []
+    if screened is not None:
+        result = screened
+    elif hook is not None:
         result = hook(msg, now)
     elif cmd.command in HANDLERS:
         try:
@@ -105,11 +110,11 @@ def answer(v: Vehicle, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_mes
 
 
 def answer_set_mode(v: Vehicle, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_message]:
-    """SET_MODE (11), as PX4 takes it: a DO_SET_MODE from the sender, ACKed as 176."""
-    mode = modes.decode_custom_mode(int(msg.custom_mode))
+    """SET_MODE (11), as PX4 and ArduPilot take it: a DO_SET_MODE from the sender, ACKed as 176."""
+    p1, p2, p3 = v.dialect.set_mode_params(int(msg.base_mode), int(msg.custom_mode))
     cmd = Command(
         M.MAV_CMD_DO_SET_MODE,
-        (float(msg.base_mode), float(mode.main), float(mode.sub), 0.0, 0.0, 0.0, 0.0),
+        (p1, p2, p3, 0.0, 0.0, 0.0, 0.0),
         M.MAV_FRAME_GLOBAL,
         (msg.get_srcSystem(), msg.get_srcComponent()),
         msg,
@@ -160,7 +165,7 @@ def _rtl(v: Vehicle, c: Command, now: float) -> int:
 
 def _mission_start(v: Vehicle, c: Command, now: float) -> int:
     items = v.mission.items
-    if not items:
+    if len(items) <= v.dialect.first_item:
         return M.MAV_RESULT_DENIED
     first = c.p[0]  # PX4: param1 >= 0 sets the first item (0 restarts); unset keeps it
     if math.isfinite(first) and 0 <= first < len(items):
@@ -170,13 +175,10 @@ def _mission_start(v: Vehicle, c: Command, now: float) -> int:
 
 
 def _set_mode(v: Vehicle, c: Command, now: float) -> int:
-    base = c.p[0]
-    if not math.isfinite(base) or not int(base) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return M.MAV_RESULT_DENIED  # PX4 modes only exist as custom modes
-    mode = modes.from_set_mode(c.p[1], c.p[2])
+    mode = v.dialect.requested_mode(*c.p[:3])
     if mode is None:
         return M.MAV_RESULT_DENIED
-    if mode == modes.AUTO_MISSION and not v.mission.items:
+    if mode == modes.AUTO_MISSION and len(v.mission.items) <= v.dialect.first_item:
         return M.MAV_RESULT_DENIED
     if mode == modes.OFFBOARD and v.armed and not v.offboard_signal(now):
         # PX4: an armed vehicle enters OFFBOARD only while setpoints stream in.
@@ -195,9 +197,8 @@ def _reposition(v: Vehicle, c: Command, now: float) -> int:
     else:
         e, n = kin.east, kin.north
     alt = v._alt_rel(c.p[6], c.frame, kin.alt if kin.airborne else v.takeoff_alt)
-    speed = c.p[0]
-    if math.isfinite(speed) and speed > 0:
-        v._change_speed(speed)
+    v.dialect.reposition_speed(v, c.p[0])
+    v.kin.limits = v._limits()
     v._set_mode(modes.AUTO_LOITER, now)
     v.hold = (e, n, alt)
     return _OK
@@ -231,13 +232,15 @@ def _set_home(v: Vehicle, c: Command, now: float) -> int:
 
 def _set_interval(v: Vehicle, c: Command, now: float) -> int:
     msg_id, interval_us = c.p[0], c.p[1]
+    if not v.dialect.set_interval_allowed(c):
+        return M.MAV_RESULT_DENIED
     if not math.isfinite(msg_id) or int(msg_id) not in v._builders:
         return M.MAV_RESULT_DENIED
     mid = int(msg_id)
     if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         return M.MAV_RESULT_DENIED  # on request only
     if not math.isfinite(interval_us) or interval_us == 0:
-        hz = T.DEFAULT_RATES_HZ.get(mid, 0.0)
+        hz = v.dialect.default_rates().get(mid, 0.0)
         interval = 1.0 / hz if hz else -1.0
     elif interval_us < 0:
         interval = -1.0

@@ -40,6 +40,7 @@ class Guidance:
     speed: float = 0.0
     radius: float = 80.0
     clockwise: bool = True
+    takeoff_climb: float = 0.0  # multicopter take-off climb rate (PX4 MPC_TKO_SPEED); 0: the limit
 
 
 @dataclass
@@ -186,7 +187,8 @@ class Kinematics:
         if g.kind == TAKEOFF:
             self.airborne = True
             self.speed = 0.0
-            self._vertical(h, g.alt, lim.climb_mps, lim.sink_mps)
+            up = min(lim.climb_mps, g.takeoff_climb) if g.takeoff_climb > 0 else lim.climb_mps
+            self._vertical(h, g.alt, up, lim.sink_mps)
             self._move(h)
             return
         self.airborne = True

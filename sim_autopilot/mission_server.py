@@ -1,11 +1,17 @@
 """The MAVLink mission protocol, vehicle side (sans-IO, vehicle time).
 
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) per item -> MISSION_ITEM_INT
--> ... -> MISSION_ACK.  Like PX4 the vehicle drives the transfer: it asks with
-MISSION_REQUEST_INT (MAVSDK refuses the legacy request), switches to the legacy
-MISSION_REQUEST for the rest of a transfer if the client answers with the
-legacy MISSION_ITEM (PX4's ``_int_mode``), re-requests after ``retry_s``
-without the item and cancels after ``timeout_s`` without progress.  Items out
+-> ... -> MISSION_ACK.  Like PX4 the vehicle drives the transfer.  It asks
+with MISSION_REQUEST_INT in int mode, the legacy MISSION_REQUEST otherwise;
+like PX4's ``_int_mode`` the mode follows the client (MISSION_ITEM_INT or
+MISSION_REQUEST_INT switch it on, the legacy messages off) and lasts across
+transfers.  ``int_mode`` is the mode at boot (PX4: off), ``legacy_only``
+pins it off (ArduPilot).  With ``int_frames_need_int_mode`` (PX4) a legacy
+MISSION_ITEM in an integer frame (5, 6, 11) fails the upload with
+UNSUPPORTED_FRAME and "IGN MISSION_ITEM: Invalid item".  It re-requests after
+``retry_s`` without the item and cancels after ``timeout_s`` without progress
+(vehicle time).  MISSION_WRITE_PARTIAL_LIST (start..end, -1 = to the end)
+replaces those items of the stored mission, without restarting it.  Items out
 of order and duplicates are ignored; an invalid item ends the transfer with an
 error ACK and the old mission stays.  If the final ACK is lost and the client
 repeats the last item, the ACK is repeated.
@@ -13,7 +19,8 @@ repeats the last item, the ACK is repeated.
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT ->
 MISSION_ITEM_INT, legacy MISSION_REQUEST -> MISSION_ITEM (answered whenever
 asked: the download is stateless here).  Seq 0 is the first item (PX4: home
-is not item 0).  Fence and rally: lists download as empty, uploads other than
+is not item 0); with ``home_item`` (ArduPilot) item 0 is home and downloads as
+the vehicle's current home.  Fence and rally: lists download as empty, uploads other than
 "clear" are refused with MAV_MISSION_UNSUPPORTED for that mission_type.
 """
 
@@ -29,6 +36,13 @@ MISSION = M.MAV_MISSION_TYPE_MISSION
 MAX_ITEMS = 2000
 MAX_ITEM_ALT_M = 100_000.0
 
+INT_FRAMES = frozenset(
+    {
+        M.MAV_FRAME_GLOBAL_INT,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+)
 GLOBAL_FRAMES = frozenset(
     {
         M.MAV_FRAME_GLOBAL,
@@ -127,6 +141,10 @@ class MissionItem:
                      x, y, self.z, MISSION)
 
 
+def _statustext(severity: int, text: str) -> M.MAVLink_message:
+    return M.MAVLink_statustext_message(severity, text.encode()[:50])
+
+
 def _deg_to_int(v: float) -> int:
     return round(v * 1e7) if math.isfinite(v) else 0
 
@@ -155,14 +173,14 @@ class _Upload:
     next_seq: int
     last_progress: float
     last_request: float
-    use_int: bool = True
     retries: int = 0
+    partial: bool = False
 
 
 class MissionServer:
     """Upload/download/clear/set-current; the vehicle executes what it stores.
 
-    ``on_new_mission(items)`` is called when an upload (or clear) is accepted,
+    ``on_new_mission(items, partial)`` is called when an upload (or clear) is accepted,
     ``on_set_current(seq)`` for MISSION_SET_CURRENT; both are the vehicle's.
     """
 
@@ -173,8 +191,13 @@ class MissionServer:
         *,
         retry_s: float = 0.25,
         timeout_s: float = 5.0,
-        on_new_mission: Callable[[list[MissionItem]], None] | None = None,
+        on_new_mission: Callable[[list[MissionItem], bool], None] | None = None,
         on_set_current: Callable[[int], list[M.MAVLink_message]] | None = None,
+        int_mode: bool = True,
+        legacy_only: bool = False,
+        int_frames_need_int_mode: bool = False,
+        legacy_warning: str | None = None,
+        home_item: Callable[[], MissionItem] | None = None,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -184,6 +207,12 @@ class MissionServer:
         self.current = 0
         self.on_new_mission = on_new_mission
         self.on_set_current = on_set_current
+        self.int_mode = int_mode and not legacy_only
+        self.legacy_only = legacy_only
+        self.int_frames_need_int_mode = int_frames_need_int_mode
+        self.legacy_warning = legacy_warning
+        self.home_item = home_item
+        self._warned = False
         self._upload: _Upload | None = None
         self._done: tuple[tuple[int, int], int, int] | None = None  # partner, count, type
         self.retries_sent = 0  # counters for tests and logs
@@ -203,15 +232,22 @@ class MissionServer:
             return self._count(msg, partner, now)
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             return self._item(msg, partner, now)
+        if kind == "MISSION_WRITE_PARTIAL_LIST":
+            return self._partial(msg, partner, now)
         if kind == "MISSION_REQUEST_LIST":
             mtype = getattr(msg, "mission_type", MISSION)
-            n = len(self.items) if mtype == MISSION else 0
+            n = self._stored_count() if mtype == MISSION else 0
             return [M.MAVLink_mission_count_message(partner[0], partner[1], n, mtype)]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             mtype = getattr(msg, "mission_type", MISSION)
-            if mtype != MISSION or not 0 <= msg.seq < len(self.items):
+            if not self.legacy_only:
+                self.int_mode = kind == "MISSION_REQUEST_INT"
+            if mtype != MISSION or not 0 <= msg.seq < self._stored_count():
                 return [self._ack(partner, M.MAV_MISSION_INVALID_SEQUENCE, mtype)]
-            item = self.items[msg.seq]
+            if msg.seq == 0 and self.home_item is not None:
+                item = self.home_item()
+            else:
+                item = self.items[msg.seq]
             return [item.to_message(partner, msg.seq == self.current,
                                     legacy=kind == "MISSION_REQUEST")]
         if kind == "MISSION_CLEAR_ALL":
@@ -224,6 +260,25 @@ class MissionServer:
                 return [self._ack(partner, M.MAV_MISSION_INVALID_SEQUENCE, MISSION)]
             return self.set_current(msg.seq)
         return []  # MISSION_ACK from a downloading client: nothing to do
+
+    def _stored_count(self) -> int:
+        """Items a download lists (ArduPilot always has home as item 0)."""
+        return max(len(self.items), 1) if self.home_item is not None else len(self.items)
+
+    def _partial(
+        self, msg: M.MAVLink_message, partner: tuple[int, int], now: float
+    ) -> list[M.MAVLink_message]:
+        mtype = getattr(msg, "mission_type", MISSION)
+        start, end = int(msg.start_index), int(msg.end_index)
+        n = len(self.items)
+        if end == -1:
+            end = n - 1
+        if mtype != MISSION or not 0 <= start <= end < n:
+            return [self._ack(partner, M.MAV_MISSION_ERROR, mtype)]
+        self._upload = _Upload(partner, end + 1, mtype, start, now, now, partial=True)
+        self._done = None
+        self._buffer = list(self.items)
+        return [self._request(self._upload)]
 
     def set_current(self, seq: int) -> list[M.MAVLink_message]:
         self.current = seq
@@ -259,32 +314,48 @@ class MissionServer:
             return []
         if msg.seq != up.next_seq:
             return []  # duplicate or out of order: the retry timer asks again
-        # PX4 answers a legacy client in kind for the rest of the transfer.
-        up.use_int = msg.get_type() == "MISSION_ITEM_INT"
+        legacy = msg.get_type() == "MISSION_ITEM"
+        out: list[M.MAVLink_message] = []
+        if not self.legacy_only:
+            self.int_mode = not legacy  # PX4 answers a client in kind from here on
+        elif legacy and self.legacy_warning and not self._warned:
+            self._warned = True
+            out.append(_statustext(M.MAV_SEVERITY_WARNING, self.legacy_warning))
         item = MissionItem.from_message(msg)
-        result = validate(item)
+        if legacy and self.int_frames_need_int_mode and item.frame in INT_FRAMES:
+            result = M.MAV_MISSION_UNSUPPORTED_FRAME
+            out.append(_statustext(M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: Invalid item"))
+        elif self.home_item is not None and item.seq == 0:
+            result = M.MAV_MISSION_ACCEPTED  # home: whatever it says
+        else:
+            result = validate(item)
         if result != M.MAV_MISSION_ACCEPTED:
             self._upload = None
             self.uploads_failed += 1
-            return [self._ack(partner, result, up.mission_type)]
-        self._buffer.append(item)
+            return [*out, self._ack(partner, result, up.mission_type)]
+        if up.partial:
+            self._buffer[item.seq] = item
+        else:
+            self._buffer.append(item)
         up.next_seq += 1
         up.last_progress = now
         up.retries = 0
         if up.next_seq < up.count:
             up.last_request = now
-            return [self._request(up)]
+            return [*out, self._request(up)]
         self._upload = None
         self._done = (partner, up.count, up.mission_type)
         self.uploads_accepted += 1
-        self._commit(self._buffer)
-        return [self._ack(partner, M.MAV_MISSION_ACCEPTED, up.mission_type)]
+        self._commit(self._buffer, partial=up.partial)
+        return [*out, self._ack(partner, M.MAV_MISSION_ACCEPTED, up.mission_type)]
 
-    def _commit(self, items: list[MissionItem]) -> None:
+    def _commit(self, items: list[MissionItem], partial: bool = False) -> None:
         self.items = list(items)
-        self.current = 0
+        if not partial:
+            self.current = 0
+        self._warned = False
         if self.on_new_mission:
-            self.on_new_mission(self.items)
+            self.on_new_mission(self.items, partial)
 
     # ------------------------------------------------------------ timers
 
@@ -308,7 +379,7 @@ class MissionServer:
     def _request(self, up: _Upload) -> M.MAVLink_message:
         cls = (
             M.MAVLink_mission_request_int_message
-            if up.use_int
+            if self.int_mode
             else M.MAVLink_mission_request_message
         )
         return cls(up.partner[0], up.partner[1], up.next_seq, up.mission_type)

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from sim_autopilot import kinematics as K
-from sim_autopilot import modes
 
 # PX4's "normal" MAVLink mode stream rates (Hz), mavlink_main.cpp.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -56,6 +55,7 @@ _CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
 _PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 release, PX4's encoding
+_AP_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0-dev (FIRMWARE_VERSION_TYPE_DEV = 0)
 
 
 # ================================================================ schedule
@@ -77,8 +77,9 @@ class _Stream:
 class StreamSchedule:
     """Message id -> interval; which are due.  ``next_due`` lets a tick skip the scan."""
 
-    def __init__(self, now: float) -> None:
-        self._streams = {mid: _Stream(1.0 / hz, now) for mid, hz in DEFAULT_RATES_HZ.items()}
+    def __init__(self, now: float, rates_hz: dict[int, float] | None = None) -> None:
+        rates = DEFAULT_RATES_HZ if rates_hz is None else rates_hz
+        self._streams = {mid: _Stream(1.0 / hz, now) for mid, hz in rates.items()}
         self.next_due = now
 
     def due(self, now: float) -> list[int]:
@@ -110,7 +111,10 @@ class StreamSchedule:
 
     def send_now(self, msg_id: int, now: float) -> None:
         """The stream's next message goes out at ``now`` (e.g. a mode change's heartbeat)."""
-        self._streams[msg_id].next_due = now
+        s = self._streams.get(msg_id)
+        if s is None or s.interval_s <= 0:
+            return  # an autopilot that does not stream it
+        s.next_due = now
         self.next_due = now
 
     def interval_s(self, msg_id: int) -> float | None:
@@ -127,7 +131,13 @@ def time_boot_ms(now: float, boot: float) -> int:
 
 
 def heartbeat(
-    fixed_wing: bool, mode: modes.Px4Mode, armed: bool, airborne: bool, failsafe: bool
+    fixed_wing: bool,
+    autopilot: int,
+    base_mode: int,
+    custom_mode: int,
+    armed: bool,
+    airborne: bool,
+    failsafe: bool,
 ) -> M.MAVLink_message:
     mav_type = M.MAV_TYPE_FIXED_WING if fixed_wing else M.MAV_TYPE_QUADROTOR
     if failsafe or (not armed and airborne):
@@ -136,9 +146,9 @@ def heartbeat(
         status = M.MAV_STATE_ACTIVE if armed else M.MAV_STATE_STANDBY
     return M.MAVLink_heartbeat_message(
         mav_type,
-        M.MAV_AUTOPILOT_PX4,
-        modes.base_mode(mode, armed),
-        mode.custom_mode,
+        autopilot,
+        base_mode,
+        custom_mode,
         status,
         3,
     )
@@ -260,28 +270,32 @@ def system_time(unix_usec: int, ms: int) -> M.MAVLink_message:
 
 
 def mission_current(
-    current: int, count: int, done: bool, mode: modes.Px4Mode, armed: bool
+    current: int, total: int, has_mission: bool, done: bool, in_mission_mode: bool, armed: bool
 ) -> M.MAVLink_message:
-    if not count:
+    if not has_mission:
         state = M.MISSION_STATE_NO_MISSION
     elif done:
         state = M.MISSION_STATE_COMPLETE
-    elif mode == modes.AUTO_MISSION and armed:
+    elif in_mission_mode and armed:
         state = M.MISSION_STATE_ACTIVE
     else:
         state = M.MISSION_STATE_NOT_STARTED
-    return M.MAVLink_mission_current_message(
-        current, count, state, 1 if mode == modes.AUTO_MISSION else 0
-    )
+    return M.MAVLink_mission_current_message(current, total, state, int(in_mission_mode))
 
 
 def gps_raw_int(
-    usec: int, lat: float, lon: float, alt_amsl_m: float, speed_mps: float, heading_deg: float
+    usec: int,
+    lat: float,
+    lon: float,
+    alt_amsl_m: float,
+    speed_mps: float,
+    heading_deg: float,
+    fix: bool = True,
 ) -> M.MAVLink_message:
     alt = round(alt_amsl_m * 1000)
     return M.MAVLink_gps_raw_int_message(
         usec,
-        M.GPS_FIX_TYPE_3D_FIX,
+        M.GPS_FIX_TYPE_3D_FIX if fix else M.GPS_FIX_TYPE_NO_FIX,
         round(lat * 1e7),
         round(lon * 1e7),
         alt,
@@ -299,13 +313,20 @@ def gps_raw_int(
     )
 
 
-def autopilot_version(sysid: int, signing: bool) -> M.MAVLink_message:
-    """``flight_custom_version`` says "signed" when the link signs."""
+def autopilot_version(sysid: int, signing: bool, ardupilot: bool = False) -> M.MAVLink_message:
+    """``flight_custom_version`` says "signed" when the link signs.  ArduPilot
+    casts integer parameters to float instead of sending them bytewise."""
     custom = b"signed\0\0" if signing else b"\0" * 8
+    caps, version = _CAPABILITIES, _PX4_VERSION
+    if ardupilot:
+        caps = (caps & ~M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE) | (
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        )
+        version = _AP_VERSION
     return M.MAVLink_autopilot_version_message(
-        _CAPABILITIES,
-        _PX4_VERSION,
-        _PX4_VERSION,
+        caps,
+        version,
+        version,
         0,
         0,
         list(custom),

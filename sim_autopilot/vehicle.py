@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from mavsearch.geo import GridGeo
-from sim_autopilot import commands, ftp, modes
+from sim_autopilot import commands, dialects, ftp, modes
 from sim_autopilot import kinematics as K
 from sim_autopilot import params as P
 from sim_autopilot import telemetry as T
@@ -46,6 +46,12 @@ OFFBOARD_SETPOINTS = frozenset(
     {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"}
 )
 
+DO_COMMANDS = frozenset(
+    {M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_IMAGE_START_CAPTURE, M.MAV_CMD_IMAGE_STOP_CAPTURE}
+)
+REBROADCASTS = 4  # PX4 sends an unacknowledged forwarded command with confirmation 0..3
+REBROADCAST_S = 0.5
+
 CommandHook = Callable[[M.MAVLink_message, float], int]
 TunnelHook = Callable[[M.MAVLink_message, float], None]
 
@@ -58,16 +64,20 @@ class VehicleConfig:
     home_alt_m: float  # AMSL of the ground
     heading_deg: float = 0.0  # compass (0 = north, clockwise) at start
     vehicle_type: str = FIXED_WING
-    cruise_speed_mps: float = 20.0
-    altitude_m: float = 100.0  # default takeoff altitude above home
+    cruise_speed_mps: float | None = None  # the airframe's cruise speed; None: the autopilot's
+    altitude_m: float | None = None  # default take-off altitude above home; None: likewise
     compid: int = 1
     signing: bool = False  # the link signs; noted in AUTOPILOT_VERSION's custom version
     geo: GridGeo | None = None  # shared local plane; None: one centred on home
     unix_epoch_s: float = 1_800_000_000.0  # SYSTEM_TIME.time_unix_usec at boot
     mission_retry_s: float = 0.25  # PX4's mission protocol timeouts
     mission_timeout_s: float = 5.0
+    autopilot: str = dialects.PX4  # the personality (sim_autopilot.dialects)
+    strict: bool = False  # PX4: also the behaviours some clients cannot take yet
 
     def __post_init__(self) -> None:
+        if self.autopilot not in dialects.AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {', '.join(dialects.AUTOPILOTS)}")
         if self.vehicle_type not in VEHICLE_TYPES:
             raise ValueError(f"vehicle_type must be one of {', '.join(VEHICLE_TYPES)}")
         if not 1 <= self.sysid <= 250:
@@ -83,15 +93,18 @@ class Vehicle:
         self.compid = config.compid
         self.fixed_wing = config.vehicle_type == FIXED_WING
         self.geo = config.geo or GridGeo(config.home_lat, config.home_lon, 1.0)
+        self.dialect = d = dialects.make(config.autopilot, config.vehicle_type, config.strict)
         self.params = P.ParamStore(
-            P.default_params(config.vehicle_type, config.cruise_speed_mps, config.altitude_m)
+            d.default_params(config.cruise_speed_mps, config.altitude_m),
+            bytewise=d.name == dialects.PX4,
         )
-        self.params.set("MAV_SYS_ID", config.sysid)
+        self.params.set(d.sysid_param, config.sysid)
+        self._tune = (self.params.version, d.tuning(self.params))
         self.command_hooks: dict[int, CommandHook] = {}
         self.tunnel_hook: TunnelHook | None = None
         self.alive = True
         self.armed = False
-        self.mode = modes.AUTO_LOITER
+        self.mode = d.boot_mode
         self.home_lat, self.home_lon, self.home_alt = (
             config.home_lat,
             config.home_lon,
@@ -104,7 +117,7 @@ class Vehicle:
         )
         self.guidance = K.Guidance()
         self.hold = (self.home_e, self.home_n, 0.0)  # loiter/hold point: east, north, alt
-        self.takeoff_alt = config.altitude_m
+        self.takeoff_alt = self.tune.takeoff_alt_m
         self.battery = 100.0
         self.failsafe = False
         self.link_lost = False
@@ -120,13 +133,21 @@ class Vehicle:
             timeout_s=config.mission_timeout_s,
             on_new_mission=self._new_mission,
             on_set_current=self._set_current,
+            int_mode=d.int_mode_at_boot,
+            legacy_only=d.legacy_requests_only,
+            int_frames_need_int_mode=d.int_frames_need_int_mode,
+            legacy_warning=d.legacy_item_warning,
+            home_item=self._home_item if d.item0_is_home else None,
         )
+        self.mission_ready_at = now  # PX4 (strict): a new mission is startable from here
+        self.uploaded = False  # any mission accepted since boot (PX4's MISSION_CURRENT.total)
         self.mission_done = False
         self._item_started: float | None = None  # when the current item's loiter began
         self._item_target: tuple[float, float, float] | None = None
         self._mc_climb_out = False
         self._outbox: list[M.MAVLink_message] = []  # events between ticks (ITEM_REACHED ...)
-        self._streams = T.StreamSchedule(now)
+        self._streams = T.StreamSchedule(now, d.default_rates())
+        self._later: list[tuple[float, M.MAVLink_message]] = []  # (due, message): re-sends
         self._pos_cache: tuple[float, float, float, float] | None = None
         self._builders: dict[int, Callable[[float], M.MAVLink_message]] = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -141,7 +162,9 @@ class Vehicle:
             M.MAVLINK_MSG_ID_MISSION_CURRENT: self._mission_current,
             M.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            **d.extra_builders(self),  # type: ignore[dict-item]
         }
+        d.stream_params_changed(self, now)
 
     # ================================================================ facts
 
@@ -206,7 +229,12 @@ class Vehicle:
             replies, changed = P.answer(self.params, msg)
             if changed:
                 self._params_changed()
+                if P.name_of(msg).startswith("MAV1_"):
+                    self.dialect.stream_params_changed(self, now)
             return replies
+        if kind == "REQUEST_DATA_STREAM" and self.dialect.name == dialects.ARDUPILOT:
+            self.dialect.request_data_stream(self, msg, now)  # type: ignore[attr-defined]
+            return []
         if kind == "TUNNEL":
             if self.tunnel_hook is not None:
                 self.tunnel_hook(msg, now)
@@ -241,15 +269,29 @@ class Vehicle:
             return []
         if self.armed:
             self.battery = max(5.0, self.battery - BATTERY_DRAIN_PER_S * dt)
+        self.dialect.tick(self, now)
         self._update_guidance(now)
         self.kin.step(dt, self.guidance)
         self._after_step(now)
         self._check_link_loss(now)
         out = self.mission.tick(now)
         out.extend(self._drain())
+        if self._later and now >= self._later[0][0]:
+            out.extend(m for due, m in self._later if due <= now)
+            self._later = [(due, m) for due, m in self._later if due > now]
         if now >= self._streams.next_due:
             out.extend(self._builders[mid](now) for mid in self._streams.due(now))
         return out
+
+    def trap(self, why: str, now: float) -> None:
+        """The autopilot process dies (ArduPilot SITL traps floating-point
+        exceptions): from here the vehicle is as silent as a killed one."""
+        log.warning("vehicle %d: %s at %.1f s: the autopilot stops", self.sysid, why, now)
+        self.kill(now)
+
+    def statustext(self, severity: int, text: str) -> None:
+        """A STATUSTEXT in the next reply or tick."""
+        self._outbox.append(M.MAVLink_statustext_message(severity, text.encode()[:50]))
 
     def kill(self, now: float) -> None:
         """Vehicle failure: motors off, it falls, and it never talks again."""
@@ -279,10 +321,21 @@ class Vehicle:
         return int((now - self.boot) * 1e6)
 
     def _heartbeat(self, now: float) -> M.MAVLink_message:
-        return T.heartbeat(self.fixed_wing, self.mode, self.armed, self.kin.airborne, self.failsafe)
+        d = self.dialect
+        return T.heartbeat(
+            self.fixed_wing,
+            d.autopilot,
+            d.base_mode(self.mode, self.armed),
+            d.custom_mode(self.mode),
+            self.armed,
+            self.kin.airborne,
+            self.failsafe,
+        )
 
     def _global_position_int(self, now: float) -> M.MAVLink_message:
         lat, lon, _, _ = self._position()
+        if not self.dialect.position_valid(self, now):
+            lat = lon = 0.0  # ArduPilot: 0,0 until the EKF has a position
         return T.global_position_int(
             self._ms(now), lat, lon, self.alt_amsl_m, self.heading_deg, self.kin
         )
@@ -310,16 +363,27 @@ class Vehicle:
 
     def _mission_current(self, now: float) -> M.MAVLink_message:
         m = self.mission
-        return T.mission_current(m.current, len(m.items), self.mission_done, self.mode, self.armed)
+        total = self.dialect.mission_current_total(len(m.items), self.uploaded)
+        active = self.mode == modes.AUTO_MISSION
+        return T.mission_current(m.current, total, len(m.items) > self.dialect.first_item,
+                                 self.mission_done, active, self.armed)
 
     def _gps_raw_int(self, now: float) -> M.MAVLink_message:
         lat, lon, _, _ = self._position()
+        fix = self.dialect.position_valid(self, now)
         return T.gps_raw_int(
-            self._usec(now), lat, lon, self.alt_amsl_m, self.kin.speed, self.heading_deg
+            self._usec(now), lat, lon, self.alt_amsl_m, self.kin.speed, self.heading_deg, fix
         )
 
     def _autopilot_version(self, now: float) -> M.MAVLink_message:
-        return T.autopilot_version(self.sysid, self.config.signing)
+        return T.autopilot_version(
+            self.sysid, self.config.signing, self.dialect.name == dialects.ARDUPILOT
+        )
+
+    def _home_item(self) -> MissionItem:
+        """ArduPilot's item 0: home, AMSL."""
+        return MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 1, 0.0, 0.0, 0.0, 0.0,
+                           round(self.home_lat * 1e7), round(self.home_lon * 1e7), self.home_alt)
 
     # ================================================================ commands' helpers
 
@@ -335,45 +399,51 @@ class Vehicle:
         return min(max(alt, 0.0), MAX_ALT_M)
 
     def _change_speed(self, speed: float) -> bool:
-        """DO_CHANGE_SPEED's speed (command or mission item); False: denied."""
-        if not math.isfinite(speed) or speed == -1.0:
-            return True  # "no change"
-        if speed == -2.0:
-            self.speed_cmd = None  # back to the parameter
-            return True
-        if speed <= 0:
-            return False
-        self.speed_cmd = min(speed, MAX_SPEED_MPS)
-        return True
+        """DO_CHANGE_SPEED's speed (command or mission item), as the autopilot reads it."""
+        ok = self.dialect.change_speed(self, speed)
+        if self.speed_cmd is not None:
+            self.speed_cmd = min(self.speed_cmd, MAX_SPEED_MPS)
+        self.kin.limits = self._limits()
+        return ok
 
     # ================================================================ params
+
+    @property
+    def tune(self) -> dialects.Tuning:
+        """What the parameters tune, recomputed when one changes."""
+        version, tune = self._tune
+        if version != self.params.version:
+            tune = self.dialect.tuning(self.params)
+            self._tune = (self.params.version, tune)
+        return tune
 
     def _params_changed(self) -> None:
         self.kin.limits = self._limits()
 
     def _limits(self) -> K.Limits:
+        t = self.tune
         if self.fixed_wing:
             return K.Limits(
-                True,
-                math.radians(self.params["FW_R_LIM"]),
-                self.params["FW_T_CLMB_MAX"],
-                self.params["FW_T_SINK_MAX"],
-                accel_mps2=max(3.0, 0.1 * self._cruise()),
+                True, t.bank_rad, t.climb_mps, t.sink_mps, accel_mps2=max(3.0, 0.1 * self._cruise())
             )
         return K.Limits(
             False,
-            climb_mps=self.params["MPC_Z_VEL_MAX_UP"],
-            sink_mps=self.params["MPC_Z_VEL_MAX_DN"],
+            climb_mps=t.climb_mps,
+            sink_mps=t.sink_mps,
             accel_mps2=max(2.0, 0.2 * self._cruise()),
         )
 
     def _cruise(self) -> float:
-        if self.speed_cmd is not None:
-            speed = self.speed_cmd
-            if self.fixed_wing:
-                speed = min(max(speed, self.params["FW_AIRSPD_MIN"]), self.params["FW_AIRSPD_MAX"])
-            return speed
-        return self.params["FW_AIRSPD_TRIM"] if self.fixed_wing else self.params["MPC_XY_CRUISE"]
+        """The speed flown: a commanded one (within the ceilings) or the cruise parameter."""
+        t = self.tune
+        speed = self.speed_cmd
+        if speed is None or (
+            self.mode == modes.AUTO_MISSION and not self.dialect.follows_mission_speed()
+        ):
+            return t.cruise_mps
+        if self.fixed_wing:
+            return min(max(speed, t.min_mps), t.max_mps)
+        return min(speed, t.max_mps)
 
     # ================================================================ modes and guidance
 
@@ -388,9 +458,10 @@ class Vehicle:
             self.hold = (kin.east, kin.north, kin.alt if kin.airborne else self.takeoff_alt)
         if mode == modes.AUTO_MISSION and self.mode != modes.AUTO_MISSION:
             self._item_started = None
+            self._item_target = None
             if self.mission_done:  # starting a finished mission flies it again
                 self.mission_done = False
-                self.mission.current = 0
+                self.mission.current = self.dialect.restart_index(self)
         self.mode = mode
         self._announce(now)
 
@@ -398,18 +469,31 @@ class Vehicle:
         """A mode or arming change goes out in the next tick's heartbeat, not a second later."""
         self._streams.send_now(M.MAVLINK_MSG_ID_HEARTBEAT, now)
 
-    def _new_mission(self, items: list[MissionItem]) -> None:
-        # In flight the vehicle flies on to the new current item (seq 0): no stall.
-        self.mission_done = False
+    def _new_mission(self, items: list[MissionItem], partial: bool = False) -> None:
+        # PX4: in flight the vehicle flies on to the new current item (seq 0): no stall.
         self._item_started = None
         self._item_target = None
+        if not partial:
+            self.uploaded = True
+            self.dialect.on_new_mission(self, self.last_tick)
         self._streams.send_now(M.MAVLINK_MSG_ID_MISSION_CURRENT, self.last_tick)
 
-    def _set_current(self, seq: int) -> list[M.MAVLink_message]:
-        self.mission_done = False
+    def restart_item(self) -> None:
+        """The current item starts afresh (its target and timers)."""
         self._item_started = None
         self._item_target = None
-        return [self._mission_current(self.last_tick)]
+
+    def _set_current(self, seq: int) -> list[M.MAVLink_message]:
+        self.restart_item()
+        if not self.dialect.on_set_current(self, self.last_tick):
+            return [self._mission_current(self.last_tick)]
+        # PX4: a DO item made current runs at once; MISSION_CURRENT names the next.
+        items = self.mission.items
+        while items[self.mission.current].command in DO_COMMANDS:
+            self._do_item(items[self.mission.current], self.last_tick)
+            if self._advance():
+                break
+        return self._drain()
 
     def _item_point(self, item: MissionItem) -> tuple[float, float, float]:
         kin = self.kin
@@ -428,17 +512,18 @@ class Vehicle:
             g.kind = K.FALL if kin.airborne else K.GROUND
             return
         g.speed = self._cruise()
-        g.radius = self.params["NAV_LOITER_RAD"]
+        g.radius = self.tune.loiter_radius_m
         g.clockwise = True
+        g.takeoff_climb = 0.0 if self.fixed_wing else self.tune.takeoff_climb_mps
         mode = self.mode
         if mode == modes.AUTO_MISSION and self.mission.items and not self.mission_done:
             self._mission_guidance(now)
         elif mode == modes.AUTO_TAKEOFF:
             g.kind, g.east, g.north, g.alt = K.TAKEOFF, kin.east, kin.north, self.takeoff_alt
         elif mode == modes.AUTO_RTL:
-            alt = max(kin.alt, self.params["RTL_RETURN_ALT"])
+            alt = max(kin.alt, self.tune.rtl_alt_m)
             g.kind, g.east, g.north, g.alt = K.GOTO, self.home_e, self.home_n, alt
-            if kin.airborne and kin.reached(self.home_e, self.home_n, self.params["NAV_ACC_RAD"]):
+            if kin.airborne and kin.reached(self.home_e, self.home_n, self.tune.acceptance_m):
                 g.kind = K.LOITER if self.fixed_wing else K.LAND
         elif mode == modes.AUTO_LAND:
             g.kind, g.east, g.north, g.alt = K.LAND, self.hold[0], self.hold[1], 0.0
@@ -455,7 +540,18 @@ class Vehicle:
             and not (mode == modes.AUTO_MISSION and not self.mission_done)
         ):
             g.kind = K.GROUND  # Hold on the ground stays on the ground
+        if (
+            not kin.airborne
+            and mode == modes.AUTO_MISSION
+            and g.kind != K.GROUND
+            and not self.dialect.may_leave_ground(self, self._current_item())
+        ):
+            g.kind = K.GROUND  # ArduPlane: only a NAV_TAKEOFF item leaves the ground
         self._multicopter_climb_out(g)
+
+    def _current_item(self) -> MissionItem | None:
+        items = self.mission.items
+        return items[self.mission.current] if 0 <= self.mission.current < len(items) else None
 
     def _multicopter_climb_out(self, g: K.Guidance) -> None:
         """A multicopter leaving the ground climbs vertically before it goes anywhere."""
@@ -465,7 +561,7 @@ class Vehicle:
         if not kin.airborne and g.kind in (K.GOTO, K.LOITER) and g.alt > 0.5:
             self._mc_climb_out = True
         if self._mc_climb_out:
-            target = min(g.alt, max(self.params["MIS_TAKEOFF_ALT"], 1.0))
+            target = min(g.alt, max(self.tune.takeoff_alt_m, 1.0))
             if kin.alt >= target - 0.5 or g.kind not in (K.GOTO, K.LOITER):
                 self._mc_climb_out = False
             else:
@@ -485,11 +581,7 @@ class Vehicle:
         g = self.guidance
         for _ in range(len(items) + 1):
             item = items[server.current]
-            if item.command in (
-                M.MAV_CMD_DO_CHANGE_SPEED,
-                M.MAV_CMD_IMAGE_START_CAPTURE,
-                M.MAV_CMD_IMAGE_STOP_CAPTURE,
-            ):
+            if item.command in DO_COMMANDS:
                 self._do_item(item, now)
                 if self._advance():
                     return
@@ -531,7 +623,7 @@ class Vehicle:
             and item.param2 > 0
         ):
             return item.param2
-        return self.params["NAV_ACC_RAD"]
+        return self.tune.acceptance_m
 
     def _after_step(self, now: float) -> None:
         """Progress that depends on where the step took us."""
@@ -587,7 +679,7 @@ class Vehicle:
             return
         # Loiter items: "reached" once on the circle (or over the point), then wait.
         radius = self.guidance.radius if self.fixed_wing else 0.0
-        on_station = kin.distance_to(e, n) <= max(radius * 1.2, self.params["NAV_ACC_RAD"] + radius)
+        on_station = kin.distance_to(e, n) <= max(radius * 1.2, self.tune.acceptance_m + radius)
         if not on_station:
             return
         if cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
@@ -618,6 +710,8 @@ class Vehicle:
     def _do_item(self, item: MissionItem, now: float) -> None:
         if item.command == M.MAV_CMD_DO_CHANGE_SPEED:
             self._change_speed(item.param2)
+            if self.dialect.rebroadcast_do_items:
+                self._rebroadcast(item, now)
         else:
             hook = self.command_hooks.get(item.command)
             if hook is not None:
@@ -639,6 +733,19 @@ class Vehicle:
                 )
         self._reached(item)
 
+    def _rebroadcast(self, item: MissionItem, now: float) -> None:
+        """PX4 forwards a mission DO command to every component (target component
+        0) as COMMAND_LONG and, as nobody ACKs it, repeats it (confirmation 1..3)."""
+        for n in range(REBROADCASTS):
+            msg = M.MAVLink_command_long_message(
+                self.sysid, 0, item.command, n, item.param1, item.param2, item.param3,
+                item.param4, float(item.x), float(item.y), item.z,
+            )
+            if n == 0:
+                self._outbox.append(msg)
+            else:
+                self._later.append((now + n * REBROADCAST_S, msg))
+
     def _reached(self, item: MissionItem) -> None:
         self._outbox.append(M.MAVLink_mission_item_reached_message(item.seq))
 
@@ -653,6 +760,8 @@ class Vehicle:
         else:
             server.current += 1
         self._outbox.append(self._mission_current(self.last_tick))
+        if self.mission_done:
+            self.dialect.on_mission_complete(self, self.last_tick)
         return self.mission_done
 
     def offboard_signal(self, now: float) -> bool:
@@ -666,7 +775,7 @@ class Vehicle:
         last = self.last_gcs_heartbeat
         if last is None:
             return  # never had a link: no failsafe (PX4 too)
-        lost = now - last > self.params["COM_DL_LOSS_T"]
+        lost = now - last > self.tune.dl_loss_s
         if not lost:
             self.link_lost = self.failsafe = False
             return
@@ -674,7 +783,7 @@ class Vehicle:
             return
         self.link_lost = True
         self.datalink_losses += 1
-        action = int(self.params["NAV_DLL_ACT"])
+        action = self.tune.dll_action
         log.info("vehicle %d: data link lost at %.1f s, action %d", self.sysid, now, action)
         if action == P.DLL_DISABLED:
             return  # carry on (the default)

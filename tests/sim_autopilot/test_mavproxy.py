@@ -18,7 +18,7 @@ import pytest
 from mavproxy_harness import MavProxy
 from pymavlink import mavutil
 
-from sim_autopilot.params import default_params
+from sim_autopilot.params import px4_params
 
 pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install MAVProxy)")
 
@@ -115,7 +115,7 @@ def test_mavproxy_reads_px4_parameters(emulator_factory: Any, tmp_path: Path) ->
     try:
         mp.expect(r"^online system 1")
         count = mp.expect(r"^Received (\d+) parameters$", timeout=20.0)
-        assert int(count[1]) == len(default_params("fixed-wing", 20.0, 100.0))
+        assert int(count[1]) == len(px4_params(True, None, None))
         mp.send("param show NAV_DLL_ACT")
         assert mp.expect(r"^NAV_DLL_ACT\s+(\S+)")[1] == "2"  # a PX4 integer, bytewise
         mp.send("param show NAV_ACC_RAD")

@@ -25,6 +25,9 @@ def gcs(msg: Any) -> Any:
 
 
 def make(vehicle_type: str = "fixed-wing", **kw: Any) -> Vehicle:
+    """A vehicle of a scenario's airframe (20 m/s, 100 m unless told)."""
+    kw.setdefault("cruise_speed_mps", 20.0)
+    kw.setdefault("altitude_m", 100.0)
     return Vehicle(VehicleConfig(1, *HOME, vehicle_type=vehicle_type, **kw), 0.0)
 
 
