@@ -629,7 +629,8 @@ class Vehicle:
         """Progress that depends on where the step took us."""
         kin = self.kin
         if self.mode == modes.AUTO_TAKEOFF and kin.airborne and kin.alt >= self.takeoff_alt - 1.0:
-            self._set_mode(modes.AUTO_LOITER, now)  # PX4: takeoff ends in Hold
+            self._set_mode(modes.AUTO_LOITER, now)  # PX4: takeoff ends in Hold ...
+            self.hold = (kin.east, kin.north, self.takeoff_alt)  # ... at the take-off altitude
         if (
             self.armed
             and not kin.airborne
