@@ -199,7 +199,7 @@ class Vehicle:
 
     @property
     def custom_mode(self) -> int:
-        return self.mode.custom_mode
+        return self.dialect.custom_mode(self.mode)
 
     @property
     def airborne(self) -> bool:
@@ -529,11 +529,8 @@ class Vehicle:
             g.kind, g.east, g.north, g.alt = K.LAND, self.hold[0], self.hold[1], 0.0
         else:
             # Hold / loiter at the hold point (also the manual modes: no sticks here).
+            # (A finished mission: the hold point is its last item, see _advance.)
             g.kind, g.east, g.north, g.alt = K.LOITER, *self.hold
-            if mode == modes.AUTO_MISSION:  # finished or empty: loiter at the last item
-                last = self._last_nav_point()
-                if last is not None:
-                    g.east, g.north, g.alt = last
         if (
             not kin.airborne
             and g.kind not in (K.TAKEOFF, K.GOTO)
@@ -762,6 +759,9 @@ class Vehicle:
             server.current += 1
         self._outbox.append(self._mission_current(self.last_tick))
         if self.mission_done:
+            last = self._last_nav_point()
+            if last is not None:
+                self.hold = last  # loiter at the last item
             self.dialect.on_mission_complete(self, self.last_tick)
         return self.mission_done
 
