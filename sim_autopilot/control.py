@@ -268,6 +268,7 @@ class FleetControl:
             "radio_delivered_to": {str(i): ext.radio.delivered_to.get(i, 0) for i in ids},
             "alive": {str(i): bool(ext.vehicles[i].alive) for i in ids},
             "datalink_losses": {str(i): ext.vehicles[i].datalink_losses for i in ids},
+            "fpe_traps": {str(i): ext.vehicles[i].fpe_traps for i in ids},
             "control_bad_requests": self.bad_requests,
         }
 

@@ -297,7 +297,6 @@ class ArduPilot(Personality):
         self.asked: int | None = None  # the mode number last asked for
         self.ekf_ready = False
         self.resume_at_current = False  # SET_CURRENT on a stopped mission: resume there
-        self.fpe_traps = 0  # NaN command parameters (the SITL process would die)
 
     def default_params(self, cruise: float | None, altitude: float | None) -> list[P.Param]:
         return P.ardupilot_params(self.fixed_wing, cruise, altitude)
@@ -426,7 +425,6 @@ class ArduPilot(Personality):
 
     def screen(self, v: Vehicle, cmd: Command, now: float) -> int | None:
         if any(math.isnan(x) for x in cmd.p):
-            self.fpe_traps += 1
             v.trap(f"floating point exception: NaN in command {cmd.command}'s parameters", now)
             return -1  # no answer: the process is gone
         c = cmd.command

@@ -1,4 +1,5 @@
-"""One emulated PX4 vehicle, sans-IO: parsed messages in, messages out.
+"""One emulated vehicle (PX4, or ArduPilot by its personality), sans-IO: parsed messages in,
+messages out.
 
 The fleet hands :meth:`Vehicle.handle` every message its :class:`Link` admitted
 and calls :meth:`Vehicle.tick` with the vehicle time; what they return goes
@@ -6,8 +7,8 @@ back through the link.  Nothing here reads a clock or a socket: every rate,
 timeout and timestamp is vehicle time (``now``, seconds since boot), so a fast
 clock runs everything faster.
 
-On the wire it behaves like PX4 SITL (see ``docs/architecture.md`` and
-``/work/shared/notes/clients.md``): PX4 heartbeat and modes
+On the wire it behaves like PX4 SITL (see ``docs/emulator.md``), or ArduPilot's
+(:mod:`sim_autopilot.dialects` says which): PX4 heartbeat and modes
 (:mod:`sim_autopilot.modes`), PX4's default stream rates
 (:mod:`sim_autopilot.telemetry`), commands answered with COMMAND_ACK
 (:mod:`sim_autopilot.commands`), the mission protocol
@@ -122,6 +123,7 @@ class Vehicle:
         self.failsafe = False
         self.link_lost = False
         self.datalink_losses = 0  # onsets of data-link loss while flying
+        self.fpe_traps = 0  # commands that would have killed the autopilot process (ArduPilot)
         self.last_gcs_heartbeat: float | None = None
         self.last_setpoint: float | None = None  # SET_POSITION/ATTITUDE_TARGET (offboard)
         self.boot = now
@@ -287,6 +289,7 @@ class Vehicle:
         """The autopilot process dies (ArduPilot SITL traps floating-point
         exceptions): from here the vehicle is as silent as a killed one."""
         log.warning("vehicle %d: %s at %.1f s: the autopilot stops", self.sysid, why, now)
+        self.fpe_traps += 1
         self.kill(now)
 
     def statustext(self, severity: int, text: str) -> None:

@@ -11,7 +11,7 @@ import time
 from typing import Any
 
 import pytest
-from emulator_harness import GCS_COMPID, GCS_SYSID, Gcs
+from emulator_harness import GCS_COMPID, GCS_SYSID, Gcs, control
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
@@ -135,11 +135,17 @@ def test_copter_message_interval_needs_param3_zero(emulator_factory: Any) -> Non
 
 
 def test_nan_parameter_kills_the_vehicle(emulator_factory: Any) -> None:
-    g = ap_gcs(emulator_factory, *COPTER)
+    emu = emulator_factory(*COPTER, "--control-port", "0", vehicles=2, speed=10.0)
+    g = emu.gcs(1)
+    g.connect()
+    assert control(emu, cmd="counters")["fpe_traps"] == {"1": 0, "2": 0}
     g.send(M.MAVLink_command_long_message(1, 1, 400, 0, 1, float("nan"), 0, 0, 0, 0, 0))
     assert g.wait("COMMAND_ACK", 2.0) is None  # no answer ...
     g.wait("HEARTBEAT", 1.0)  # (one may have been on its way)
     assert g.wait("HEARTBEAT", 3.0) is None  # ... and silence: the SITL process died
+    counters = control(emu, cmd="counters")
+    assert counters["fpe_traps"] == {"1": 1, "2": 0}
+    assert counters["alive"] == {"1": False, "2": True}  # the other vehicle flies on
 
 
 def test_copter_guided_takeoff_mission_and_a_completed_mission(emulator_factory: Any) -> None:
