@@ -97,7 +97,7 @@ def ardupilot_params(fixed_wing: bool, cruise: float | None, altitude: float | N
         Param("MAV_SYSID", 1, INT32, 1, 250),
     ]
     if fixed_wing:
-        trim, lo, hi = 22.0, 9.0, 22.0
+        trim, lo, hi = 12.0, 9.0, 22.0  # ArduPlane config.h: AIRSPEED_CRUISE, FBW_MIN, FBW_MAX
         if cruise is not None:
             trim, lo, hi = cruise, min(lo, 0.5 * cruise), max(hi, 1.5 * cruise)
         alt = altitude

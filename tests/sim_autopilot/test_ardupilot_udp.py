@@ -230,7 +230,7 @@ def test_plane_takes_off_from_its_mission_and_returns_at_the_end(emulator_factor
     )
     stream_all(g)
     wait_ekf(g)
-    for name, value in (("AIRSPEED_CRUISE", 22.0), ("AIRSPEED_MIN", 9.0), ("TKOFF_ALT", 50.0)):
+    for name, value in (("AIRSPEED_CRUISE", 12.0), ("AIRSPEED_MIN", 9.0), ("TKOFF_ALT", 50.0)):
         g.send(M.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
         assert g.wait("PARAM_VALUE", cond=lambda m, n=name: m.param_id == n).param_value == value
     assert cmd(g, 400, 1).result == M.MAV_RESULT_ACCEPTED
@@ -241,8 +241,8 @@ def test_plane_takes_off_from_its_mission_and_returns_at_the_end(emulator_factor
     assert cmd(g, 176, 1, 10).result == M.MAV_RESULT_ACCEPTED
     assert mode_of(g) == 10  # AUTO
     assert g.wait("MISSION_ITEM_REACHED", 60.0, lambda m: m.seq == 1) is not None  # airborne
-    hud = g.wait("VFR_HUD", 60.0, lambda m: m.airspeed > 21.9)
-    assert hud is not None and hud.airspeed == pytest.approx(22.0, abs=0.05)  # AIRSPEED_CRUISE
+    hud = g.wait("VFR_HUD", 60.0, lambda m: m.airspeed > 11.9)
+    assert hud is not None and hud.airspeed == pytest.approx(12.0, abs=0.05)  # AIRSPEED_CRUISE
     assert g.wait("MISSION_ITEM_REACHED", 120.0, lambda m: m.seq == 3) is not None
     rtl = g.wait("HEARTBEAT", 10.0, lambda m: m.custom_mode == 11)
     assert rtl is not None  # ArduPlane: RTL at the end of the mission
