@@ -122,3 +122,39 @@ def test_mavproxy_reads_px4_parameters(emulator_factory: Any, tmp_path: Path) ->
         assert float(mp.expect(r"^NAV_ACC_RAD\s+(\S+)")[1]) == pytest.approx(12.5)
     finally:
         mp.close()
+
+
+def test_mavproxy_flies_an_ardupilot_copter(emulator_factory: Any, tmp_path: Path) -> None:
+    # ArduPilot's own ground station: it names ArduCopter's modes from custom_mode, asks
+    # for streams with REQUEST_DATA_STREAM, reads parameters as plain floats and sends
+    # zeros (never NaN) in unused command parameters.
+    emu = emulator_factory("--autopilot", "ardupilot", "--vehicle-type", "multicopter",
+                           vehicles=1, speed=1.0)
+    plan = tmp_path / "mission.txt"
+    _write_wpl(plan)
+    mp = MavProxy(emu.gcs_ports[0], tmp_path)
+    try:
+        mp.expect(r"^online system 1")
+        mp.expect(r"^Mode STABILIZE$")
+        mp.expect(r"EKF3 IMU0 is using GPS", timeout=30.0)
+        mp.send("param show WPNAV_SPEED")
+        assert float(mp.expect(r"^WPNAV_SPEED\s+(\S+)", timeout=20.0)[1]) == 1000.0
+        mp.send("mode GUIDED")
+        mp.expect(r"^Mode GUIDED$")
+        mp.send("arm throttle")
+        mp.expect(r"^ARMED$")
+        mp.send("takeoff 10")
+        mp.expect(r"^Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED")
+        mp.send(f"wp load {plan}")
+        mp.expect(r"^Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+        mp.send("mode AUTO")
+        mp.expect(r"^Mode AUTO$")
+    finally:
+        mp.close()
+    gcs = emu.gcs(1)
+    gcs.connect()
+    hb = gcs.wait("HEARTBEAT")
+    assert (hb.autopilot, hb.custom_mode) == (mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 3)
+    assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # alive: no NaN came
+    pos = gcs.wait("GLOBAL_POSITION_INT")  # MAVProxy's stream request holds
+    assert pos is not None and pos.relative_alt > 5_000
