@@ -205,6 +205,9 @@ class Personality:
     def stream_params_changed(self, v: Vehicle, now: float) -> None:
         """ArduPilot's MAV1_* rates; PX4 has none."""
 
+    def request_data_stream(self, v: Vehicle, msg: M.MAVLink_message, now: float) -> None:
+        """REQUEST_DATA_STREAM: PX4 ignores it."""
+
     def tick(self, v: Vehicle, now: float) -> None:
         """Time-driven autopilot state (ArduPilot's EKF)."""
 
@@ -336,9 +339,7 @@ class ArduPilot(Personality):
 
     # ------------------------------------------------------------ modes
 
-    @property
-    def boot_mode(self) -> modes.Px4Mode:  # type: ignore[override]
-        return modes.MANUAL  # STABILIZE / MANUAL
+    boot_mode = modes.MANUAL  # STABILIZE / MANUAL
 
     def custom_mode(self, mode: modes.Px4Mode) -> int:
         asked = self.asked
@@ -347,9 +348,6 @@ class ArduPilot(Personality):
         if asked is not None and mode == modes.AUTO_TAKEOFF and not self.fixed_wing:
             return 4  # GUIDED while it climbs
         return self.defaults.get(mode, 0)
-
-    def mode_name(self, number: int) -> str:
-        return self.table[number][0] if number in self.table else f"MODE({number})"
 
     def base_mode(self, mode: modes.Px4Mode, armed: bool) -> int:
         flags = _AP_BASE
@@ -374,9 +372,6 @@ class ArduPilot(Personality):
 
     def set_mode_params(self, base_mode: int, custom_mode: int) -> tuple[float, float, float]:
         return float(base_mode | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode), 0.0
-
-    def note_mode(self, number: int) -> None:
-        self.asked = number
 
     # ------------------------------------------------------------ mission
 

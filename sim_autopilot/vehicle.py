@@ -234,8 +234,8 @@ class Vehicle:
                 if P.name_of(msg).startswith("MAV1_"):
                     self.dialect.stream_params_changed(self, now)
             return replies
-        if kind == "REQUEST_DATA_STREAM" and self.dialect.name == dialects.ARDUPILOT:
-            self.dialect.request_data_stream(self, msg, now)  # type: ignore[attr-defined]
+        if kind == "REQUEST_DATA_STREAM":
+            self.dialect.request_data_stream(self, msg, now)
             return []
         if kind == "TUNNEL":
             if self.tunnel_hook is not None:
