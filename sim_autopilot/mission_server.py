@@ -5,7 +5,9 @@ Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) per item -> MISSION_ITEM_INT
 with MISSION_REQUEST_INT in int mode, the legacy MISSION_REQUEST otherwise;
 like PX4's ``_int_mode`` the mode follows the client (MISSION_ITEM_INT or
 MISSION_REQUEST_INT switch it on, the legacy messages off) and lasts across
-transfers.  ``int_mode`` is the mode at boot (PX4: off), ``legacy_only``
+transfers; a client's MISSION_ACK UNSUPPORTED to a legacy request (MAVSDK's
+way of asking for int) switches it on too.  ``int_mode`` is the mode at boot
+(PX4: off), ``legacy_only``
 pins it off (ArduPilot).  With ``int_frames_need_int_mode`` (PX4) a legacy
 MISSION_ITEM in an integer frame (5, 6, 11) fails the upload with
 UNSUPPORTED_FRAME and "IGN MISSION_ITEM: Invalid item".  It re-requests after
@@ -259,7 +261,28 @@ class MissionServer:
             if not 0 <= msg.seq < len(self.items):
                 return [self._ack(partner, M.MAV_MISSION_INVALID_SEQUENCE, MISSION)]
             return self.set_current(msg.seq)
-        return []  # MISSION_ACK from a downloading client: nothing to do
+        if kind == "MISSION_ACK":
+            return self._client_ack(msg, partner, now)
+        return []
+
+    def _client_ack(
+        self, msg: M.MAVLink_message, partner: tuple[int, int], now: float
+    ) -> list[M.MAVLink_message]:
+        """A client's MISSION_ACK during our upload.  MAVSDK answers a legacy
+        MISSION_REQUEST with UNSUPPORTED to ask for the int protocol: switch to
+        int mode and ask again.  After a download it is just the client's end."""
+        up = self._upload
+        if (
+            up is None
+            or up.partner != partner
+            or self.legacy_only
+            or self.int_mode
+            or msg.type != M.MAV_MISSION_UNSUPPORTED
+        ):
+            return []
+        self.int_mode = True
+        up.last_request = up.last_progress = now
+        return [self._request(up)]
 
     def _stored_count(self) -> int:
         """Items a download lists (ArduPilot always has home as item 0)."""

@@ -60,6 +60,18 @@ def test_strict_px4_asks_legacy_until_the_client_sends_item_int(emulator_factory
     assert g.wait("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
 
 
+def test_strict_px4_switches_to_int_when_the_client_nacks_legacy(emulator_factory: Any) -> None:
+    # MAVSDK's answer to a legacy MISSION_REQUEST: MISSION_ACK UNSUPPORTED, "use int".
+    g = connected(emulator_factory, "--px4-strict")
+    g.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
+    assert g.wait(["MISSION_REQUEST", "MISSION_REQUEST_INT"]).get_type() == "MISSION_REQUEST"
+    g.send(M.MAVLink_mission_ack_message(1, 1, M.MAV_MISSION_UNSUPPORTED, 0))
+    again = g.wait("MISSION_REQUEST_INT")
+    assert again is not None and again.seq == 0
+    g.send(waypoint(0, HOME[0] + 0.001, HOME[1]))
+    assert g.wait("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
+
+
 @pytest.mark.parametrize("strict", [False, True])
 def test_legacy_item_in_an_int_frame_is_refused(emulator_factory: Any, strict: bool) -> None:
     g = connected(emulator_factory, *(["--px4-strict"] if strict else []))
