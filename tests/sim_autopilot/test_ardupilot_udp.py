@@ -172,7 +172,8 @@ def test_copter_guided_takeoff_mission_and_a_completed_mission(emulator_factory:
     assert g.wait("MISSION_ITEM_REACHED", 120.0, lambda m: m.seq == 3) is not None
     done = g.wait("MISSION_CURRENT", cond=lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
     assert done is not None and mode_of(g) == 3  # complete, still AUTO, holding
-    end = g.wait("GLOBAL_POSITION_INT")
+    end = g.wait("GLOBAL_POSITION_INT", 30.0, lambda m: m.vx == m.vy == 0)  # settled on it
+    assert end is not None
 
     def moved() -> float:
         p = g.wait("GLOBAL_POSITION_INT")
