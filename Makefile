@@ -1,11 +1,12 @@
 # Two commands do everything on a fresh machine:
 #   make demo   installs into .venv and flies the demo search on the bundled emulator
 #   make test   installs into .venv (with test extras) and runs the whole test suite
+#               (not the real-SITL tests: make test-sitl SITL_DIR=DIR, docs/operators.md)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: install install-test demo test lint bench clean
+.PHONY: install install-test demo test test-sitl lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +23,13 @@ demo: install
 
 test: install-test
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q -m "not sitl"
+
+# Real ArduPilot/PX4 SITL (docs/operators.md): SITL_DIR holds ardupilot/ and/or px4/ builds.
+# One swarm at a time; evidence.json, flight logs and SITL logs stay in out/test-sitl.
+test-sitl: install-test
+	@test -n "$(SITL_DIR)" || { echo "make test-sitl: set SITL_DIR=DIR (see docs/operators.md)"; exit 2; }
+	MAVSEARCH_SITL_DIR=$(SITL_DIR) $(BIN)/python -m pytest -n 0 -m sitl -v --basetemp out/test-sitl tests
 
 bench: install-test
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done

@@ -46,20 +46,24 @@ REPO = Path(__file__).resolve().parents[1]
 GCS_SYSID, GCS_COMPID = 245, 190  # as MAVSDK
 
 
-def free_port_base(n: int, step: int = 1, tries: int = 200) -> int:
-    """A base port such that base + step*i (i < n) are all free UDP ports now."""
+def free_port_base(n: int, step: int = 1, tries: int = 200, *, tcp: bool = False,
+                   span: int = 1) -> int:
+    """A base port such that base + step*i + j (i < n, j < span) are all free UDP
+    (or, with ``tcp``, TCP) ports now."""
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     slot = int(worker[2:]) if worker[2:].isdigit() else 0
     lo, hi = 20000 + (slot % 4) * 3000, 20000 + (slot % 4 + 1) * 3000
     rng = random.Random()
     for _ in range(tries):
-        base = rng.randrange(lo, hi - step * n)
+        base = rng.randrange(lo, hi - step * n - span)
         socks = []
         try:
             for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + step * i))
+                for j in range(span):
+                    s = socket.socket(socket.AF_INET,
+                                      socket.SOCK_STREAM if tcp else socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", base + step * i + j))
         except OSError:
             continue
         finally:

@@ -1,4 +1,5 @@
-"""Fly tests fly against the emulator, with the one harness in tests/emulator_harness.py."""
+"""Fly tests fly against the emulator (tests/emulator_harness.py) and, marked ``sitl``,
+against real ArduPilot/PX4 SITL (tests/sitl_harness.py)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 import pytest
 from emulator_harness import control as _control
 from emulator_harness import emulator_factory  # noqa: F401
+from sitl_harness import sitl_swarm  # noqa: F401
 
 
 @pytest.fixture
