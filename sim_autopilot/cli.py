@@ -4,6 +4,7 @@
                   [--vehicle-port-base P] [--speed FACTOR] [--vehicle-type fixed-wing|multicopter]
                   [--signing-key-file F] [--log FILE] [--seed N] [--control-port P]
                   [--param NAME=VALUE ...]
+    sim-autopilot SCENARIO --attach URL[,URL...] [--gcs-port-base P] [--port-step S]
 
 With a SCENARIO the vehicles start on the ground at the centres of their start
 cells (mavsearch.geo.GridGeo), headed as the scenario says, with its cruise
@@ -90,6 +91,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="NAME=VALUE",
         help="a PX4 parameter every vehicle boots with (repeatable), e.g. NAV_DLL_ACT=2",
+    )
+    p.add_argument(
+        "--attach",
+        metavar="URL[,URL...]",
+        help="no emulated vehicles: attach our camera and radio to real autopilots as their "
+        "payload (tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT), each routed to its "
+        "ground port (sim_autopilot/attach.py)",
     )
     control.add_arguments(p)  # camera, radio and fault-schedule flags
 
@@ -269,7 +277,32 @@ def install_extensions(
     return ext
 
 
+async def _attach(args: argparse.Namespace) -> int:
+    from sim_autopilot.attach import Payload, parse_targets, run_attach
+
+    targets = parse_targets(args.attach)
+    if not args.scenario:
+        raise UsageError("--attach needs a SCENARIO (the world the camera and radio model)")
+    if args.vehicles is not None and args.vehicles != len(targets):
+        raise UsageError(f"--vehicles {args.vehicles}: --attach gives {len(targets)} vehicles")
+    _check_port("--gcs-port-base", args.gcs_port_base, args.port_step * (len(targets) - 1))
+    _check_port("--vehicle-port-base", args.vehicle_port_base, len(targets) - 1)
+    opts = control.extension_options(args)
+    payload = Payload(load_scenario(args.scenario), targets, gcs_host=args.gcs_host,
+                      gcs_port_base=args.gcs_port_base, port_step=args.port_step,
+                      vehicle_port_base=args.vehicle_port_base, seed=args.seed,
+                      radio_range_m=opts["radio_range_m"], camera=opts["camera"],
+                      announce=lambda line: print(line, flush=True))
+    try:
+        await run_attach(payload, duration_s=args.duration)
+    except OSError as exc:
+        raise UsageError(f"cannot open the ground ports: {exc.strerror}") from None
+    return 0
+
+
 async def _main(args: argparse.Namespace) -> int:
+    if args.attach:
+        return await _attach(args)
     fleet, scenario = build(args)
     ext = install_extensions(fleet, scenario, args.seed, **control.extension_options(args))
     server = None

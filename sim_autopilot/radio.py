@@ -67,6 +67,11 @@ class Radio:
         self.counters = RadioCounters()
         self.delivered_to: dict[int, int] = dict.fromkeys(self.vehicles, 0)
 
+    def add_vehicle(self, sysid: int, vehicle: RadioVehicle) -> None:
+        """One more vehicle on the radio (``--attach`` learns system ids as they come)."""
+        self.vehicles[sysid] = vehicle
+        self.delivered_to.setdefault(sysid, 0)
+
     def install(self) -> None:
         for sysid, vehicle in self.vehicles.items():
             vehicle.tunnel_hook = self._hook(sysid)

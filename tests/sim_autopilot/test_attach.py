@@ -1,0 +1,101 @@
+"""``sim-autopilot --attach``: our camera and radio riding on another autopilot's link.
+
+The "real" autopilot here is the emulator itself with ``--no-camera`` (it then
+answers MAV_CMD_IMAGE_START_CAPTURE UNSUPPORTED, as a PX4/ArduPilot SITL does);
+the attach process sits between it and ``mavsearch fly`` on real loopback UDP,
+as a companion computer would.  Against real SITL: tests/mavsearch/fly/test_fly_sitl.py.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from emulator_harness import REPO, free_port_base
+
+from mavsearch.scenario import load_scenario
+from mavsearch.simulate import simulate
+
+DEMO = REPO / "missions" / "demo.toml"
+
+
+def short_demo(tmp: Path, steps: int) -> Path:
+    path = tmp / "demo-short.toml"
+    path.write_text(DEMO.read_text().replace("steps = 120", f"steps = {steps}"))
+    return path
+
+
+def start_attach(scenario: Path, urls: list[str], ground_base: int,
+                 timeout: float = 30.0) -> tuple[subprocess.Popen[str], list[str]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_autopilot", str(scenario), "--attach", ",".join(urls),
+         "--gcs-port-base", str(ground_base), "--port-step", "1"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue[str | None] = queue.Queue()
+    seen: list[str] = []
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for raw in proc.stdout:
+            lines.put(raw.strip())
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    deadline = time.monotonic() + timeout
+    while True:
+        line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
+        if line is None:
+            err = proc.stderr.read() if proc.stderr else ""
+            raise RuntimeError(f"attach exited {proc.wait()}: {err}")
+        seen.append(line)
+        if line.startswith("ready"):
+            return proc, seen
+
+
+@pytest.mark.xdist_group("fast-clock-flights")  # see tests/mavsearch/fly/test_fly_paper.py
+def test_fly_through_the_attached_camera_and_radio(emulator_factory: Any, tmp_path: Path) -> None:
+    scenario = short_demo(tmp_path, 30)
+    emu = emulator_factory("--no-camera", vehicles=3, speed=20.0, scenario=scenario)
+    ground = free_port_base(3)
+    attach, _ = start_attach(scenario, [f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports], ground)
+    try:
+        out = tmp_path / "out"
+        proc = subprocess.run(
+            [sys.executable, "-m", "mavsearch", "fly", "--vehicles",
+             ",".join(f"udpin:127.0.0.1:{ground + i}" for i in range(3)),
+             "--mission", str(scenario), "--json", "--out", str(out)],
+            cwd=REPO, capture_output=True, text=True, timeout=170)
+    finally:
+        attach.terminate()
+        attach.wait(10)
+    assert proc.returncode == 0, proc.stderr
+    assert attach.returncode == 0
+    summary = json.loads(proc.stdout)
+    notes = " ".join(summary["fly"]["notes"])
+    assert "simulating its camera" not in notes, notes  # the attached camera answered
+    assert "no emulated radio" not in notes, notes  # and its radio carried the maps
+    assert summary["steps"] == 30
+    assert summary["exchanges"] > 0
+    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+    decided = {(r["step"], r["vehicle"]) for r in records if r["kind"] == "decision"}
+    assert decided == {(k, v) for k in range(30) for v in (1, 2, 3)}
+    sim = simulate(load_scenario(scenario), 0)
+    assert abs(summary["coverage"] - float(sim.coverage_curve[-1])) <= 0.1
+
+
+def test_attach_bad_url_is_one_line_exit_2(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_autopilot", str(DEMO), "--attach", "tcp:127.0.0.1:5760,serial"],
+        cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "'serial'" in proc.stderr, proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "sim_autopilot", "--attach", "tcp:127.0.0.1:5760"],
+                          cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "needs a SCENARIO" in proc.stderr, proc.stderr
