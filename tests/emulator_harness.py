@@ -327,6 +327,41 @@ def start_emulator(
             return emu
 
 
+def start_attach(scenario: Path, urls: list[str], ground_base: int,
+                 timeout: float = 90.0) -> tuple[subprocess.Popen[str], list[str]]:
+    """``sim-autopilot SCENARIO --attach URLS``: our payload on other autopilots' links,
+    vehicle i routed to UDP ``ground_base + i``; returns the process once it says "ready"
+    and the list of its output lines (filled on as it runs).  The caller terminates it
+    (SIGTERM: exit 0)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_autopilot", str(scenario), "--attach", ",".join(urls),
+         "--gcs-port-base", str(ground_base), "--port-step", "1"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue[str | None] = queue.Queue()
+    seen: list[str] = []
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for raw in proc.stdout:
+            seen.append(raw.strip())
+            lines.put(raw.strip())
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
+        except queue.Empty:
+            proc.kill()
+            raise RuntimeError(f"attach not ready within {timeout:g} s: {seen}") from None
+        if line is None:
+            err = proc.stderr.read() if proc.stderr else ""
+            raise RuntimeError(f"attach exited {proc.wait()}: {err}")
+        if line.startswith("ready"):
+            return proc, seen
+
+
 @pytest.fixture
 def emulator_factory() -> Iterator[Any]:
     started: list[Emulator] = []

@@ -85,10 +85,11 @@ def require(autopilot: str, kind: str) -> tuple[Path, Path]:
 class SitlProcess:
     name: str
     sysid: int
-    url: str  # how fly (or a ground station) reaches it
+    url: str  # how fly (or our payload, sim-autopilot --attach) reaches it
     proc: subprocess.Popen[bytes]
     workdir: Path
     log: Path
+    second_url: str = ""  # another ground station's way in while the first is connected
     started: float = field(default_factory=time.monotonic)
 
     def alive(self) -> bool:
@@ -157,6 +158,7 @@ class SitlSwarm:
                    "--defaults", str(defaults), "--base-port", str(base), "-I", str(i),
                    "--rc-in-port", str(rc_in), "--sysid", str(i + 1), "-w", "--home", home]
             p = self._spawn(f"{kind}-{i + 1}", i + 1, f"tcp:127.0.0.1:{base}", cmd)
+            p.second_url = f"tcp:127.0.0.1:{base + 2}"  # SERIAL1, MAVLink 2 in SITL
             out.append(p)
         for p in out:
             p.wait_for_line("Waiting for connection", 60.0)
@@ -177,8 +179,10 @@ class SitlSwarm:
         out = []
         for inst in range(first, first + n):
             cmd = [str(binary), "-i", str(inst), "-d", str(build / "etc")]
-            out.append(self._spawn(f"px4-{kind}-{inst + 1}", inst + 1,
-                                   f"udpin:127.0.0.1:{14540 + inst}", cmd, env))
+            p = self._spawn(f"px4-{kind}-{inst + 1}", inst + 1,
+                            f"udpin:127.0.0.1:{14540 + inst}", cmd, env)
+            p.second_url = p.url  # free again once the first listener is gone
+            out.append(p)
         for p in out:
             p.wait_for_line("Startup script returned successfully", 90.0)
         return out

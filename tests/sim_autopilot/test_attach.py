@@ -9,16 +9,13 @@ as a companion computer would.  Against real SITL: tests/mavsearch/fly/test_fly_
 from __future__ import annotations
 
 import json
-import queue
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from emulator_harness import REPO, free_port_base
+from emulator_harness import REPO, free_port_base, start_attach
 
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
@@ -30,33 +27,6 @@ def short_demo(tmp: Path, steps: int) -> Path:
     path = tmp / "demo-short.toml"
     path.write_text(DEMO.read_text().replace("steps = 120", f"steps = {steps}"))
     return path
-
-
-def start_attach(scenario: Path, urls: list[str], ground_base: int,
-                 timeout: float = 30.0) -> tuple[subprocess.Popen[str], list[str]]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_autopilot", str(scenario), "--attach", ",".join(urls),
-         "--gcs-port-base", str(ground_base), "--port-step", "1"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines: queue.Queue[str | None] = queue.Queue()
-    seen: list[str] = []
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for raw in proc.stdout:
-            lines.put(raw.strip())
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    deadline = time.monotonic() + timeout
-    while True:
-        line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
-        if line is None:
-            err = proc.stderr.read() if proc.stderr else ""
-            raise RuntimeError(f"attach exited {proc.wait()}: {err}")
-        seen.append(line)
-        if line.startswith("ready"):
-            return proc, seen
 
 
 @pytest.mark.xdist_group("fast-clock-flights")  # see tests/mavsearch/fly/test_fly_paper.py

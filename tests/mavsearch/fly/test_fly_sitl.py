@@ -5,7 +5,9 @@ Three vehicles of one kind per test, started as a user starts them
 mission they can fly (missions/sitl-copter.toml, missions/sitl-plane.toml):
 connect, wait until ready, arm, take off, run in, every step decided,
 coverage within 0.1 of ``simulate`` on the same mission and seed, and the
-vehicles end airborne in loiter; no SITL process dies.  Marked ``sitl``: they
+vehicles end airborne in loiter; no SITL process dies.  Each is flown twice:
+through our payload (``sim-autopilot --attach``: our camera and radio on the
+vehicle's own link) and by fly alone.  Marked ``sitl``: they
 run with ``make test-sitl SITL_DIR=...`` and skip, naming what is missing,
 without ``MAVSEARCH_SITL_DIR``.  Each test leaves evidence.json (fly's exit,
 its last messages, CPU per SITL process) and the SITL logs in its tmp dir.
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from emulator_harness import free_port_base, start_attach
 from sitl_harness import SITL_DIR_ENV, SitlProcess, SitlSwarm, locate, require
 
 from mavsearch.scenario import load_scenario
@@ -34,13 +37,15 @@ MISSIONS = REPO / "missions"
 FLY_TIMEOUT_S = 1200.0  # wall: boot, readiness, take-off, run-in and 40 steps at x5, loaded
 COVERAGE_TOLERANCE = 0.1
 
-CASES = [("px4", "copter"), ("px4", "plane"), ("ardupilot", "copter"), ("ardupilot", "plane")]
+# payload: through sim-autopilot --attach (our camera and radio on the vehicle's link, the
+# way the issue means SITL to be flown); direct: fly alone (it then simulates the camera).
+CASES = [(a, k, how) for how in ("payload", "direct") for a, k in
+         (("px4", "copter"), ("px4", "plane"), ("ardupilot", "copter"), ("ardupilot", "plane"))]
 
 
-def fly(procs: list[SitlProcess], mission: Path, out: Path) -> tuple[int, str, str]:
+def fly(urls: str, mission: Path, out: Path) -> tuple[int, str, str]:
     """The real CLI, as a user runs it; Ctrl-C (SIGINT) at the time limit, so fly still
     tells the vehicles to loiter and writes its report."""
-    urls = ",".join(p.url for p in procs)
     cmd = [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission",
            str(mission), "--json", "--out", str(out), "--connect-timeout", "60"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -59,12 +64,12 @@ def fly(procs: list[SitlProcess], mission: Path, out: Path) -> tuple[int, str, s
 
 
 def vehicle_state(p: SitlProcess, timeout: float = 20.0) -> dict[str, Any]:
-    """Mode, armed and height above home of one vehicle, read by a fresh ground station
-    on the link fly used (after fly has closed it)."""
+    """Mode, armed and height above home of one vehicle, read by a second ground station
+    (after fly and our payload have let go of the first link)."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    conn = mavutil.mavlink_connection(p.url, source_system=246, autoreconnect=False)
+    conn = mavutil.mavlink_connection(p.second_url, source_system=246, autoreconnect=False)
     state: dict[str, Any] = {"vehicle": p.name}
     try:
         deadline = time.monotonic() + timeout
@@ -104,16 +109,29 @@ def evidence(path: Path, *, rc: int | None, stderr: str, summary: dict[str, Any]
 @pytest.mark.sitl
 @pytest.mark.xdist_group("sitl")  # one swarm at a time: they share the CPU and PX4's ports
 @pytest.mark.timeout(FLY_TIMEOUT_S + 300)
-@pytest.mark.parametrize(("autopilot", "kind"), CASES, ids=[f"{a}-{k}" for a, k in CASES])
-def test_three_vehicles_fly_the_search(autopilot: str, kind: str, sitl_swarm: SitlSwarm,
-                                       tmp_path: Path) -> None:
+@pytest.mark.parametrize(("autopilot", "kind", "how"), CASES,
+                         ids=[f"{a}-{k}-{h}" for a, k, h in CASES])
+def test_three_vehicles_fly_the_search(autopilot: str, kind: str, how: str,
+                                       sitl_swarm: SitlSwarm, tmp_path: Path) -> None:
     require(autopilot, kind)
     mission = MISSIONS / f"sitl-{kind}.toml"
     sc = load_scenario(mission)
     sim = simulate(sc, 0)
     procs = getattr(sitl_swarm, autopilot)(kind, sc)
     out = tmp_path / "fly"
-    rc, stdout, stderr = fly(procs, mission, out)
+    attach, attach_lines = None, []
+    urls = ",".join(p.url for p in procs)
+    if how == "payload":
+        ground = free_port_base(len(procs))
+        attach, attach_lines = start_attach(mission, [p.url for p in procs], ground)
+        urls = ",".join(f"udpin:127.0.0.1:{ground + i}" for i in range(len(procs)))
+    try:
+        rc, stdout, stderr = fly(urls, mission, out)
+    finally:
+        if attach is not None:
+            attach.terminate()
+            attach.wait(15)
+    stderr += "".join(f"\n[attach] {line}" for line in attach_lines)
     summary = None
     with contextlib.suppress(json.JSONDecodeError):
         summary = json.loads(stdout) if stdout.strip() else None
@@ -135,6 +153,9 @@ def test_three_vehicles_fly_the_search(autopilot: str, kind: str, sitl_swarm: Si
         f"coverage {summary['coverage']:.3f}, simulate {sim_cov:.3f}"
     notes = [r.get("text", "") for r in records if r["kind"] == "note"]
     assert f"{len(procs)} vehicle(s) told to loiter" in notes, notes[-5:]
+    if how == "payload":
+        assert "simulating its camera" not in " ".join(notes), notes  # our payload's camera
+        assert attach is not None and attach.returncode == 0
     for st in states:
         assert st.get("armed") and st.get("rel_alt_m", 0.0) > 5.0, st  # still flying
         assert any(w in st.get("mode", "") for w in ("LOITER", "RTL", "HOLD")), st
