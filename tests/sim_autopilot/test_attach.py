@@ -34,7 +34,8 @@ def test_fly_through_the_attached_camera_and_radio(emulator_factory: Any, tmp_pa
     scenario = short_demo(tmp_path, 30)
     emu = emulator_factory("--no-camera", vehicles=3, speed=20.0, scenario=scenario)
     ground = free_port_base(3)
-    attach, _ = start_attach(scenario, [f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports], ground)
+    urls = [f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports]
+    attach, attach_lines = start_attach(scenario, urls, ground)
     try:
         out = tmp_path / "out"
         proc = subprocess.run(
@@ -45,8 +46,9 @@ def test_fly_through_the_attached_camera_and_radio(emulator_factory: Any, tmp_pa
     finally:
         attach.terminate()
         attach.wait(10)
-    assert proc.returncode == 0, proc.stderr
-    assert attach.returncode == 0
+        attach_err = attach.stderr.read() if attach.stderr else ""
+    assert proc.returncode == 0, f"{proc.stderr}\nattach: {attach_lines}"
+    assert attach.returncode == 0, attach_err
     summary = json.loads(proc.stdout)
     notes = " ".join(summary["fly"]["notes"])
     assert "simulating its camera" not in notes, notes  # the attached camera answered
