@@ -90,13 +90,14 @@ class VehicleClock:
 
     def sample(self, vehicle_s: float, wall: float) -> None:
         if self.last is not None and vehicle_s < self.last[1] - 60.0:
-            self.first = None  # a reboot: start over
+            self.first = self.last = None  # a reboot: start over
+        if self.last is not None and vehicle_s < self.last[1]:
+            return  # older than what we have (another stream's late sample)
         if self.first is None:
             self.first = (wall, vehicle_s)
         elif wall - self.first[0] > 1.0 and vehicle_s > self.first[1]:
             self.rate = (vehicle_s - self.first[1]) / (wall - self.first[0])
-        if self.last is None or vehicle_s >= self.last[1] or self.first == (wall, vehicle_s):
-            self.last = (wall, vehicle_s)
+        self.last = (wall, vehicle_s)
 
     def now(self, wall: float | None = None) -> float | None:
         if self.last is None:

@@ -71,3 +71,20 @@ def test_attach_bad_url_is_one_line_exit_2(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "sim_autopilot", "--attach", "tcp:127.0.0.1:5760"],
                           cwd=REPO, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "needs a SCENARIO" in proc.stderr, proc.stderr
+
+
+def test_vehicle_clock_follows_the_vehicle_between_samples() -> None:
+    """Frames are due on the vehicle's own clock: time_boot_ms, followed at its rate."""
+    from sim_autopilot.attach import VehicleClock
+
+    c = VehicleClock()
+    assert c.now(0.0) is None
+    c.sample(100.0, wall=10.0)
+    assert c.now(10.5) == pytest.approx(100.5)  # rate 1 until measured
+    c.sample(110.0, wall=12.0)  # x5 over two wall seconds
+    assert c.rate == pytest.approx(5.0)
+    assert c.now(12.2) == pytest.approx(111.0)
+    c.sample(109.0, wall=12.3)  # a late, older sample does not move the clock back
+    assert c.now(12.3) == pytest.approx(111.5)
+    c.sample(3.0, wall=20.0)  # a reboot starts over
+    assert c.now(20.0) == pytest.approx(3.0)
