@@ -151,9 +151,10 @@ class SitlSwarm:
         home = f"{a.origin_lat},{a.origin_lon},{a.origin_alt_m},0"
         n = len(scenario.vehicles) if n is None else n
         out = []
+        bases = free_port_base(n, step=10, tcp=True, span=9)  # SERIALn on TCP base+0..8
+        rc_ins = free_port_base(n)
         for i in range(n):
-            base = free_port_base(1, tcp=True, span=4)  # SERIAL0..2 = base, base+2, base+3
-            rc_in = free_port_base(1)
+            base, rc_in = bases + 10 * i, rc_ins + i
             cmd = [str(binary), "--model", model, "--speedup", f"{speedup:g}",
                    "--defaults", str(defaults), "--base-port", str(base), "-I", str(i),
                    "--rc-in-port", str(rc_in), "--sysid", str(i + 1), "-w", "--home", home]
