@@ -25,7 +25,7 @@ import signal
 import socket
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -108,11 +108,13 @@ class SitlProcess:
             return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
         return float("nan")
 
-    def wait_for_line(self, text: str, timeout: float) -> None:
+    def wait_for_line(self, text: str, timeout: float,
+                      or_else: Callable[[], bool] = lambda: False) -> None:
+        """Until the log shows ``text`` (or ``or_else()`` holds); RuntimeError if it ends."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with contextlib.suppress(OSError):
-                if text in self.log.read_text(errors="replace"):
+                if text in self.log.read_text(errors="replace") or or_else():
                     return
             if not self.alive():
                 break
@@ -184,8 +186,10 @@ class SitlSwarm:
                             f"udpin:127.0.0.1:{14540 + inst}", cmd, env)
             p.second_url = p.url  # free again once the first listener is gone
             out.append(p)
-        for p in out:
-            p.wait_for_line("Startup script returned successfully", 90.0)
+        for inst, p in enumerate(out, start=first):
+            # its onboard link's own port bound: up, even if its output is still buffered
+            p.wait_for_line("Startup script returned successfully", 90.0,
+                            lambda inst=inst: not _port_free(socket.SOCK_DGRAM, 14580 + inst))
         return out
 
     def dead(self) -> list[str]:
