@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: install install-test demo test test-sitl lint bench clean
+.PHONY: install install-test demo test test-sitl sitl-dir lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,9 +27,13 @@ test: install-test
 
 # Real ArduPilot/PX4 SITL (docs/operators.md): SITL_DIR holds ardupilot/ and/or px4/ builds.
 # One swarm at a time; evidence.json, flight logs and SITL logs stay in out/test-sitl.
-test-sitl: install-test
-	@test -n "$(SITL_DIR)" || { echo "make test-sitl: set SITL_DIR=DIR (see docs/operators.md)"; exit 2; }
+test-sitl: sitl-dir install-test
 	MAVSEARCH_SITL_DIR=$(SITL_DIR) $(BIN)/python -m pytest -n 0 -m sitl -v --basetemp out/test-sitl tests
+
+sitl-dir:
+	@test -n "$(SITL_DIR)" || { echo "make test-sitl: set SITL_DIR=DIR (docs/operators.md)"; exit 2; }
+	@test -d "$(SITL_DIR)" || { echo "make test-sitl: SITL_DIR=$(SITL_DIR) is not a directory"; exit 2; }
+	@mkdir -p out
 
 bench: install-test
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
