@@ -79,6 +79,10 @@ def vehicle_state(p: SitlProcess, timeout: float = 20.0) -> dict[str, Any]:
             if msg is None or msg.get_srcSystem() != p.sysid:
                 continue
             if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                if "mode" not in state:  # ArduPilot streams nothing on a link unasked
+                    conn.mav.command_long_send(
+                        p.sysid, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                        33, 200_000, 0, 0, 0, 0, 0)  # GLOBAL_POSITION_INT at 5 Hz
                 state["mode"] = mavutil.mode_string_v10(msg)
                 state["armed"] = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif msg.get_type() == "GLOBAL_POSITION_INT":
