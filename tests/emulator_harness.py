@@ -296,12 +296,28 @@ def start_emulator(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     emu = Emulator(proc, [])
+    for line in startup_lines(proc, timeout, "emulator", emu.lines, emu.stop):
+        if line.startswith("vehicle "):
+            own, gcs = line.split(" udp ")[1:3]
+            emu.vehicle_ports.append(int(own.split()[0].rsplit(":", 1)[1]))
+            emu.gcs_ports.append(int(gcs.rsplit(":", 1)[1]))
+        elif line.startswith("control: "):
+            emu.control_port = int(line.rsplit(":", 1)[1])
+    return emu
+
+
+def startup_lines(proc: subprocess.Popen[str], timeout: float, what: str, sink: list[str],
+                  on_timeout: Any) -> Iterator[str]:
+    """``proc``'s output lines up to its "ready" line; all of them, then and later, also go
+    to ``sink``.  A thread reads them, so a silent process cannot hang the test;
+    RuntimeError (after ``on_timeout()``) if it is not ready in time or exits first."""
     lines: queue.Queue[str | None] = queue.Queue()
 
-    def pump() -> None:  # a thread, so that a silent emulator cannot hang the test
+    def pump() -> None:
         assert proc.stdout is not None
         for raw in proc.stdout:
-            lines.put(raw)
+            sink.append(raw.strip())
+            lines.put(raw.strip())
         lines.put(None)
 
     threading.Thread(target=pump, daemon=True).start()
@@ -310,21 +326,14 @@ def start_emulator(
         try:
             line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
         except queue.Empty:
-            emu.stop()
-            raise RuntimeError(f"emulator did not start: {emu.lines}") from None
+            on_timeout()
+            raise RuntimeError(f"{what} did not start within {timeout:g} s: {sink}") from None
         if line is None:
             err = proc.stderr.read() if proc.stderr else ""
-            raise RuntimeError(f"emulator exited ({proc.wait()}): {err.strip()}")
-        line = line.strip()
-        emu.lines.append(line)
-        if line.startswith("vehicle "):
-            own, gcs = line.split(" udp ")[1:3]
-            emu.vehicle_ports.append(int(own.split()[0].rsplit(":", 1)[1]))
-            emu.gcs_ports.append(int(gcs.rsplit(":", 1)[1]))
-        elif line.startswith("control: "):
-            emu.control_port = int(line.rsplit(":", 1)[1])
-        elif line.startswith("ready"):
-            return emu
+            raise RuntimeError(f"{what} exited ({proc.wait()}): {err.strip()}")
+        yield line
+        if line.startswith("ready"):
+            return
 
 
 def start_attach(scenario: Path, urls: list[str], ground_base: int,
@@ -337,29 +346,10 @@ def start_attach(scenario: Path, urls: list[str], ground_base: int,
         [sys.executable, "-m", "sim_autopilot", str(scenario), "--attach", ",".join(urls),
          "--gcs-port-base", str(ground_base), "--port-step", "1"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines: queue.Queue[str | None] = queue.Queue()
     seen: list[str] = []
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for raw in proc.stdout:
-            seen.append(raw.strip())
-            lines.put(raw.strip())
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
-        except queue.Empty:
-            proc.kill()
-            raise RuntimeError(f"attach not ready within {timeout:g} s: {seen}") from None
-        if line is None:
-            err = proc.stderr.read() if proc.stderr else ""
-            raise RuntimeError(f"attach exited {proc.wait()}: {err}")
-        if line.startswith("ready"):
-            return proc, seen
+    for _line in startup_lines(proc, timeout, "sim-autopilot --attach", seen, proc.kill):
+        pass
+    return proc, seen
 
 
 @pytest.fixture
