@@ -46,20 +46,24 @@ REPO = Path(__file__).resolve().parents[1]
 GCS_SYSID, GCS_COMPID = 245, 190  # as MAVSDK
 
 
-def free_port_base(n: int, step: int = 1, tries: int = 200) -> int:
-    """A base port such that base + step*i (i < n) are all free UDP ports now."""
+def free_port_base(n: int, step: int = 1, tries: int = 200, *, tcp: bool = False,
+                   span: int = 1) -> int:
+    """A base port such that base + step*i + j (i < n, j < span) are all free UDP
+    (or, with ``tcp``, TCP) ports now."""
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     slot = int(worker[2:]) if worker[2:].isdigit() else 0
     lo, hi = 20000 + (slot % 4) * 3000, 20000 + (slot % 4 + 1) * 3000
     rng = random.Random()
     for _ in range(tries):
-        base = rng.randrange(lo, hi - step * n)
+        base = rng.randrange(lo, hi - step * n - span)
         socks = []
         try:
             for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + step * i))
+                for j in range(span):
+                    s = socket.socket(socket.AF_INET,
+                                      socket.SOCK_STREAM if tcp else socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", base + step * i + j))
         except OSError:
             continue
         finally:
@@ -292,12 +296,28 @@ def start_emulator(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     emu = Emulator(proc, [])
+    for line in startup_lines(proc, timeout, "emulator", emu.lines, emu.stop):
+        if line.startswith("vehicle "):
+            own, gcs = line.split(" udp ")[1:3]
+            emu.vehicle_ports.append(int(own.split()[0].rsplit(":", 1)[1]))
+            emu.gcs_ports.append(int(gcs.rsplit(":", 1)[1]))
+        elif line.startswith("control: "):
+            emu.control_port = int(line.rsplit(":", 1)[1])
+    return emu
+
+
+def startup_lines(proc: subprocess.Popen[str], timeout: float, what: str, sink: list[str],
+                  on_timeout: Any) -> Iterator[str]:
+    """``proc``'s output lines up to its "ready" line; all of them, then and later, also go
+    to ``sink``.  A thread reads them, so a silent process cannot hang the test;
+    RuntimeError (after ``on_timeout()``) if it is not ready in time or exits first."""
     lines: queue.Queue[str | None] = queue.Queue()
 
-    def pump() -> None:  # a thread, so that a silent emulator cannot hang the test
+    def pump() -> None:
         assert proc.stdout is not None
         for raw in proc.stdout:
-            lines.put(raw)
+            sink.append(raw.strip())
+            lines.put(raw.strip())
         lines.put(None)
 
     threading.Thread(target=pump, daemon=True).start()
@@ -306,21 +326,30 @@ def start_emulator(
         try:
             line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
         except queue.Empty:
-            emu.stop()
-            raise RuntimeError(f"emulator did not start: {emu.lines}") from None
+            on_timeout()
+            raise RuntimeError(f"{what} did not start within {timeout:g} s: {sink}") from None
         if line is None:
             err = proc.stderr.read() if proc.stderr else ""
-            raise RuntimeError(f"emulator exited ({proc.wait()}): {err.strip()}")
-        line = line.strip()
-        emu.lines.append(line)
-        if line.startswith("vehicle "):
-            own, gcs = line.split(" udp ")[1:3]
-            emu.vehicle_ports.append(int(own.split()[0].rsplit(":", 1)[1]))
-            emu.gcs_ports.append(int(gcs.rsplit(":", 1)[1]))
-        elif line.startswith("control: "):
-            emu.control_port = int(line.rsplit(":", 1)[1])
-        elif line.startswith("ready"):
-            return emu
+            raise RuntimeError(f"{what} exited ({proc.wait()}): {err.strip()}")
+        yield line
+        if line.startswith("ready"):
+            return
+
+
+def start_attach(scenario: Path, urls: list[str], ground_base: int,
+                 timeout: float = 90.0) -> tuple[subprocess.Popen[str], list[str]]:
+    """``sim-autopilot SCENARIO --attach URLS``: our payload on other autopilots' links,
+    vehicle i routed to UDP ``ground_base + i``; returns the process once it says "ready"
+    and the list of its output lines (filled on as it runs).  The caller terminates it
+    (SIGTERM: exit 0)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_autopilot", str(scenario), "--attach", ",".join(urls),
+         "--gcs-port-base", str(ground_base), "--port-step", "1"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen: list[str] = []
+    for _line in startup_lines(proc, timeout, "sim-autopilot --attach", seen, proc.kill):
+        pass
+    return proc, seen
 
 
 @pytest.fixture
