@@ -35,6 +35,7 @@ __all__ = [
     "MAX_STEPS",
     "Area",
     "Fault",
+    "PLANNER_ALGORITHMS",
     "PlannerSpec",
     "RangeStep",
     "Scenario",
@@ -125,12 +126,22 @@ class SensorSpec:
 
 @dataclass(frozen=True)
 class PlannerSpec:
+    """The planner section.  The last four fields are the search choices of
+    ``docs/algorithm.md``; their defaults here are the paper's algorithm, and
+    ``[planner] algorithm`` picks the set a scenario file starts from
+    (:data:`PLANNER_ALGORITHMS`; explicit keys override it)."""
+
     horizon: int
     eta: float
     autonomous_weights: tuple[float, float, float]
     interactive_weights: tuple[float, float, float, float]
     min_safe_distance_m: float
     share_evidence: bool
+    algorithm: str = "paper"
+    # Smallest spans the min-max normalisation divides J1..J4 by (raw units).
+    span_floors: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    j4_reach_m: float = math.inf     # J4 counts only neighbours this close
+    tie_break: str = "order"         # see TIE_BREAKS
 
 
 @dataclass(frozen=True)
@@ -442,9 +453,35 @@ def _weights(r: _Reader, key: str, n: int, default: list[float]) -> tuple[float,
     return w
 
 
+# The planner choices each ``[planner] algorithm`` starts from (docs/algorithm.md):
+# "paper" is the paper's algorithm with the documented fixes; "improved" is the
+# shipped default, chosen by measurement (docs/results.md).
+PLANNER_ALGORITHMS: dict[str, dict[str, Any]] = {
+    "paper": {"horizon": 3, "span_floors": [0.0, 0.0, 0.0, 1.0], "j4_reach_m": math.inf,
+              "tie_break": "order"},
+    "improved": {"horizon": 5, "span_floors": [0.25, 0.25, 0.05, 1.0], "j4_reach_m": 5000.0,
+                 "tie_break": "unsearched"},
+}
+DEFAULT_ALGORITHM = "improved"
+# order: the solver's table order (fewest turns); random: seeded, uniform among
+# the best; unsearched: toward the nearest cell nobody is known to have seen,
+# then seeded among what still ties.
+TIE_BREAKS = ("order", "random", "unsearched")
+
+
 def _planner(r: _Reader) -> PlannerSpec:
+    algorithm = r.string("algorithm", DEFAULT_ALGORITHM, choices=tuple(PLANNER_ALGORITHMS))
+    base = PLANNER_ALGORITHMS[algorithm]
+    floors = r.numbers("span_floors", 4, base["span_floors"])
+    if any(f < 0 for f in floors):
+        raise r.fail("span_floors", f"each floor must be >= 0, got {list(floors)}")
     spec = PlannerSpec(
-        horizon=r.integer("horizon", 3, lo=1, hi=12),
+        algorithm=algorithm,
+        span_floors=floors,  # type: ignore[arg-type]
+        j4_reach_m=r.number("j4_reach_m", base["j4_reach_m"], lo=0.0, lo_open=True,
+                            allow_inf=True),
+        tie_break=r.string("tie_break", base["tie_break"], choices=TIE_BREAKS),
+        horizon=r.integer("horizon", base["horizon"], lo=1, hi=12),
         eta=r.number("eta", 0.5, lo=0.0, hi=1.0),
         autonomous_weights=_weights(r, "autonomous_weights", 3, [0.3, 0.3, 0.4]),  # type: ignore[arg-type]
         interactive_weights=_weights(r, "interactive_weights", 4, [0.2, 0.2, 0.2, 0.4]),  # type: ignore[arg-type]

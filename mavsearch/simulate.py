@@ -56,6 +56,11 @@ class SimResult:
     observations: np.ndarray  # (W, H) int: how often anyone observed each cell
     captures: list[Capture]
     min_separation_m: float | None  # None when never two live UAVs
+    # Between UAVs in radio range of each other (the separation rule binds there);
+    # None when no two live UAVs were ever in range.
+    min_separation_in_range_m: float | None = None
+    # Pair-steps with two live UAVs closer than min_safe_distance_m, out of radio range.
+    close_out_of_range: int = 0
     modes: dict[str, int] = field(default_factory=dict)  # decisions per mode, and fallbacks
     wall_s: float = 0.0
     world: World | None = None
@@ -117,6 +122,9 @@ def simulate(
     counts = np.zeros((area.width, area.height), dtype=np.int64)
     n_cells = area.width * area.height
     min_sep = np.inf
+    min_sep_linked = np.inf
+    close_unlinked = 0
+    safe_m = scenario.planner.min_safe_distance_m
     modes: dict[str, int] = {}
     radius = scenario.sensor.footprint_radius
 
@@ -152,11 +160,20 @@ def simulate(
         # Separation between live UAVs at step k.
         if len(idx) > 1:
             d = distances_m(cells[idx], area.cell_m)
-            min_sep = min(min_sep, float(d[np.triu_indices(len(idx), 1)].min()))
+            iu = np.triu_indices(len(idx), 1)
+            min_sep = min(min_sep, float(d[iu].min()))
+            linked = links[np.ix_(idx, idx)][iu]
+            if linked.any():
+                min_sep_linked = min(min_sep_linked, float(d[iu][linked].min()))
+            close_unlinked += int(((d[iu] < safe_m) & ~linked).sum())
 
-        # 3. Decide and 4. move.
+        # 3. Decide and 4. move: in index order; each sees the plans of the
+        # neighbours in range that decided before it (docs/algorithm.md).
+        plans: dict[int, tuple[tuple[int, int], ...]] = {}
         for i in idx:
-            decision = agents[i].decide(k, cells[links[i]])
+            heard = np.flatnonzero(links[i])
+            decision = agents[i].decide(k, cells[heard], [plans.get(int(j)) for j in heard])
+            plans[int(i)] = decision.cells
             mode = str(getattr(decision, "mode", "?"))
             modes[mode] = modes.get(mode, 0) + 1
             if getattr(decision, "fallback", False):  # no legal sequence: the fallback rule chose
@@ -178,6 +195,8 @@ def simulate(
         observations=counts,
         captures=world.captures,
         min_separation_m=None if not np.isfinite(min_sep) else min_sep,
+        min_separation_in_range_m=None if not np.isfinite(min_sep_linked) else min_sep_linked,
+        close_out_of_range=close_unlinked,
         modes=modes,
         wall_s=time.perf_counter() - wall0,
         world=world,
@@ -217,7 +236,10 @@ def summary_of(result: SimResult) -> dict[str, Any]:
         failures=failures,
         alive_end=int(result.alive[-1].sum()) if result.steps else result.n_uavs,
         wall_s=result.wall_s,
-        extra={"modes": dict(sorted(result.modes.items()))},
+        extra={"modes": dict(sorted(result.modes.items())),
+               "algorithm": sc.planner.algorithm,
+               "min_separation_in_range_m": result.min_separation_in_range_m,
+               "close_out_of_range": result.close_out_of_range},
     )
 
 

@@ -21,11 +21,12 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from mavsearch.core import solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
 from mavsearch.core.maps import BeliefMaps
-from mavsearch.core.objective import HorizonProblem, reach_cells
+from mavsearch.core.objective import HorizonProblem, reach_cells, rollout
 from mavsearch.core.priors import prior_model
 from mavsearch.scenario import Scenario
 
@@ -46,6 +47,9 @@ class Decision:
     mode: str                       # "autonomous" or "interactive"
     score: float = 0.0              # the objective of the chosen sequence (-inf: fallback)
     fallback: bool = False          # no legal sequence; the fallback rule chose
+    # The cells the planned sequence visits after each move, (len(sequence), 2):
+    # what a later-deciding neighbour in range avoids (docs/algorithm.md).
+    cells: tuple[tuple[int, int], ...] = ()
 
 
 _MAGIC = b"MSS1"
@@ -191,10 +195,18 @@ class Agent:
                 if other.index < len(self.scenario.vehicles) else 4)
         self._heard[(other.step, other.cell)] = (other.heading, turn)
 
-    def decide(self, step: int, neighbours: np.ndarray) -> Decision:
-        """Step 3: choose the move (Eq. 10 autonomous / Eq. 14 interactive)."""
+    def decide(self, step: int, neighbours: np.ndarray,
+               plans: list[tuple[tuple[int, int], ...] | None] | None = None) -> Decision:
+        """Step 3: choose the move (Eq. 10 autonomous / Eq. 14 interactive).
+
+        ``plans[j]``, when given, is the planned cells (``Decision.cells``) of
+        neighbour j that decided before this agent at this step, None for one
+        that has not: the conflict resolution of docs/algorithm.md (the UAV
+        that decided first keeps its cell, later ones keep clear of it).
+        """
         self.step = step
         nb = np.asarray(neighbours, dtype=np.int64).reshape(-1, 2)
+        plan_arr = _plan_array(plans, len(nb))
         interactive = len(nb) > 0
         pl = self.scenario.planner
         weights = pl.interactive_weights if interactive else pl.autonomous_weights
@@ -209,9 +221,15 @@ class Agent:
             cell_m=self.scenario.area.cell_m,
             weights=tuple(weights),
             neighbours=nb,
-            reach=self._reach(step, nb),
+            reach=self._reach(step, nb if plan_arr is None else nb[plan_arr[:, 0, 0] < 0]),
             min_safe_m=pl.min_safe_distance_m,
             viable=self.viable,
+            plans=plan_arr,
+            span_floors=tuple(pl.span_floors),
+            j4_reach_m=pl.j4_reach_m,
+            tie_break=pl.tie_break,
+            rng=self.rng,
+            frontier=self._frontier() if needs_maps and pl.tie_break == "unsearched" else None,
         )
         if self.policy == "de":
             sol = solvers.differential_evolution(problem, self.m, self.q, self.rng)
@@ -227,15 +245,28 @@ class Agent:
             sol = solvers.exhaustive(problem, self.m, self.q)
         u = sol.sequence[0]
         nxt = self.state.step(u)
+        seq = sol.sequence
         if not (0 <= nxt.x < w and 0 <= nxt.y < h):
             nxt, u = self._emergency()
-        return Decision(u, nxt, sol.sequence, "interactive" if interactive else "autonomous",
-                        sol.score, sol.fallback)
+            seq = (u,)
+            cells: tuple[tuple[int, int], ...] = ((nxt.x, nxt.y),)
+        else:
+            x, y, _ = rollout(self.state, np.array([seq]))
+            cells = tuple((int(a), int(b)) for a, b in zip(x[0], y[0], strict=True))
+        return Decision(u, nxt, seq, "interactive" if interactive else "autonomous",
+                        sol.score, sol.fallback, cells)
 
     def advance(self, decision: Decision) -> None:
         """Step 4: fly the decided move."""
         self.state = decision.next_state
         self._heard.clear()
+
+    def _frontier(self) -> np.ndarray | None:
+        """(W, H) distance in cells to the nearest cell with no known observation."""
+        seen = self.maps.counts > 0
+        if seen.all():
+            return None
+        return distance_transform_edt(seen)
 
     def _reach(self, step: int, nb: np.ndarray) -> np.ndarray:
         """Cells each neighbour may occupy next: heading-aware if it shared this step."""
@@ -257,6 +288,23 @@ class Agent:
             if 0 <= x < w and 0 <= y < h:
                 return UavState(x, y, hd), turn
         return self.state, 0  # a 1x1 grid: nowhere to go
+
+
+def _plan_array(plans: list[tuple[tuple[int, int], ...] | None] | None,
+                m: int) -> np.ndarray | None:
+    """(m, q', 2) planned cells, -1 rows for neighbours without a plan; None if none has one."""
+    if plans is None or not any(p is not None and len(p) for p in plans):
+        return None
+    if len(plans) != m:
+        raise ValueError(f"{len(plans)} plans for {m} neighbours")
+    q = max(len(p) for p in plans if p is not None)
+    out = np.full((m, q, 2), -1, dtype=np.int64)
+    for j, p in enumerate(plans):
+        if p is not None and len(p):
+            a = np.asarray(p, dtype=np.int64).reshape(-1, 2)
+            out[j, : len(a)] = a
+            out[j, len(a):] = a[-1]  # holds its last planned cell
+    return out
 
 
 _VIABLE: dict[tuple[int, int, int], np.ndarray] = {}

@@ -52,11 +52,11 @@ import numpy as np
 
 from mavsearch.core.grid import DX, DY, UavState
 
-__all__ = ["Evaluation", "HorizonProblem", "normalise", "reach_cells", "rollout"]
+__all__ = ["SAFETY_TIERS", "Evaluation", "HorizonProblem", "normalise", "reach_cells", "rollout"]
 
 _MIN_DIST_M = 1.0
 J4_SPAN_FLOOR = 1.0  # decades of mean neighbour distance (see module docstring)
-_SPAN_FLOORS = np.array([0.0, 0.0, 0.0, J4_SPAN_FLOOR])  # per term J1..J4; only J4 floored
+TIE_TOLERANCE = 1e-9  # scores this close to the best count as tied
 _BLOCK = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
 
 
@@ -124,12 +124,27 @@ class Evaluation:
 
     seqs: np.ndarray           # (n, q)
     terms: np.ndarray          # (n, 4): J1, J2, J3, J4 (J4 = 0 without neighbours)
-    legal: np.ndarray          # (n,) in area, viable, safe
+    legal: np.ndarray          # (n,) in area, viable, and in the safest tier any sequence reaches
     area_ok: np.ndarray        # (n,) in area and viable over the horizon
     inside_steps: np.ndarray   # (n,) leading horizon steps in the area
     viable_steps: np.ndarray   # (n,) leading horizon steps in the area and viable
     separation_m: np.ndarray   # (n,) first-step distance to the nearest neighbour (inf: none)
     reach_m: np.ndarray        # (n,) first-step distance to the nearest cell a neighbour can reach
+    tier: np.ndarray           # (n,) safety tier met (see SAFETY_TIERS; 0 is the strictest)
+    end: np.ndarray            # (n, 2) the last cell of each sequence
+
+
+# Safety tiers, strictest first (docs/algorithm.md, "Minimum safe distance"):
+# 0: every horizon step keeps min_safe_m from each neighbour's planned cell for
+#    that step (its current cell when it has not shared a plan), and the first
+#    step keeps it from every cell an undecided neighbour can reach;
+# 1: only the first step, against reach, current cells and planned cells;
+# 2: the first step against current cells and the planned first cells of the
+#    neighbours that decided already (undecided ones will yield: they decide
+#    after and see this plan);
+# 3: the first step against the planned first cells only;
+# 4: nothing holds (the fallback rule chooses).
+SAFETY_TIERS = 5
 
 
 @dataclass
@@ -144,9 +159,55 @@ class HorizonProblem:
     cell_m: float
     weights: tuple[float, ...]          # 3 (autonomous) or 4 (interactive)
     neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
-    reach: np.ndarray | None = None     # (m, k, 2) from reach_cells; None: 3 x 3 blocks
+    reach: np.ndarray | None = None     # (m', k, 2) of the undecided neighbours; None: 3 x 3 blocks
     min_safe_m: float = 0.0
     viable: np.ndarray | None = None    # (W, H, 8) or None: in-area only
+    # (m, q', 2) each neighbour's planned cells after steps 1..q' (-1: not shared)
+    plans: np.ndarray | None = None
+    span_floors: tuple[float, ...] = (0.0, 0.0, 0.0, J4_SPAN_FLOOR)
+    j4_reach_m: float = np.inf          # neighbours farther than this do not enter J4
+    tie_break: str = "order"            # order | random | unsearched (docs/algorithm.md)
+    rng: np.random.Generator | None = None
+    frontier: np.ndarray | None = None  # (W, H) cells to the nearest unsearched cell
+
+    def _safety(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tier, first-step separation, first-step reach distance), each (n,)."""
+        n, q = x.shape
+        nb = np.asarray(self.neighbours, dtype=np.int64).reshape(-1, 2)
+        m = len(nb)
+        d_min = self.min_safe_m / self.cell_m  # in cells
+        # Where each neighbour is at horizon step t: its plan if shared, else its cell.
+        where = np.repeat(nb[:, None, :], q, axis=1)
+        planned = np.zeros((m, q), dtype=bool)
+        if self.plans is not None and len(self.plans):
+            pl = np.asarray(self.plans, dtype=np.int64).reshape(m, -1, 2)
+            qq = min(q, pl.shape[1])
+            # A plan shorter than our horizon: the neighbour holds its last planned cell.
+            pl = np.concatenate([pl, np.repeat(pl[:, -1:], q - qq, axis=1)], axis=1)[:, :q]
+            known = (pl >= 0).all(axis=2)
+            where = np.where(known[:, :, None], pl, where)
+            planned = known
+        dh = np.hypot(x[:, :, None] - where[:, :, 0].T[None], y[:, :, None] - where[:, :, 1].T[None])
+        horizon_ok = (dh >= d_min).all(axis=(1, 2))                     # (n,)
+        d_cur = np.hypot(x[:, :1] - nb[None, :, 0], y[:, :1] - nb[None, :, 1])  # (n, m)
+        sep = d_cur.min(axis=1) * self.cell_m
+        first_plan = np.where(planned[None, :, 0], dh[:, 0, :], np.inf)
+        plan_ok = (first_plan >= d_min).all(axis=1)
+        cur_ok = (d_cur >= d_min).all(axis=1)
+        undecided = ~planned[:, 0]
+        rc = (reach_cells(nb[undecided]) if self.reach is None else self.reach).reshape(-1, 2)
+        if len(rc):
+            rd = np.hypot(x[:, :1] - rc[None, :, 0], y[:, :1] - rc[None, :, 1]).min(axis=1)
+            reach = rd * self.cell_m
+        else:
+            reach = np.full(n, np.inf)
+        reach_ok = reach >= self.min_safe_m
+        tier = np.full(n, 4, dtype=np.int64)
+        tier[plan_ok] = 3
+        tier[plan_ok & cur_ok] = 2
+        tier[plan_ok & cur_ok & reach_ok] = 1
+        tier[plan_ok & cur_ok & reach_ok & horizon_ok] = 0
+        return tier, sep, reach
 
     def evaluate(self, seqs: np.ndarray) -> Evaluation:
         seqs = np.asarray(seqs, dtype=np.int64).reshape(len(seqs), -1)
@@ -181,37 +242,77 @@ class HorizonProblem:
         nb = np.asarray(self.neighbours, dtype=float).reshape(-1, 2)
         sep = np.full(n, np.inf)
         reach = np.full(n, np.inf)
-        legal = area_ok.copy()
+        tier = np.zeros(n, dtype=np.int64)
         if len(nb):
             dx = x[:, :, None] - nb[None, None, :, 0]
             dy = y[:, :, None] - nb[None, None, :, 1]
             d = np.sqrt(dx**2 + dy**2) * self.cell_m          # (n, q, m), Eq. 12
-            mean_d = np.maximum(d.mean(axis=2), _MIN_DIST_M)  # sum_j l_ij / N_comu
-            terms[:, 3] = np.log10(mean_d).mean(axis=1)       # Eq. 11
-            sep = d[:, 0, :].min(axis=1)
-            rc = (reach_cells(nb) if self.reach is None else self.reach).reshape(-1, 2)
-            rd = np.hypot(x[:, :1] - rc[None, :, 0], y[:, :1] - rc[None, :, 1])
-            reach = rd.min(axis=1) * self.cell_m
-            legal &= reach >= self.min_safe_m
-        return Evaluation(seqs, terms, legal, area_ok, inside_steps, viable_steps, sep, reach)
+            near = np.hypot(*(nb - (self.state.x, self.state.y)).T) * self.cell_m <= self.j4_reach_m
+            if near.any():
+                mean_d = np.maximum(d[:, :, near].mean(axis=2), _MIN_DIST_M)  # sum_j l_ij / N_comu
+                terms[:, 3] = np.log10(mean_d).mean(axis=1)   # Eq. 11
+            tier, sep, reach = self._safety(x, y)
+        legal = area_ok & (tier == 0)
+        end = np.stack([x[:, -1], y[:, -1]], axis=1)
+        return Evaluation(seqs, terms, legal, area_ok, inside_steps, viable_steps, sep, reach,
+                          tier, end)
+
+    def relax(self, ev: Evaluation) -> Evaluation:
+        """Legal = in the area and in the strictest of tiers 0-1 some sequence meets.
+
+        When not even tier 1 (a first move clear of every neighbour's reach)
+        is possible, nothing is legal: the objective no longer decides, the
+        conflict resolution of :meth:`fallback_index` does.
+        """
+        tiers = ev.tier[ev.area_ok]
+        best = int(tiers.min()) if len(tiers) else SAFETY_TIERS - 1
+        ev.legal = ev.area_ok & (ev.tier <= best) if best <= 1 else np.zeros_like(ev.area_ok)
+        return ev
 
     def scores(self, ev: Evaluation,
                bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Weighted normalised objective (Eq. 6 / 13); -inf where illegal."""
         k = len(self.weights)
+        floors = np.asarray(self.span_floors, dtype=float)[:k]
         norm = normalise(ev.terms[:, :k], ev.legal, None if bounds is None else
-                         (bounds[0][:k], bounds[1][:k]), _SPAN_FLOORS[:k])
+                         (bounds[0][:k], bounds[1][:k]), floors)
         s = norm @ np.asarray(self.weights, dtype=float)
         return np.where(ev.legal, s, -np.inf)
 
-    def fallback_index(self, ev: Evaluation) -> int:
-        """When no sequence is legal: stay viable, then in the area, longest; then keep apart.
+    def best_index(self, ev: Evaluation, scores: np.ndarray) -> int:
+        """The argmax of ``scores``, ties broken by ``tie_break``.
 
-        SPEC hands the too-close case to a separate rule; ours is "among the
-        sequences that stay in the area, maximise the first-step separation"
-        (from the neighbours' reach, then from their current cells).  Ties go
-        to the earliest row (the solver's table order).
+        order: the first row (the solver's table order: fewest turns);
+        unsearched: the sequence ending nearest an unsearched cell, then as
+        random; random: uniform among the tied rows with the agent's seeded rng.
         """
-        order = np.lexsort((-np.arange(len(ev.seqs)), ev.separation_m, ev.reach_m,
-                            ev.inside_steps, ev.viable_steps))
+        ties = np.flatnonzero(scores >= scores.max() - TIE_TOLERANCE)
+        if self.tie_break == "order" or len(ties) == 1:
+            return int(ties[0])
+        if self.tie_break == "unsearched" and self.frontier is not None:
+            w, h = self.frontier.shape
+            ex = np.clip(ev.end[ties, 0], 0, w - 1)
+            ey = np.clip(ev.end[ties, 1], 0, h - 1)
+            f = self.frontier[ex, ey]
+            ties = ties[f <= f.min() + TIE_TOLERANCE]
+        if self.rng is None or len(ties) == 1:
+            return int(ties[0])
+        return int(ties[self.rng.integers(len(ties))])
+
+    def fallback_index(self, ev: Evaluation) -> int:
+        """When no sequence is legal, the conflict resolution: keep clear, then stay viable.
+
+        In this order: the first move stays in the area (otherwise the
+        agent's emergency turn would choose, blind to the neighbours); it
+        keeps clear of the cells the neighbours that decided first will fly
+        to (tier 3: broken only when every move breaks it); the longest
+        viable, then in-area prefix (a non-viable state leads into a corner
+        only a sharper turn than the limit gets out of); then the strictest tier.
+
+        Within those, keep apart: maximise the first-step separation from the
+        neighbours' reach, then from their current cells.  Ties go to the
+        earliest row (the solver's table order).
+        """
+        order = np.lexsort((-np.arange(len(ev.seqs)), ev.separation_m, ev.reach_m, -ev.tier,
+                            ev.inside_steps, ev.viable_steps, ev.tier <= 3, ev.inside_steps > 0))
         return int(order[-1])

@@ -61,7 +61,7 @@ def sequence_table(m: int, q: int) -> np.ndarray:
 
 def _pick(problem: HorizonProblem, ev: Evaluation, scores: np.ndarray) -> tuple[int, bool]:
     if np.isfinite(scores).any():
-        return int(np.argmax(scores)), False
+        return problem.best_index(ev, scores), False
     return problem.fallback_index(ev), True
 
 
@@ -82,7 +82,7 @@ def _evaluate_chunked(problem: HorizonProblem, table: np.ndarray) -> Evaluation:
 def exhaustive(problem: HorizonProblem, m: int, q: int) -> Solution:
     """Evaluate every sequence; exact argmax of Eq. 10 / 14 over the normalised objective."""
     table = sequence_table(m, q)
-    ev = _evaluate_chunked(problem, table)
+    ev = problem.relax(_evaluate_chunked(problem, table))
     scores = problem.scores(ev)
     i, fb = _pick(problem, ev, scores)
     return Solution(tuple(int(u) for u in table[i]), float(scores[i]), fb, len(table))
@@ -105,7 +105,7 @@ def differential_evolution(problem: HorizonProblem, m: int, q: int, rng: np.rand
     def as_seq(xs: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(xs), -m, m).astype(np.int64)
 
-    ev0 = problem.evaluate(as_seq(pop))
+    ev0 = problem.relax(problem.evaluate(as_seq(pop)))
     if ev0.legal.any():
         bounds = (ev0.terms[ev0.legal].min(axis=0), ev0.terms[ev0.legal].max(axis=0))
     else:
@@ -126,6 +126,7 @@ def differential_evolution(problem: HorizonProblem, m: int, q: int, rng: np.rand
         cross[idx, rng.integers(0, q, pop_size)] = True
         trial = np.where(cross, mutant, pop)
         ev = problem.evaluate(as_seq(trial))
+        ev.legal = ev.area_ok & (ev.tier <= _max_tier(ev0))
         tfit = problem.scores(ev, bounds)
         evaluated += pop_size
         better = tfit >= fit
@@ -138,15 +139,20 @@ def differential_evolution(problem: HorizonProblem, m: int, q: int, rng: np.rand
         cand = seqs[best]
         order = _table_order(cand)
         return Solution(tuple(int(u) for u in cand[order[0]]), float(fit.max()), False, evaluated)
-    ev = problem.evaluate(seqs)
+    ev = problem.relax(problem.evaluate(seqs))
     i = problem.fallback_index(ev)
     return Solution(tuple(int(u) for u in seqs[i]), -math.inf, True, evaluated)
+
+
+def _max_tier(ev: Evaluation) -> int:
+    """The safety tier the relaxed ``ev`` admits (-1 when it admits none)."""
+    return int(ev.tier[ev.legal].max()) if ev.legal.any() else -1
 
 
 def random_move(problem: HorizonProblem, m: int, rng: np.random.Generator) -> Solution:
     """A uniformly random legal (in area, viable, safe) turn; fallback rule when none is."""
     table = sequence_table(m, 1)
-    ev = problem.evaluate(table)
+    ev = problem.relax(problem.evaluate(table))
     legal = np.flatnonzero(ev.legal)
     if len(legal):
         i = int(legal[rng.integers(0, len(legal))])
@@ -188,7 +194,7 @@ class Lawnmower:
     def decide(self, problem: HorizonProblem, m: int) -> Solution:
         wx, wy = self._current(problem.state)
         table = sequence_table(m, 1)
-        ev = problem.evaluate(table)
+        ev = problem.relax(problem.evaluate(table))
         h = (problem.state.heading + table[:, 0]) % 8
         nx, ny = problem.state.x + DX[h], problem.state.y + DY[h]
         dist = np.hypot(nx - wx, ny - wy)

@@ -418,13 +418,17 @@ class Runner:
                 reported[i] = (f.x, f.y)
             neighbours, exchanges = await self._share(k, alive, cells, reported, r)
 
-            # 3. Decide, 4. move (dispatch runs in the background).
+            # 3. Decide, 4. move (dispatch runs in the background).  Each craft
+            # sees the plans of the neighbours it heard that decided before it
+            # (the conflict resolution of docs/algorithm.md).
+            plans: dict[int, tuple[tuple[int, int], ...]] = {}
             for c in self.crafts:
                 if not alive[c.index]:
                     continue
                 heard = neighbours[c.index]
                 nb = np.array([cell for _, cell in heard], dtype=np.int64).reshape(-1, 2)
-                dec = c.agent.decide(k, nb)
+                dec = c.agent.decide(k, nb, [plans.get(j) for j, _ in heard])
+                plans[c.index] = dec.cells
                 c.agent.advance(dec)
                 c.last_decision = dec
                 c.neighbours = len(heard)

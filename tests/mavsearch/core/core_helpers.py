@@ -11,7 +11,7 @@ BASE: dict[str, Any] = {
     "name": "core-test",
     "area": {"origin_lat": 47.0, "origin_lon": 8.0, "cell_m": 100.0, "width": 12, "height": 10},
     "time": {"step_s": 5.0, "steps": 40},
-    "planner": {"horizon": 3, "eta": 0.5, "min_safe_distance_m": 50.0},
+    "planner": {"algorithm": "paper", "horizon": 3, "eta": 0.5, "min_safe_distance_m": 50.0},
     "sensor": {"pd": 0.9, "pf": 0.05, "footprint_radius": 0},
     "vehicles": [
         {"start": [1, 0], "heading_deg": 90, "speed_mps": 29.0},

@@ -158,7 +158,10 @@ def test_known_heading_frees_cells_behind_the_neighbour() -> None:
     seqs = np.array([[0, 0], [1, -1], [-1, 1]])
     nb = np.array([[2, 2]])
     pr = problem(neighbours=nb, min_safe_m=50.0, reach=reach_cells(nb, np.array([0]), 1))
-    assert pr.evaluate(seqs).legal.tolist() == [True, True, True]
+    ev = pr.evaluate(seqs)
+    assert (ev.tier <= 1).tolist() == [True, True, True]  # the first move is safe for all
+    # Over the whole horizon, (1, -1) ends its second move in the neighbour's cell.
+    assert ev.legal.tolist() == [True, False, True]
     pr = problem(neighbours=np.array([[1, 2]]), min_safe_m=50.0,
                  reach=reach_cells(np.array([[1, 2]]), np.array([0]), 1))
-    assert pr.evaluate(seqs).legal.tolist() == [True, False, True]
+    assert (pr.evaluate(seqs).tier <= 1).tolist() == [True, False, True]

@@ -46,14 +46,21 @@ def brute_force(pr: HorizonProblem, m: int, q: int) -> tuple[float, dict[tuple[i
             for s in path:
                 ds = [math.hypot(s.x - a, s.y - b) * pr.cell_m for a, b in nb]
                 j4 += math.log10(max(sum(ds) / len(ds), 1.0)) / q
-            # A neighbour may reach any cell of the 3 x 3 block around it.
-            first = path[0]
-            for a, b in nb:
-                for ra in (a - 1, a, a + 1):
-                    for rb in (b - 1, b, b + 1):
-                        if math.hypot(first.x - ra, first.y - rb) * pr.cell_m < pr.min_safe_m:
-                            ok = False
-        rows.append((seq, ok, [j1, j2, j3, j4][: len(pr.weights)]))
+        # Safety tier 1: the first move clear of the 3 x 3 block each neighbour
+        # may reach; tier 0 also keeps every horizon step clear of its cell.
+        tier = 0
+        first = path[0]
+        for a, b in nb:
+            for ra in (a - 1, a, a + 1):
+                for rb in (b - 1, b, b + 1):
+                    if math.hypot(first.x - ra, first.y - rb) * pr.cell_m < pr.min_safe_m:
+                        tier = 2
+            if tier == 0 and any(math.hypot(s.x - a, s.y - b) * pr.cell_m < pr.min_safe_m
+                                 for s in path):
+                tier = 1
+        rows.append((seq, ok, [j1, j2, j3, j4][: len(pr.weights)], tier))
+    best = min((r[3] for r in rows if r[1]), default=2)
+    rows = [(seq, ok and tier <= best <= 1, t) for seq, ok, t, tier in rows]
     legal = [r for r in rows if r[1]]
     k = len(pr.weights)
     lo = [min(r[2][i] for r in legal) for i in range(k)]
@@ -103,7 +110,7 @@ def test_exhaustive_equals_brute_force(seed: int, q: int, n_nb: int, radius: int
     sol = exhaustive(pr, m, q)
     try:
         best, scores = brute_force(pr, m, q)
-    except ValueError:  # nothing legal (a neighbour blocks every first move)
+    except ValueError:  # nothing legal (a neighbour's reach blocks every first move)
         assert sol.fallback
         return
     assert not sol.fallback
