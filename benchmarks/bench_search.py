@@ -175,6 +175,7 @@ def rows_of(results: list[dict[str, Any]]) -> list[tuple[str, ...]]:
         groups.setdefault((r["experiment"], r["label"]), []).append(r)
     rows = []
     for (exp, label), rs in groups.items():
+        fb = sum(r["fallbacks"] for r in rs) / max(1, sum(r["decisions"] for r in rs))
         firsts = "/".join(
             _ms((r["first_capture"][c] for r in rs), ".0f").split(" ")[0] for c in (1, 2, 3, 4))
         seps = [r["min_sep_in_range_m"] for r in rs if r["min_sep_in_range_m"] is not None]
@@ -184,7 +185,7 @@ def rows_of(results: list[dict[str, Any]]) -> list[tuple[str, ...]]:
             f"{_ms((r['captures'] for r in rs), '.2f')} / {rs[0]['targets']}",
             _ms((r["mean_capture_step"] for r in rs), ".0f"), firsts,
             f"{statistics.mean(r['exchanges'] for r in rs):.0f}",
-            f"{100 * sum(r['fallbacks'] for r in rs) / max(1, sum(r['decisions'] for r in rs)):.2f}",
+            f"{100 * fb:.2f}",
             f"{min(seps):.0f}" if seps else "-",
             f"{sum(r['close_out_of_range'] for r in rs)}",
         ))

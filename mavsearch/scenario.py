@@ -33,9 +33,9 @@ from typing import Any
 
 __all__ = [
     "MAX_STEPS",
+    "PLANNER_ALGORITHMS",
     "Area",
     "Fault",
-    "PLANNER_ALGORITHMS",
     "PlannerSpec",
     "RangeStep",
     "Scenario",

@@ -187,7 +187,8 @@ class HorizonProblem:
             known = (pl >= 0).all(axis=2)
             where = np.where(known[:, :, None], pl, where)
             planned = known
-        dh = np.hypot(x[:, :, None] - where[:, :, 0].T[None], y[:, :, None] - where[:, :, 1].T[None])
+        wx, wy = where[:, :, 0].T[None], where[:, :, 1].T[None]        # (1, q, m)
+        dh = np.hypot(x[:, :, None] - wx, y[:, :, None] - wy)
         horizon_ok = (dh >= d_min).all(axis=(1, 2))                     # (n,)
         d_cur = np.hypot(x[:, :1] - nb[None, :, 0], y[:, :1] - nb[None, :, 1])  # (n, m)
         sep = d_cur.min(axis=1) * self.cell_m
