@@ -91,6 +91,9 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
         "targets": len(sc.targets),
         "mean_capture_step": statistics.mean(c.step for c in caps) if caps else None,
         "first_capture": first,
+        "captures_by_class": {c: sum(1 for t in caps if t.target_class == c) for c in (1, 2, 3, 4)},
+        "targets_by_class": {c: sum(1 for t in sc.targets if t.target_class == c)
+                             for c in (1, 2, 3, 4)},
         "exchanges": r.total_exchanges,
         "fallbacks": r.modes.get("fallback", 0),
         "decisions": sum(v for k, v in r.modes.items() if k != "fallback"),
@@ -104,8 +107,12 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+SWEEP_M = (0.0, 10000.0, 20000.0, 30000.0, 40000.0)  # paper-5.5-comm-sweep.toml's sweep
+
+
 def jobs_for(experiment: str, settings: list[str], overrides: dict[str, Any], seeds: int,
-             steps: int | None, baselines: bool = True) -> list[dict[str, Any]]:
+             steps: int | None, baselines: bool = True,
+             ranges: tuple[float, ...] = SWEEP_M) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
 
     def add(mission: str, label: str, **kw: Any) -> None:
@@ -134,7 +141,7 @@ def jobs_for(experiment: str, settings: list[str], overrides: dict[str, Any], se
     elif experiment == "5.5":
         m = "paper-5.5-comm-sweep.toml"
         for s in settings:
-            for r_m in (0.0, 10000.0, 20000.0, 30000.0, 40000.0):
+            for r_m in ranges:
                 add(m, f"{s} R={r_m / 1000:g}km", setting=s, policy="horizon", range_m=r_m)
     elif experiment == "hard":
         for m in HARD:
@@ -212,6 +219,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument("--ranges", default=",".join(f"{r:g}" for r in SWEEP_M),
+                    help="the §5.5 sweep's R values in metres")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plots", type=Path, default=None)
     ap.add_argument("--markdown", action="store_true")
@@ -220,7 +229,8 @@ def main() -> int:
     settings = args.settings.split(",")
     jobs = [j for e in args.experiments.split(",")
             for j in jobs_for(e, settings, overrides, args.seeds, args.steps,
-                             not args.no_baselines)]
+                             not args.no_baselines,
+                             tuple(float(r) for r in args.ranges.split(",")))]
     console = Console(stderr=True)
     results: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=max(1, min(2, args.jobs))) as pool, \

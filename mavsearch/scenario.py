@@ -143,6 +143,15 @@ class PlannerSpec:
     j4_reach_m: float = math.inf     # J4 counts only neighbours this close
     tie_break: str = "order"         # see TIE_BREAKS
 
+    def with_algorithm(self, algorithm: str) -> PlannerSpec:
+        """This spec with every search choice of ``algorithm`` (weights etc. kept)."""
+        if algorithm not in PLANNER_ALGORITHMS:
+            raise ValueError(f"unknown planner algorithm {algorithm!r}")
+        base = PLANNER_ALGORITHMS[algorithm]
+        return replace(self, algorithm=algorithm, horizon=base["horizon"],
+                       span_floors=tuple(base["span_floors"]), j4_reach_m=base["j4_reach_m"],
+                       tie_break=base["tie_break"])
+
 
 @dataclass(frozen=True)
 class RangeStep:

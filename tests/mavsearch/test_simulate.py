@@ -228,3 +228,52 @@ def test_neighbours_in_range_decide_with_the_interactive_weights() -> None:
             assert same  # alone, only the autonomous weights count
         else:
             assert not same and ra.modes.get("interactive", 0) > 0
+
+
+MISSIONS = REPO / "missions"
+
+
+def _safety_runs() -> list[tuple[str, float | None, str]]:
+    """(mission, R or None for its own schedule, algorithm): every R > 0 of the §5.5 sweep."""
+    sweep = load_scenario(SWEEP).sweep_range_m
+    runs: list[tuple[str, float | None, str]] = [
+        ("paper-5.5-comm-sweep.toml", r, alg) for r in sweep if r > 0 for alg in ("improved",)]
+    runs += [(m.name, None, "improved") for m in sorted(MISSIONS.glob("*.toml"))
+             if m.name != "paper-5.5-comm-sweep.toml" and "8uav" not in m.name]
+    runs += [("paper-5.5-comm-sweep.toml", 20_000.0, "paper"), ("demo.toml", None, "paper")]
+    return runs
+
+
+@pytest.mark.parametrize(("mission", "range_m", "algorithm"), _safety_runs())
+def test_uavs_in_radio_range_never_come_closer_than_the_safe_distance(
+        mission: str, range_m: float | None, algorithm: str) -> None:
+    sc = load_scenario(MISSIONS / mission)
+    sc = dataclasses.replace(sc, planner=sc.planner.with_algorithm(algorithm))
+    if range_m is not None:
+        sc = sc.with_range(range_m)
+    safe = sc.planner.min_safe_distance_m
+    assert safe > 0
+    steps = min(sc.steps, 120)
+    in_range = 0
+    for seed in range(3):
+        r = simulate(sc, seed=seed, steps=steps)
+        in_range += r.modes.get("interactive", 0)
+        if r.min_separation_in_range_m is not None:
+            assert r.min_separation_in_range_m >= safe, (mission, range_m, seed)
+    assert in_range > 0, "no UAV ever heard another: the rule was never exercised"
+
+
+def test_close_approaches_out_of_range_are_counted_and_reported() -> None:
+    # R = 0: nobody hears anybody, the rule cannot bind; the count says how often UAVs met.
+    sc = load_scenario(DEMO).with_range(0.0)
+    sc = dataclasses.replace(sc, planner=dataclasses.replace(sc.planner, min_safe_distance_m=150.0))
+    r = simulate(sc, seed=0, steps=120)
+    assert r.min_separation_in_range_m is None
+    centres = r.tracks[:, :, :2] * sc.area.cell_m
+    close = sum(
+        float(np.hypot(*(centres[k, i] - centres[k, j]))) < 150.0
+        for k in range(r.steps) for i in range(r.n_uavs) for j in range(i + 1, r.n_uavs))
+    assert r.close_out_of_range == close
+    from mavsearch.simulate import summary_of
+    s = summary_of(r)
+    assert s["close_out_of_range"] == close and s["min_separation_in_range_m"] is None
