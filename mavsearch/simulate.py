@@ -178,6 +178,8 @@ def simulate(
             modes[mode] = modes.get(mode, 0) + 1
             if getattr(decision, "fallback", False):  # no legal sequence: the fallback rule chose
                 modes["fallback"] = modes.get("fallback", 0) + 1
+            if getattr(decision, "evasive", False):  # a turn beyond the limit, to keep apart
+                modes["evasive"] = modes.get("evasive", 0) + 1
             agents[i].advance(decision)
         if progress is not None:
             progress(k + 1, k_total)

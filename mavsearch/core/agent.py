@@ -33,6 +33,7 @@ from mavsearch.scenario import Scenario
 __all__ = ["POLICIES", "Agent", "Decision", "SharedState", "SharedStateError"]
 
 POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
+FRONTIER_MEMORY_STEPS = 60  # how long a neighbour's last heard cell counts for the frontier
 
 
 class SharedStateError(ValueError):
@@ -50,6 +51,7 @@ class Decision:
     # The cells the planned sequence visits after each move, (len(sequence), 2):
     # what a later-deciding neighbour in range avoids (docs/algorithm.md).
     cells: tuple[tuple[int, int], ...] = ()
+    evasive: bool = False           # a turn beyond the limit, to keep the safe distance
 
 
 _MAGIC = b"MSS1"
@@ -150,6 +152,8 @@ class Agent:
         self.step = 0
         self.fusions = 0
         self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
+        # index -> (step, cell): where each neighbour was when last heard.
+        self._last_seen: dict[int, tuple[int, tuple[int, int]]] = {}
 
     # -- maps -------------------------------------------------------------
 
@@ -194,6 +198,7 @@ class Agent:
         turn = (self.scenario.vehicles[other.index].max_turn_steps
                 if other.index < len(self.scenario.vehicles) else 4)
         self._heard[(other.step, other.cell)] = (other.heading, turn)
+        self._last_seen[other.index] = (other.step, other.cell)
 
     def decide(self, step: int, neighbours: np.ndarray,
                plans: list[tuple[tuple[int, int], ...] | None] | None = None) -> Decision:
@@ -246,15 +251,21 @@ class Agent:
         u = sol.sequence[0]
         nxt = self.state.step(u)
         seq = sol.sequence
-        if not (0 <= nxt.x < w and 0 <= nxt.y < h):
-            nxt, u = self._emergency()
+        evade = self._evasion(nxt, nb, plan_arr) if sol.fallback else None
+        if evade is not None:
+            # Every move within the turn limit breaks a decided neighbour's cell.
+            nxt, u = evade
             seq = (u,)
             cells: tuple[tuple[int, int], ...] = ((nxt.x, nxt.y),)
+        elif not (0 <= nxt.x < w and 0 <= nxt.y < h):
+            nxt, u = self._emergency()
+            seq = (u,)
+            cells = ((nxt.x, nxt.y),)
         else:
             x, y, _ = rollout(self.state, np.array([seq]))
             cells = tuple((int(a), int(b)) for a, b in zip(x[0], y[0], strict=True))
         return Decision(u, nxt, seq, "interactive" if interactive else "autonomous",
-                        sol.score, sol.fallback, cells)
+                        sol.score, sol.fallback, cells, evade is not None)
 
     def advance(self, decision: Decision) -> None:
         """Step 4: fly the decided move."""
@@ -262,11 +273,28 @@ class Agent:
         self._heard.clear()
 
     def _frontier(self) -> np.ndarray | None:
-        """(W, H) distance in cells to the nearest cell with no known observation."""
-        seen = self.maps.counts > 0
-        if seen.all():
+        """(W, H) distance in cells to the nearest unsearched cell this UAV should take.
+
+        Unsearched: no observation known to this agent.  "Should take": the
+        unsearched cells nearer to it than to where any neighbour was last
+        heard (within :data:`FRONTIER_MEMORY_STEPS`): a Voronoi split, so two
+        UAVs do not head for the same hole; all unsearched cells when its own
+        share has none.
+        """
+        free = self.maps.counts == 0
+        if not free.any():
             return None
-        return distance_transform_edt(seen)
+        recent = [c for k, c in self._last_seen.values()
+                  if self.step - k <= FRONTIER_MEMORY_STEPS]
+        if recent:
+            w, h = free.shape
+            gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
+            mine = np.hypot(gx - self.state.x, gy - self.state.y)
+            other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
+            own = free & (mine <= other)
+            if own.any():
+                free = own
+        return distance_transform_edt(~free)
 
     def _reach(self, step: int, nb: np.ndarray) -> np.ndarray:
         """Cells each neighbour may occupy next: heading-aware if it shared this step."""
@@ -274,6 +302,36 @@ class Agent:
         headings = np.array([-1 if h is None else h[0] for h in heard], dtype=np.int64)
         turns = np.array([1 if h is None else h[1] for h in heard], dtype=np.int64)
         return reach_cells(nb, headings, turns)
+
+    def _evasion(self, nxt: UavState, nb: np.ndarray,
+                 plans: np.ndarray | None) -> tuple[UavState, int] | None:
+        """A sharper turn than the limit when the chosen move would break the safe distance.
+
+        Only for a fallback whose move comes within ``min_safe_distance_m``
+        of a cell a neighbour that decided first will fly to, or of a
+        neighbour's current cell: then the least turn beyond the limit
+        whose cell is in the area and clear of both (docs/algorithm.md,
+        "Minimum safe distance").  None: keep the move.
+        """
+        safe = self.scenario.planner.min_safe_distance_m / self.scenario.area.cell_m
+        if safe <= 0 or not len(nb):
+            return None
+        taken = nb if plans is None else np.concatenate(
+            [nb, plans[plans[:, 0, 0] >= 0][:, 0]], axis=0)
+
+        def clear(s: UavState) -> bool:
+            return bool((np.hypot(taken[:, 0] - s.x, taken[:, 1] - s.y) >= safe).all())
+
+        if clear(nxt):
+            return None
+        w, h = self.maps.shape
+        for k in range(self.m + 1, 5):
+            for turn in (k, -k) if k < 4 else (4,):
+                hd = (self.state.heading + turn) % 8
+                s = UavState(self.state.x + int(DX[hd]), self.state.y + int(DY[hd]), hd)
+                if 0 <= s.x < w and 0 <= s.y < h and clear(s):
+                    return s, turn
+        return None
 
     def _emergency(self) -> tuple[UavState, int]:
         """Only from a start state with no legal move: turn further than the limit, least first.

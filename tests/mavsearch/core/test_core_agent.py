@@ -45,7 +45,8 @@ def test_every_policy_flies_legal_moves_deterministically(policy: str) -> None:
     assert log == again
     for k, ds in enumerate(log):
         for d in ds:
-            assert abs(d.u) <= 1 and d.u == d.sequence[0]
+            # Beyond the turn limit only to keep the safe distance (docs/algorithm.md).
+            assert (abs(d.u) <= 1 or (d.evasive and d.fallback)) and d.u == d.sequence[0]
             assert 0 <= d.next_state.x < 12 and 0 <= d.next_state.y < 10
             # Only a neighbour too close leaves no legal move; alone, viability
             # always leaves one.
