@@ -8,6 +8,7 @@ seed) asked for, over at most ``--jobs`` processes, prints rich tables
     nice python benchmarks/bench_search.py --experiments 5.2,5.5 --seeds 20 --jobs 2 \\
         --settings paper,improved [--set horizon=5 --set tie_break=random] \\
         [--json out.json] [--plots docs/img] [--markdown]
+    python benchmarks/bench_search.py --load a.json b.json --plots docs/img --markdown
 
 A setting is a ``[planner] algorithm`` (``paper`` or ``improved``, see
 docs/algorithm.md); ``--set KEY=VALUE`` (TOML values) overrides one planner
@@ -148,7 +149,7 @@ def jobs_for(experiment: str, settings: list[str], overrides: dict[str, Any], se
         for m in HARD:
             for s in settings:
                 add(m, f"{m.removesuffix('.toml')} {s}", setting=s, policy="horizon")
-            for b in ("lawnmower", "random") if baselines else ():
+            for b in ("lawnmower",) if baselines else ():
                 add(m, f"{m.removesuffix('.toml')} {b}", setting=settings[0], policy=b)
     elif experiment == "demo":
         for s in settings:
@@ -225,6 +226,8 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plots", type=Path, default=None)
     ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--load", type=Path, nargs="*", default=[],
+                    help="tabulate and plot these --json files instead of running")
     args = ap.parse_args()
     overrides = parse_sets(args.set)
     settings = args.settings.split(",")
@@ -234,6 +237,14 @@ def main() -> int:
                              tuple(float(r) for r in args.ranges.split(",")))]
     console = Console(stderr=True)
     results: list[dict[str, Any]] = []
+    for path in args.load:  # earlier runs' --json files: tables and plots without rerunning
+        for r in json.loads(path.read_text(encoding="utf-8")):
+            for key in ("first_capture", "captures_by_class", "targets_by_class"):
+                if key in r:  # JSON made the class numbers strings
+                    r[key] = {int(c): v for c, v in r[key].items()}
+            results.append(r)
+    if args.load:
+        jobs = []
     with ProcessPoolExecutor(max_workers=max(1, min(2, args.jobs))) as pool, \
             Progress(console=console, transient=True) as progress:
         task = progress.add_task("runs", total=len(jobs))

@@ -56,8 +56,9 @@ def plot_all(results: list[dict[str, Any]], out: Path) -> list[Path]:
         width = 0.8 / len(labels)
         for i, label in enumerate(labels):
             rs = g[label]
-            got = np.array([[r["captures_by_class"][str(c)] if str(c) in r["captures_by_class"]
-                             else r["captures_by_class"][c] for c in (1, 2, 3, 4)] for r in rs])
+            if not all("captures_by_class" in r for r in rs):
+                continue
+            got = np.array([[r["captures_by_class"][c] for c in (1, 2, 3, 4)] for r in rs])
             b.bar(np.arange(4) + i * width, got.mean(axis=0), width, yerr=got.std(axis=0),
                   label=label, capsize=2)
         b.set_xticks(np.arange(4) + 0.4 - width / 2, ["class 1", "class 2", "class 3", "class 4"])

@@ -468,7 +468,7 @@ def _weights(r: _Reader, key: str, n: int, default: list[float]) -> tuple[float,
 PLANNER_ALGORITHMS: dict[str, dict[str, Any]] = {
     "paper": {"horizon": 3, "span_floors": [0.0, 0.0, 0.0, 1.0], "j4_reach_m": math.inf,
               "tie_break": "order"},
-    "improved": {"horizon": 5, "span_floors": [0.25, 0.25, 0.05, 1.0], "j4_reach_m": 5000.0,
+    "improved": {"horizon": 3, "span_floors": [0.25, 0.25, 0.05, 1.0], "j4_reach_m": 5000.0,
                  "tie_break": "unsearched"},
 }
 DEFAULT_ALGORITHM = "improved"

@@ -14,7 +14,10 @@ Measured here, not by the agents (who each know only their own maps):
   observed the cell (Eq. 23 over all observations, i.e. what a UAV that heard
   everything would hold);
 - exchanges: one per receiver-sender fusion;
-- the minimum separation between live UAVs (cell centres, metres).
+- the minimum separation between live UAVs (cell centres, metres), overall
+  and between UAVs in radio range of each other when they decided the move
+  (the separation rule of docs/algorithm.md binds for those), and how many
+  times UAVs out of range came closer than the safe distance.
 """
 
 from __future__ import annotations
@@ -56,10 +59,12 @@ class SimResult:
     observations: np.ndarray  # (W, H) int: how often anyone observed each cell
     captures: list[Capture]
     min_separation_m: float | None  # None when never two live UAVs
-    # Between UAVs in radio range of each other (the separation rule binds there);
-    # None when no two live UAVs were ever in range.
+    # Between UAVs that were in radio range of each other when they decided the
+    # move that brought them there (step k-1): the separation rule binds for
+    # them.  None when no such pair.
     min_separation_in_range_m: float | None = None
-    # Pair-steps with two live UAVs closer than min_safe_distance_m, out of radio range.
+    # Pair-steps with two live UAVs closer than min_safe_distance_m that were out
+    # of radio range at that decision.
     close_out_of_range: int = 0
     modes: dict[str, int] = field(default_factory=dict)  # decisions per mode, and fallbacks
     wall_s: float = 0.0
@@ -124,6 +129,7 @@ def simulate(
     min_sep = np.inf
     min_sep_linked = np.inf
     close_unlinked = 0
+    prev_links = np.zeros((n, n), dtype=bool)
     safe_m = scenario.planner.min_safe_distance_m
     modes: dict[str, int] = {}
     radius = scenario.sensor.footprint_radius
@@ -162,11 +168,14 @@ def simulate(
             d = distances_m(cells[idx], area.cell_m)
             iu = np.triu_indices(len(idx), 1)
             min_sep = min(min_sep, float(d[iu].min()))
-            linked = links[np.ix_(idx, idx)][iu]
+            # The move into these cells was decided at step k-1: the rule binds
+            # for the pairs that heard each other then.
+            linked = prev_links[np.ix_(idx, idx)][iu]
             if linked.any():
                 min_sep_linked = min(min_sep_linked, float(d[iu][linked].min()))
             close_unlinked += int(((d[iu] < safe_m) & ~linked).sum())
 
+        prev_links = links
         # 3. Decide and 4. move: in index order; each sees the plans of the
         # neighbours in range that decided before it (docs/algorithm.md).
         plans: dict[int, tuple[tuple[int, int], ...]] = {}

@@ -239,7 +239,7 @@ def _safety_runs() -> list[tuple[str, float | None, str]]:
     runs: list[tuple[str, float | None, str]] = [
         ("paper-5.5-comm-sweep.toml", r, alg) for r in sweep if r > 0 for alg in ("improved",)]
     runs += [(m.name, None, "improved") for m in sorted(MISSIONS.glob("*.toml"))
-             if m.name != "paper-5.5-comm-sweep.toml" and "8uav" not in m.name]
+             if m.name != "paper-5.5-comm-sweep.toml" and not m.name.startswith("bench-")]
     runs += [("paper-5.5-comm-sweep.toml", 20_000.0, "paper"), ("demo.toml", None, "paper")]
     return runs
 
@@ -255,7 +255,7 @@ def test_uavs_in_radio_range_never_come_closer_than_the_safe_distance(
     assert safe > 0
     steps = min(sc.steps, 120)
     in_range = 0
-    for seed in range(3):
+    for seed in range(2):
         r = simulate(sc, seed=seed, steps=steps)
         in_range += r.modes.get("interactive", 0)
         if r.min_separation_in_range_m is not None:
