@@ -55,15 +55,14 @@ def plot_all(results: list[dict[str, Any]], out: Path) -> list[Path]:
         labels = list(g)
         width = 0.8 / len(labels)
         for i, label in enumerate(labels):
-            rs = g[label]
-            if not all("captures_by_class" in r for r in rs):
-                continue
-            got = np.array([[r["captures_by_class"][c] for c in (1, 2, 3, 4)] for r in rs])
+            # Mission time of the first capture per class; never caught counts as the end.
+            got = np.array([[600 if r["first_capture"][c] is None else r["first_capture"][c]
+                             for c in (1, 2, 3, 4)] for r in g[label]], dtype=float) * STEP_S
             b.bar(np.arange(4) + i * width, got.mean(axis=0), width, yerr=got.std(axis=0),
                   label=label, capsize=2)
         b.set_xticks(np.arange(4) + 0.4 - width / 2, ["class 1", "class 2", "class 3", "class 4"])
-        b.set_ylabel("targets captured by 6000 s (of 3 per class)")
-        b.set_title("§5.2: captures per prior class (mean ± sd)")
+        b.set_ylabel("first capture of the class (s; never = 6000)")
+        b.set_title("§5.2: first capture per prior class (mean ± sd)")
         b.legend(fontsize=8)
         written.append(_save(fig, out / "results-5.2.png"))
 
