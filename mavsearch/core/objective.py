@@ -20,27 +20,26 @@ once counts once (SPEC §1).  Over those cells, with the agent's current maps
 
 Legality: every state along the sequence must lie in the area and be viable
 (:func:`mavsearch.core.grid.viable_states`, so the UAV never flies into a
-corner it cannot turn out of); the first cell (the move that is flown) must
-be at least ``min_safe_distance_m`` from every cell each neighbour occupies
-now or may occupy after the same step (``reach``).  Neighbours move
-simultaneously, so comparing with their current cells alone would let two
-UAVs step into the same cell.  When a neighbour's heading is known (the
-agent learns it from the neighbour's shared snapshot) its reach is its cell
-and the 2m+1 cells its turn limit allows; otherwise the 3 x 3 block around
-it (:func:`reach_cells`).
-Only the first move is flown (receding horizon) and the rest is re-planned,
-so safety is enforced where it matters now.
+corner it cannot turn out of).  Safety against the neighbours heard is a
+hard constraint in tiers (:data:`SAFETY_TIERS`): over the whole horizon
+against each neighbour's planned cells (``plans``, from the neighbours that
+decided first this step) or its current cell, and for the first move against
+every cell an undecided neighbour can reach (:func:`reach_cells`: its cell and
+the 2m+1 moves its heading allows, or the 3 x 3 block).  The objective picks
+among the strictest tier some sequence meets (0 or 1); below that the
+conflict resolution of :meth:`HorizonProblem.fallback_index` decides
+(docs/algorithm.md, "Minimum safe distance and conflict resolution").
 
-Normalisation (SPEC): each term is mapped to [0, 1] by its min and max over
-the legal candidate set, then weighted: autonomous w1 J1 + w2 J2 + w3 J3
-(Eq. 6), interactive adds w4 J4 (Eq. 13).  A term constant over the set
-contributes 0.  One exception: J4's span is floored at one decade of mean
-distance (:data:`J4_SPAN_FLOOR`).  Min-max scaling would otherwise stretch
-the 0.01-decade differences a few moves make to neighbours 30 km away into
-the full [0, 1], so the anti-collision term would push UAVs apart as hard at
-30 km as at 1 km and crowd out the search gains; in the paper's unscaled
-Eq. 13 it barely matters at long range.  With the floor, coverage rises with
-R as the paper's Fig. 9 reports instead of falling beyond 10 km.
+Normalisation (docs/algorithm.md): each term is mapped to [0, 1] by its min
+and max over the legal candidate set, then weighted: autonomous w1 J1 + w2 J2
++ w3 J3 (Eq. 6), interactive adds w4 J4 (Eq. 13).  A term constant over the
+set contributes 0.  Each span is floored (``span_floors``, raw units), so a
+term that hardly varies stays small instead of being stretched to [0, 1].
+J4's floor of one decade (:data:`J4_SPAN_FLOOR`) is in both settings:
+without it the 0.01-decade differences a few moves make to neighbours 30 km
+away would weigh as much as at 1 km.  ``j4_reach_m`` leaves neighbours
+farther than that out of J4.  Ties are broken by ``tie_break``
+(:meth:`HorizonProblem.best_index`).
 Everything is vectorised over sequences and cells.
 """
 
