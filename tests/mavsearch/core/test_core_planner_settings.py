@@ -56,7 +56,7 @@ def test_bad_planner_choices_name_the_field(key: str, value: object, field: str)
 
 @pytest.mark.parametrize("path", MISSIONS, ids=[p.stem for p in MISSIONS])
 def test_every_bundled_mission_says_which_algorithm(path: Path) -> None:
-    assert 'algorithm = "' in path.read_text(encoding="utf-8") or "bench-" in path.name
+    assert 'algorithm = "' in path.read_text(encoding="utf-8")
     assert load_scenario(path).planner.algorithm in PLANNER_ALGORITHMS
 
 
