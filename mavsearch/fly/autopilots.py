@@ -1,10 +1,11 @@
-"""Autopilot dialects, picked from HEARTBEAT.autopilot (PX4 12, ArduPilot 3).
+"""Autopilot dialects, picked from HEARTBEAT.autopilot (PX4 12, ArduPilot 3) and type.
 
 One small class per autopilot knows its mode numbers, how to arm, take off,
-start a mission, loiter and return, and its quirks (SPEC §5; modelled on the
-shape of skybrush-server's ``ext/mavlink/autopilots``: a base class, a
-registry, ``supports_*`` properties).  The runner asks the dialect, never the
-autopilot id.
+start and restart a mission, loiter and return, its speed parameters and its
+quirks (SPEC §5; modelled on the shape of skybrush-server's
+``ext/mavlink/autopilots``: a base class, a registry, ``supports_*``
+properties).  The runner asks the dialect, never the autopilot id or a mode
+name; what each real autopilot did is in docs/architecture.md, "Real autopilots".
 """
 
 from __future__ import annotations
@@ -12,9 +13,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mavsearch.fly import commands
+from mavsearch.fly.commands import Command
 from mavsearch.fly.link import mavlink
 
-Command = tuple[int, tuple[float, ...]]
+# Ways to do one thing, tried in order until one is ACCEPTED; each is a sequence.
+Alternatives = list[tuple[Command, ...]]
 
 # PX4 custom_mode = main << 16 | sub << 24 (px4_custom_mode.h).
 PX4_MAIN = {
@@ -43,18 +47,66 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
+ROTORCRAFT = {
+    mavlink.MAV_TYPE_QUADROTOR,
+    mavlink.MAV_TYPE_HEXAROTOR,
+    mavlink.MAV_TYPE_OCTOROTOR,
+    mavlink.MAV_TYPE_TRICOPTER,
+    mavlink.MAV_TYPE_HELICOPTER,
+}
+
+
+@dataclass(frozen=True)
+class SpeedParams:
+    """Where a vehicle keeps its speeds: the limit a mission must stay under and the
+    cruise we set, each as names (renamed between releases: the first the vehicle
+    has is used) and the unit in m/s (cm/s: 0.01)."""
+
+    limit: tuple[str, ...] = ()
+    limit_unit: float = 1.0
+    cruise: tuple[str, ...] = ()
+    cruise_unit: float = 1.0
+    cruise_is_limit: bool = False  # ArduCopter: WPNAV_SPEED caps AUTO whatever DO_CHANGE_SPEED asks
+    takeoff_alt: tuple[str, ...] = ()
+
+
 @dataclass(frozen=True)
 class Autopilot:
     """Base dialect: plain MAVLink, no custom modes known."""
 
     name: str = "generic"
-    supports_mission_int: bool = True  # asks for items with MISSION_REQUEST_INT
-    supports_reposition: bool = True  # DO_REPOSITION in flight
+    rotorcraft: bool = True
     mission_item0_is_home: bool = False  # ArduPilot: seq 0 is home, first waypoint is 1
     position_zero_until_fix: bool = False  # ArduPilot: 0,0 until the EKF has a fix
+    nan_tolerant: bool = True  # NaN where the spec gives it a meaning (ArduPilot SITL dies)
+    completed_mission_stays_stopped: bool = False  # ArduPilot: restart after each upload
+    stream_params: tuple[str, ...] = ()  # position stream rate (Hz), when asking is refused
+    supports_loiter_radius: bool = False  # NAV_LOITER_RAD (PX4's name)
+
+    @property
+    def takeoff_by_mission(self) -> bool:
+        """ArduPlane: NAV_TAKEOFF works only as a mission item in AUTO."""
+        return False
+
+    @property
+    def yaw_unchanged(self) -> float:
+        """The yaw parameter for "keep the heading mode": NaN by the spec, 0 where NaN kills."""
+        return math.nan if self.nan_tolerant else 0.0
+
+    @property
+    def speed_type(self) -> int:
+        """DO_CHANGE_SPEED's speed type: ground speed (1)."""
+        return 1
+
+    def speed_params(self) -> SpeedParams:
+        return SpeedParams()
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         return f"custom {custom_mode}"
+
+    def in_mission(self, custom_mode: int) -> bool:
+        """Flying the uploaded mission (not merely in some automatic mode)."""
+        return False
 
     @staticmethod
     def is_armed(base_mode: int) -> bool:
@@ -65,22 +117,25 @@ class Autopilot:
         return []
 
     def arm(self) -> Command:
-        return mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)
+        return commands.arm()
 
-    def takeoff(self, alt_amsl_m: float) -> Command:
+    def takeoff(self, home_amsl_m: float, alt_rel_m: float) -> Command:
         # Param 7 is AMSL for PX4 and for the spec's NAV_TAKEOFF in a COMMAND_LONG.
-        nan = math.nan
-        return mavlink.MAV_CMD_NAV_TAKEOFF, (nan, 0.0, 0.0, nan, nan, nan, alt_amsl_m)
+        return commands.takeoff(home_amsl_m + alt_rel_m, yaw=self.yaw_unchanged)
 
-    def start_mission(self) -> list[Command]:
+    def start_mission(self) -> Alternatives:
         """Ways to start the uploaded mission, tried in order until one is ACCEPTED."""
-        return [(mavlink.MAV_CMD_MISSION_START, (0.0, 0.0))]
+        return [(commands.mission_start(),)]
 
-    def loiter(self) -> list[Command]:
-        return [(mavlink.MAV_CMD_NAV_LOITER_UNLIM, ())]
+    def restart_mission(self) -> Alternatives:
+        """Ways to run a new mission on a vehicle whose last one completed."""
+        return self.start_mission()
 
-    def rtl(self) -> list[Command]:
-        return [(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, ())]
+    def loiter(self) -> Alternatives:
+        return [(commands.loiter_unlimited(),)]
+
+    def rtl(self) -> Alternatives:
+        return [(commands.return_to_launch(),)]
 
     def first_waypoint_seq(self) -> int:
         return 1 if self.mission_item0_is_home else 0
@@ -89,6 +144,7 @@ class Autopilot:
 @dataclass(frozen=True)
 class Px4(Autopilot):
     name: str = "PX4"
+    supports_loiter_radius: bool = True
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         main = (custom_mode >> 16) & 0xFF
@@ -98,22 +154,24 @@ class Px4(Autopilot):
             return f"AUTO.{PX4_AUTO_SUB.get(sub, f'sub{sub}')}"
         return name
 
-    def _set_mode(self, main: int, sub: int) -> Command:
-        return mavlink.MAV_CMD_DO_SET_MODE, (
-            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-            float(main),
-            float(sub),
-        )
+    def in_mission(self, custom_mode: int) -> bool:
+        return (custom_mode >> 16) & 0xFF == 4 and (custom_mode >> 24) & 0xFF == 4
 
-    def start_mission(self) -> list[Command]:
+    def speed_params(self) -> SpeedParams:
+        if self.rotorcraft:
+            return SpeedParams(("MPC_XY_VEL_MAX",), 1.0, ("MPC_XY_CRUISE",), 1.0,
+                               takeoff_alt=("MIS_TAKEOFF_ALT",))
+        return SpeedParams(("FW_AIRSPD_MAX",), 1.0, (), 1.0, takeoff_alt=("MIS_TAKEOFF_ALT",))
+
+    def start_mission(self) -> Alternatives:
         # MAVSDK's way first (DO_SET_MODE 1, 4, 4 = AUTO.MISSION), MAVProxy users' way second.
-        return [self._set_mode(4, 4), (mavlink.MAV_CMD_MISSION_START, (0.0, 0.0))]
+        return [(commands.set_mode(4, 4),), (commands.mission_start(),)]
 
-    def loiter(self) -> list[Command]:
-        return [self._set_mode(4, 3)]
+    def loiter(self) -> Alternatives:
+        return [(commands.set_mode(4, 3),)]
 
-    def rtl(self) -> list[Command]:
-        return [self._set_mode(4, 5), (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, ())]
+    def rtl(self) -> Alternatives:
+        return [(commands.set_mode(4, 5),), (commands.return_to_launch(),)]
 
 
 # ArduPilot plain mode numbers per vehicle type (ArduPlane / ArduCopter).
@@ -124,53 +182,72 @@ ARDUCOPTER_MODES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL
 @dataclass(frozen=True)
 class ArduPilot(Autopilot):
     name: str = "ArduPilot"
-    supports_mission_int: bool = False
+    rotorcraft: bool = False
     mission_item0_is_home: bool = True
     position_zero_until_fix: bool = True
-    copter: bool = False
+    nan_tolerant: bool = False
+    completed_mission_stays_stopped: bool = True
+    # 4.7 renamed SRn_* to MAVn_*; the rate is Hz.
+    stream_params: tuple[str, ...] = ("MAV1_POSITION", "SR0_POSITION")
+
+    @property
+    def copter(self) -> bool:
+        return self.rotorcraft
+
+    @property
+    def takeoff_by_mission(self) -> bool:
+        return not self.rotorcraft
+
+    @property
+    def speed_type(self) -> int:
+        # ArduPlane reads type 1 (ground speed) as a minimum ground speed: ask for airspeed.
+        return 1 if self.rotorcraft else 0
+
+    def speed_params(self) -> SpeedParams:
+        if self.rotorcraft:
+            return SpeedParams((), 1.0, ("WPNAV_SPEED",), 0.01, cruise_is_limit=True)
+        return SpeedParams(("AIRSPEED_MAX", "ARSPD_FBW_MAX"), 1.0,
+                           ("AIRSPEED_CRUISE",), 1.0)
 
     @property
     def modes(self) -> dict[int, str]:
-        return ARDUCOPTER_MODES if self.copter else ARDUPLANE_MODES
+        return ARDUCOPTER_MODES if self.rotorcraft else ARDUPLANE_MODES
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         return self.modes.get(custom_mode, f"mode {custom_mode}")
 
+    def in_mission(self, custom_mode: int) -> bool:
+        return self.modes.get(custom_mode) == "AUTO"
+
     def _mode(self, name: str) -> Command:
         number = {v: k for k, v in self.modes.items()}[name]
-        return mavlink.MAV_CMD_DO_SET_MODE, (
-            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-            float(number),
-        )
+        return commands.set_mode(float(number))
 
     def before_arm(self) -> list[Command]:
-        # ArduCopter takes off from GUIDED; ArduPlane's NAV_TAKEOFF works from its mission
-        # and is not driven here (documented as untested).
-        return [self._mode("GUIDED")] if self.copter else []
+        # ArduCopter takes off from GUIDED; ArduPlane from its mission (takeoff_by_mission).
+        return [self._mode("GUIDED")] if self.rotorcraft else []
 
-    def start_mission(self) -> list[Command]:
-        return [self._mode("AUTO"), (mavlink.MAV_CMD_MISSION_START, (0.0, 0.0))]
+    def takeoff(self, home_amsl_m: float, alt_rel_m: float) -> Command:
+        # ArduCopter reads param7 as metres above home.
+        return commands.takeoff(alt_rel_m, yaw=0.0)
 
-    def loiter(self) -> list[Command]:
-        return [self._mode("LOITER")]
+    def start_mission(self) -> Alternatives:
+        # MISSION_START also runs a mission that is already loaded in AUTO; DO_SET_MODE AUTO
+        # while in AUTO returns early, so the mode way goes through LOITER first.
+        return [(commands.mission_start(),), (self._mode("LOITER"), self._mode("AUTO"))]
 
-    def rtl(self) -> list[Command]:
-        return [self._mode("RTL")]
+    def loiter(self) -> Alternatives:
+        return [(self._mode("LOITER"),)]
 
-
-ROTORCRAFT = {
-    mavlink.MAV_TYPE_QUADROTOR,
-    mavlink.MAV_TYPE_HEXAROTOR,
-    mavlink.MAV_TYPE_OCTOROTOR,
-    mavlink.MAV_TYPE_TRICOPTER,
-    mavlink.MAV_TYPE_HELICOPTER,
-}
+    def rtl(self) -> Alternatives:
+        return [(self._mode("RTL"),)]
 
 
 def dialect_for(autopilot: int, mav_type: int) -> Autopilot:
-    """The registry: HEARTBEAT.autopilot (and type, for ArduPilot) -> dialect."""
+    """The registry: HEARTBEAT.autopilot and type -> dialect."""
+    rotor = mav_type in ROTORCRAFT
     if autopilot == mavlink.MAV_AUTOPILOT_PX4:
-        return Px4()
+        return Px4(rotorcraft=rotor)
     if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ArduPilot(copter=mav_type in ROTORCRAFT)
-    return Autopilot()
+        return ArduPilot(rotorcraft=rotor)
+    return Autopilot(rotorcraft=rotor)

@@ -1,12 +1,28 @@
-"""Commands (COMMAND_LONG -> COMMAND_ACK) and parameter sets, via the handshake helper."""
+"""Commands: the one place each command is built, and COMMAND_LONG/INT -> COMMAND_ACK.
+
+Builders (:func:`arm`, :func:`takeoff`, :func:`set_mode`, ...) give every
+parameter its meaning from the MAVLink spec: an unused parameter is 0, NaN
+only where the command defines it ("yaw unchanged"); the caller says whether
+its autopilot tolerates even that (ArduPilot SITL traps floating-point
+exceptions, so a NaN kills it: docs/architecture.md, "Real autopilots").
+
+Sending: a retry bumps ``confirmation``; COMMAND_ACK IN_PROGRESS extends the
+wait instead of re-sending; replies addressed to another ground station are
+not ours.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
-from mavsearch.fly.handshake import Expectations, request
+from mavsearch.fly.handshake import Expectations, HandshakeTimeout, addressed_to, request
 from mavsearch.fly.link import AUTOPILOT_COMPID, VehicleLink, mavlink
+
+IN_PROGRESS_LIMIT = 60  # IN_PROGRESS acks that may extend one command's wait
 
 
 class CommandFailed(RuntimeError):
@@ -15,27 +31,120 @@ class CommandFailed(RuntimeError):
     def __init__(self, command: int, result: int, url: str) -> None:
         self.command = command
         self.result = result
-        cmd = mavlink.enums["MAV_CMD"].get(command)
-        res = mavlink.enums["MAV_RESULT"].get(result)
-        super().__init__(f"{url}: {cmd.name if cmd else command} -> {res.name if res else result}")
+        super().__init__(f"{url}: {command_name(command)} -> {result_name(result)}")
 
 
-def _params(params: Sequence[float]) -> list[float]:
-    # MAVSDK sends unused params as NaN; we do the same so vehicles see one convention.
-    out = [float(p) for p in params][:7]
-    return out + [math.nan] * (7 - len(out))
+class Command(NamedTuple):
+    """One command and its seven parameters (unused ones 0)."""
+
+    command: int
+    params: tuple[float, ...]
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry else str(command)
+
+
+def result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry else str(result)
+
+
+def build(command: int, *params: float) -> Command:
+    """``command`` with ``params`` first, the rest 0 (the spec's "unused")."""
+    p = [float(x) for x in params][:7]
+    return Command(command, tuple(p + [0.0] * (7 - len(p))))
+
+
+# ---------------------------------------------------------------------- builders
+
+
+def arm(on: bool = True) -> Command:
+    """COMPONENT_ARM_DISARM: param2 0 = obey the vehicle's checks (21196 would force)."""
+    return build(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
+
+
+def takeoff(alt_m: float, *, yaw: float = math.nan) -> Command:
+    """NAV_TAKEOFF: param4 yaw (NaN = unchanged), param7 altitude in the frame the
+    autopilot reads (PX4: AMSL; ArduCopter: above home)."""
+    return build(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, yaw, 0.0, 0.0, alt_m)
+
+
+def set_mode(custom_main: float, custom_sub: float = 0.0) -> Command:
+    """DO_SET_MODE with a custom mode (PX4: main, sub; ArduPilot: the mode number)."""
+    return build(mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                 custom_main, custom_sub)
+
+
+def mission_start(first: int = 0, last: int = 0) -> Command:
+    """MISSION_START from item ``first`` (0, 0 = the whole mission from its current item)."""
+    return build(mavlink.MAV_CMD_MISSION_START, float(first), float(last))
+
+
+def change_speed(speed_mps: float, speed_type: int = 1) -> Command:
+    """DO_CHANGE_SPEED: type (0 airspeed, 1 ground speed), speed, throttle -1 = unchanged."""
+    return build(mavlink.MAV_CMD_DO_CHANGE_SPEED, float(speed_type), speed_mps, -1.0)
+
+
+def reposition(speed_mps: float, *, yaw: float = math.nan) -> Command:
+    """DO_REPOSITION (a COMMAND_INT: lat/lon/alt go with it): speed, switch to guided."""
+    return build(mavlink.MAV_CMD_DO_REPOSITION, speed_mps,
+                 float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), 0.0, yaw)
+
+
+def loiter_unlimited() -> Command:
+    return build(mavlink.MAV_CMD_NAV_LOITER_UNLIM)
+
+
+def return_to_launch() -> Command:
+    return build(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+
+def message_interval(msg_id: int, rate_hz: float) -> Command:
+    """SET_MESSAGE_INTERVAL: param3 must be 0 (ArduPilot denies anything else)."""
+    return build(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz)
+
+
+def image_start_capture(interval_s: float) -> Command:
+    return build(mavlink.MAV_CMD_IMAGE_START_CAPTURE, 0.0, interval_s, 0.0)
+
+
+# ---------------------------------------------------------------------- sending
+
+
+def ours(link: VehicleLink) -> Callable[[object], bool]:
+    """The predicate "addressed to this link's ground station"."""
+    me = (link.mav.srcSystem, link.mav.srcComponent)
+    return lambda msg: addressed_to(msg, me)
 
 
 async def _acked(link: VehicleLink, expectations: Expectations, command: int,
                  send: Callable[[int], None], timeout_s: float, retries: int,
                  check: bool) -> int:
-    """Send (retrying) until the final COMMAND_ACK for ``command``; IN_PROGRESS is skipped."""
+    """Send (retrying) until the final COMMAND_ACK for ``command``; IN_PROGRESS waits on."""
+    mine = ours(link)
     ack = await request(expectations, send, "COMMAND_ACK", {"command": command},
-                        lambda m: m.result != mavlink.MAV_RESULT_IN_PROGRESS,
-                        timeout_s=timeout_s, retries=retries)
+                        lambda m: mine(m) and m.result != mavlink.MAV_RESULT_IN_PROGRESS,
+                        progress=lambda m: mine(m) and m.result == mavlink.MAV_RESULT_IN_PROGRESS,
+                        progress_limit=IN_PROGRESS_LIMIT, timeout_s=timeout_s, retries=retries)
     if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
         raise CommandFailed(command, ack.result, link.url)
     return int(ack.result)
+
+
+async def send_command(
+    link: VehicleLink,
+    expectations: Expectations,
+    cmd: Command,
+    *,
+    timeout_s: float = 0.5,
+    retries: int = 4,
+    check: bool = True,
+) -> int:
+    """:func:`command_long` for a built :class:`Command`."""
+    return await command_long(link, expectations, cmd.command, cmd.params,
+                              timeout_s=timeout_s, retries=retries, check=check)
 
 
 async def command_long(
@@ -50,11 +159,10 @@ async def command_long(
 ) -> int:
     """Send COMMAND_LONG and await its COMMAND_ACK; returns the MAV_RESULT.
 
-    A retry bumps ``confirmation`` as the spec asks.  IN_PROGRESS acks are
-    skipped (the final one follows).  With ``check`` a result other than
-    ACCEPTED raises :class:`CommandFailed`.
+    Missing parameters are 0.  With ``check`` a result other than ACCEPTED
+    raises :class:`CommandFailed`.
     """
-    p = _params(params)
+    p = build(command, *params).params
     target = link.sysid or 0
 
     def send(attempt: int) -> None:
@@ -63,6 +171,34 @@ async def command_long(
         )
 
     return await _acked(link, expectations, command, send, timeout_s, retries, check)
+
+
+async def command_int(
+    link: VehicleLink,
+    expectations: Expectations,
+    cmd: Command,
+    lat: float,
+    lon: float,
+    alt: float,
+    *,
+    frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    timeout_s: float = 0.5,
+    retries: int = 4,
+    check: bool = True,
+) -> int:
+    """COMMAND_INT (lat/lon as 1e-7 degrees, no float32 rounding) and its COMMAND_ACK."""
+    p = cmd.params[:4]
+    target = link.sysid or 0
+    x, y = round(lat * 1e7), round(lon * 1e7)
+
+    def send(_attempt: int) -> None:
+        link.send(link.mav.command_int_encode(target, AUTOPILOT_COMPID, frame, cmd.command, 0, 0,
+                                              *p, x, y, alt))
+
+    return await _acked(link, expectations, cmd.command, send, timeout_s, retries, check)
+
+
+# ---------------------------------------------------------------------- parameters
 
 
 async def param_set(
@@ -92,27 +228,124 @@ async def param_set(
     return float(reply.param_value)
 
 
-async def command_int(
+async def param_get(
     link: VehicleLink,
     expectations: Expectations,
-    command: int,
-    params: Sequence[float],
-    lat: float,
-    lon: float,
-    alt: float,
+    name: str,
     *,
-    frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    timeout_s: float = 0.5,
-    retries: int = 4,
-    check: bool = True,
-) -> int:
-    """COMMAND_INT (lat/lon as 1e-7 degrees, no float32 rounding) and its COMMAND_ACK."""
-    p = _params(params)[:4]
+    timeout_s: float = 0.4,
+    retries: int = 2,
+) -> float | None:
+    """PARAM_REQUEST_READ by name; None if the vehicle has no such parameter (no answer)."""
     target = link.sysid or 0
-    x, y = round(lat * 1e7), round(lon * 1e7)
+    with contextlib.suppress(HandshakeTimeout):
+        reply = await request(
+            expectations,
+            lambda _n: link.send(link.mav.param_request_read_encode(
+                target, AUTOPILOT_COMPID, name.encode(), -1)),
+            "PARAM_VALUE",
+            predicate=lambda m: m.param_id.rstrip("\x00") == name,
+            timeout_s=timeout_s,
+            retries=retries,
+        )
+        return float(reply.param_value)
+    return None
 
-    def send(_attempt: int) -> None:
-        link.send(link.mav.command_int_encode(target, AUTOPILOT_COMPID, frame, command, 0, 0,
-                                              *p, x, y, alt))
 
-    return await _acked(link, expectations, command, send, timeout_s, retries, check)
+async def first_param(link: VehicleLink, expectations: Expectations,
+                      names: Sequence[str]) -> tuple[str, float] | None:
+    """The first of ``names`` the vehicle has (parameters renamed between releases)."""
+    for name in names:
+        value = await param_get(link, expectations, name)
+        if value is not None:
+            return name, value
+    return None
+
+
+# ---------------------------------------------------------------------- alternatives
+
+# Results that mean "not now" (PX4 validates a fresh mission for about a second after
+# its ACK: DO_SET_MODE is TEMPORARILY_REJECTED, MISSION_START DENIED meanwhile).
+NOT_YET = frozenset({mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED})
+
+
+async def perform(
+    link: VehicleLink,
+    expectations: Expectations,
+    alternatives: Sequence[Sequence[Command]],
+    *,
+    patience_s: float = 0.0,
+    pause_s: float = 0.2,
+    retries: int = 4,
+) -> None:
+    """Do one of ``alternatives`` (each a sequence of commands), tried in order.
+
+    While the answers are "not now" (:data:`NOT_YET`) the whole list is tried
+    again, for up to ``patience_s`` of the vehicle's time, ``pause_s`` of its
+    time apart; then the last failure is raised.
+    """
+    start = link.vehicle_time_s
+    while True:
+        last: Exception | None = None
+        not_yet = False
+        for steps in alternatives:
+            try:
+                for cmd in steps:
+                    await send_command(link, expectations, cmd, retries=retries)
+                return
+            except CommandFailed as exc:
+                last = exc
+                not_yet = not_yet or exc.result in NOT_YET
+            except HandshakeTimeout as exc:
+                last = exc
+        assert last is not None
+        if not not_yet or link.vehicle_time_s - start >= patience_s:
+            raise last
+        mark = link.vehicle_time_s
+        for _ in range(500):  # at most 5 s of wall time, whatever the vehicle's clock does
+            if link.vehicle_time_s - mark >= pause_s:
+                break
+            await asyncio.sleep(0.01)
+
+
+# ---------------------------------------------------------------------- streams
+
+
+async def ask_stream(
+    link: VehicleLink,
+    expectations: Expectations,
+    msg_id: int,
+    rate_hz: float,
+    *,
+    data_stream: int,
+    stream_params: Sequence[str] = (),
+    arrived: asyncio.Event | None = None,
+    wait_s: float = 2.0,
+) -> str:
+    """Ask for ``msg_id`` at ``rate_hz``; returns how it was asked.
+
+    SET_MESSAGE_INTERVAL first (param3 0: ArduPilot denies anything else); if it
+    is refused, unanswered, or accepted but nothing ``arrived`` within
+    ``wait_s``, the older ways too: REQUEST_DATA_STREAM for ``data_stream`` and
+    the autopilot's stream-rate parameters (ArduPilot MAV1_POSITION / SR0_POSITION).
+    """
+    try:
+        result = await send_command(link, expectations, message_interval(msg_id, rate_hz),
+                                    retries=1, check=False)
+    except HandshakeTimeout:
+        result = None
+    if result == mavlink.MAV_RESULT_ACCEPTED:
+        if arrived is None:
+            return "SET_MESSAGE_INTERVAL"
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(arrived.wait(), wait_s)
+        if arrived.is_set():
+            return "SET_MESSAGE_INTERVAL"
+    how = "REQUEST_DATA_STREAM"
+    link.send(link.mav.request_data_stream_encode(link.sysid or 0, AUTOPILOT_COMPID,
+                                                  data_stream, max(1, round(rate_hz)), 1))
+    for name in stream_params:
+        with contextlib.suppress(HandshakeTimeout):
+            await param_set(link, expectations, name, max(1, round(rate_hz)), retries=1)
+            return f"{how} and {name}"
+    return how

@@ -11,7 +11,6 @@ its step time; ``--dispatch reposition``: one DO_REPOSITION to the decided cell.
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -21,7 +20,14 @@ from mavsearch.fly.craft import SEARCHING, Craft, Position
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
 from mavsearch.fly.link import mavlink
-from mavsearch.fly.mission_protocol import MissionItem, MissionRejected, change_speed, waypoint
+from mavsearch.fly.mission_protocol import (
+    MissionItem,
+    MissionRejected,
+    change_speed,
+    home_item,
+    loiter_unlimited,
+    waypoint,
+)
 from mavsearch.geo import GridGeo, distance_m
 from mavsearch.scenario import Scenario
 
@@ -89,40 +95,75 @@ def leg_speeds(plan: Plan, state: UavState, position: Position | None, cruise_mp
 
 
 def mission_items(cells: Sequence[tuple[int, int]], speeds: Sequence[float], geo: GridGeo,
-                  altitude_m: float, accept_m: float) -> list[MissionItem]:
-    """DO_CHANGE_SPEED then the waypoint at the cell centre, for each cell."""
+                  altitude_m: float, accept_m: float, *, speed_type: int = 1,
+                  yaw: float = 0.0) -> list[MissionItem]:
+    """DO_CHANGE_SPEED then the waypoint at the cell centre, for each cell; then an
+    unlimited loiter over the last one, so that a mission the next decision does not
+    replace in time never ends into the autopilot's mission-end behaviour (RTL, stop)."""
     items: list[MissionItem] = []
     for cell, speed in zip(cells, speeds, strict=True):
         lat, lon = geo.cell_center_latlon(*cell)
-        items.append(change_speed(speed))
-        items.append(waypoint(lat, lon, altitude_m, accept_m))
+        items.append(change_speed(speed, speed_type))
+        items.append(waypoint(lat, lon, altitude_m, accept_m, yaw=yaw))
+    last = items[-1]
+    items.append(loiter_unlimited(last.lat, last.lon, altitude_m))
     return items
+
+
+START_PATIENCE_S = 10.0  # vehicle seconds a fresh mission may be "not startable yet" (PX4 ~1 s)
 
 
 async def upload(craft: Craft, items: list[MissionItem]) -> mission_protocol.UploadResult:
     """Upload ``items`` as the craft's mission (behind a home item where its autopilot
     takes item 0 for home), counting the upload and its retries on the craft."""
-    if craft.dialect.mission_item0_is_home:
-        pos = craft.position
-        home = waypoint(pos.lat, pos.lon, 0.0) if pos else waypoint(0.0, 0.0, 0.0)
-        items = [home, *items]
-    res = await mission_protocol.upload_mission(craft.link, craft.expectations, items)
+    res = await mission_protocol.upload_mission(craft.link, with_home(craft, items))
     craft.uploads += 1
     craft.upload_retries += res.attempts - 1 + res.resent
     return res
 
 
+def with_home(craft: Craft, items: list[MissionItem]) -> list[MissionItem]:
+    """The items as the autopilot numbers them: behind home where it keeps home at 0."""
+    if not craft.dialect.mission_item0_is_home:
+        return list(items)
+    pos = craft.position
+    home = home_item(pos.lat, pos.lon, pos.alt_amsl_m - pos.rel_alt_m) if pos else \
+        home_item(0.0, 0.0, 0.0)
+    return [home, *items]
+
+
+def in_mission(craft: Craft) -> bool:
+    hb = craft.link.heartbeat
+    return hb is not None and craft.dialect.in_mission(hb.custom_mode)
+
+
+async def fly_mission(craft: Craft, items: list[MissionItem], *,
+                      start: bool = False) -> mission_protocol.UploadResult:
+    """Upload ``items`` and fly them from the first: set the current item (confirmed by
+    MISSION_CURRENT on that item or, past DO items the autopilot ran at once, on the
+    first NAV item), then start the mission if asked, if the vehicle is not flying
+    its mission, or if its autopilot leaves a completed mission stopped (ArduPilot:
+    a new upload and MISSION_SET_CURRENT only move the index)."""
+    res = await upload(craft, items)
+    first = craft.dialect.first_waypoint_seq()
+    nav = mission_protocol.first_nav(with_home(craft, items), first)
+    link, exp = craft.link, craft.expectations
+    cur = await mission_protocol.set_current(link, exp, first, upto=nav, retries=2)
+    state = getattr(cur, "mission_state", 0)  # MAVLink 2 extension: 0 = not reported
+    stopped = craft.dialect.completed_mission_stays_stopped and \
+        state in (0, mavlink.MISSION_STATE_COMPLETE)
+    if start or stopped or not in_mission(craft):
+        alternatives = craft.dialect.restart_mission() if stopped else \
+            craft.dialect.start_mission()
+        await commands.perform(link, exp, alternatives, patience_s=START_PATIENCE_S)
+    return res
+
+
 async def start_mission(craft: Craft) -> None:
-    """Switch the craft to mission mode, trying its autopilot's ways in turn."""
-    last: Exception | None = None
-    for cmd, params in craft.dialect.start_mission():
-        try:
-            await commands.command_long(craft.link, craft.expectations, cmd, params)
-            return
-        except (HandshakeTimeout, commands.CommandFailed) as exc:
-            last = exc
-    assert last is not None
-    raise last
+    """Switch the craft to mission mode, trying its autopilot's ways in turn and again
+    while it says "not yet" (PX4 validates a fresh mission for about a second)."""
+    await commands.perform(craft.link, craft.expectations, craft.dialect.start_mission(),
+                           patience_s=START_PATIENCE_S)
 
 
 class Dispatcher:
@@ -165,17 +206,16 @@ class Dispatcher:
                     spec = self.scenario.vehicles[c.index]
                     speeds = self._leg_speeds(c, plan)
                     items = mission_items(plan.cells, speeds, self.geo, spec.altitude_m,
-                                          ACCEPT_CELLS * self.scenario.area.cell_m)
-                    res = await upload(c, items)
+                                          ACCEPT_CELLS * self.scenario.area.cell_m,
+                                          speed_type=c.dialect.speed_type,
+                                          yaw=c.dialect.yaw_unchanged)
+                    # Fly the new mission from its first item, whatever the autopilot keeps.
+                    res = await fly_mission(c, items)
                     self.log.write("upload", vehicle=c.number, step=plan.k, items=len(items),
                                    attempts=res.attempts, resent=res.resent,
                                    cells=[list(x) for x in plan.cells],
-                                   speeds=[round(i.param2, 2) for i in items[::2]])
-                    # Fly the new mission from its first item, whatever the autopilot keeps.
-                    first = c.dialect.first_waypoint_seq()
-                    await mission_protocol.set_current(c.link, c.expectations, first, retries=2)
-                    if plan.k == 0 and not c.mode.endswith("MISSION"):
-                        await start_mission(c)
+                                   speeds=[round(i.param2, 2) for i in items
+                                           if i.command == mavlink.MAV_CMD_DO_CHANGE_SPEED])
             except (HandshakeTimeout, MissionRejected, commands.CommandFailed) as exc:
                 c.upload_failures += 1
                 self.log.write("upload", vehicle=c.number, step=plan.k, failed=str(exc))
@@ -189,9 +229,9 @@ class Dispatcher:
         spec = self.scenario.vehicles[c.index]
         lat, lon = self.geo.cell_center_latlon(*plan.cells[0])
         speed = self._leg_speeds(c, plan)[0]
-        await commands.command_int(c.link, c.expectations, mavlink.MAV_CMD_DO_REPOSITION,
-                                   (speed, float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE),
-                                    0.0, math.nan), lat, lon, spec.altitude_m)
+        await commands.command_int(c.link, c.expectations,
+                                   commands.reposition(speed, yaw=c.dialect.yaw_unchanged),
+                                   lat, lon, spec.altitude_m)
         c.uploads += 1
         self.log.write("upload", vehicle=c.number, step=plan.k, reposition=list(plan.cells[0]),
                        speed=round(speed, 2))

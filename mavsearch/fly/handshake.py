@@ -22,6 +22,15 @@ Message = Any
 Predicate = Callable[[Message], bool]
 
 
+def addressed_to(msg: Message, me: tuple[int, int]) -> bool:
+    """A reply is for ``me`` (system, component) unless it names another target
+    (0 = broadcast; old autopilots leave COMMAND_ACK's target fields 0).  What a
+    vehicle says to another ground station on the same link is never ours."""
+    ts = getattr(msg, "target_system", 0)
+    tc = getattr(msg, "target_component", 0)
+    return ts in (0, me[0]) and tc in (0, me[1])
+
+
 class HandshakeTimeout(TimeoutError):
     """No matching reply after all retries."""
 
@@ -81,23 +90,43 @@ async def request(
     fields: dict[str, Any] | None = None,
     predicate: Predicate | None = None,
     *,
+    progress: Predicate | None = None,
+    progress_limit: int = 0,
     timeout_s: float = 0.5,
     retries: int = 3,
 ) -> Message:
     """Send (``send(attempt)``, attempt = 0, 1, ...) and await the matching reply.
 
     The expectation is registered before sending so that a reply that comes
-    back at once cannot be missed.  ``send=None`` only waits.  Raises
-    :class:`HandshakeTimeout` after ``1 + retries`` attempts.
+    back at once cannot be missed.  ``send=None`` only waits.  A message of
+    ``types``/``fields`` that satisfies ``progress`` (e.g. COMMAND_ACK
+    IN_PROGRESS) means the request arrived: from then on a silence extends
+    the wait instead of re-sending, at most ``progress_limit`` times.  Raises :class:`HandshakeTimeout` after
+    ``1 + retries`` silent attempts.
     """
-    fut = expectations.expect(types, fields, predicate)
+    heard = 0
+
+    def check(msg: Message) -> bool:
+        nonlocal heard
+        if progress is not None and progress(msg):
+            heard += 1
+            return False
+        return predicate is None or bool(predicate(msg))
+
+    fut = expectations.expect(types, fields, check)
     try:
-        for attempt in range(retries + 1):
+        attempt, extended = 0, 0
+        while attempt <= retries:
             if send is not None:
                 send(attempt)
-            done, _ = await asyncio.wait({fut}, timeout=timeout_s)
-            if done:
-                return fut.result()
+            while True:
+                done, _ = await asyncio.wait({fut}, timeout=timeout_s)
+                if done:
+                    return fut.result()
+                if not heard or extended >= progress_limit:
+                    break
+                extended += 1  # the vehicle is working on it: wait on, do not re-send
+            attempt += 1
         names = "/".join(sorted([types] if isinstance(types, str) else types))
         raise HandshakeTimeout(f"no {names} after {retries + 1} tries")
     finally:

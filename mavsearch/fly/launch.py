@@ -16,14 +16,21 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from mavsearch.fly import commands, mission_protocol
+from mavsearch.fly import commands
 from mavsearch.fly.autopilots import ROTORCRAFT
 from mavsearch.fly.craft import READY, Craft, Position
-from mavsearch.fly.dispatch import start_mission, upload
+from mavsearch.fly.dispatch import fly_mission
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
 from mavsearch.fly.link import mavlink
-from mavsearch.fly.mission_protocol import MissionRejected, change_speed, waypoint
+from mavsearch.fly.mission_protocol import (
+    MissionRejected,
+    change_speed,
+    loiter_unlimited,
+    takeoff_item,
+    waypoint,
+)
+from mavsearch.fly.readiness import Readiness
 from mavsearch.geo import GridGeo, distance_m
 from mavsearch.scenario import Area, Scenario, VehicleSpec
 
@@ -78,52 +85,176 @@ def distance_to(p: Position | None, point: tuple[float, float]) -> float:
     return math.inf if p is None else distance_m(p.lat, p.lon, *point)
 
 
-async def until(cond: Callable[[], bool], what: str, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
+async def until(cond: Callable[[], bool], what: str, craft: Craft, vehicle_s: float,
+                stall_s: float) -> None:
+    """Wait for ``cond``, for at most ``vehicle_s`` of the vehicle's own time (so a limit
+    that stands for flight holds at every speed-up), or ``stall_s`` wall seconds in
+    which the vehicle's clock does not move (silent or stopped)."""
+    link = craft.link
+    start = mark = link.vehicle_time_s
+    moved = time.monotonic()
     while not cond():
-        if time.monotonic() > deadline:
-            raise FlyError(f"{what} within {timeout_s:g} s")
+        now = link.vehicle_time_s
+        if now != mark:
+            mark, moved = now, time.monotonic()
+        if now - start > vehicle_s:
+            raise FlyError(f"{what} within {vehicle_s:.0f} s of its time")
+        if time.monotonic() - moved > stall_s:
+            raise FlyError(f"{what}: its clock stood still for {stall_s:g} s")
         await asyncio.sleep(0.01)
+
+
+async def vehicle_sleep(craft: Craft, vehicle_s: float, stall_s: float = 5.0) -> None:
+    """Sleep ``vehicle_s`` of the vehicle's time (bounded in wall time by ``stall_s``
+    without its clock moving)."""
+    t = craft.link.vehicle_time_s + vehicle_s
+    with contextlib.suppress(FlyError):
+        await until(lambda: craft.link.vehicle_time_s >= t, "sleep", craft, 2 * vehicle_s + 1,
+                    stall_s)
+
+
+def flight_time_s(distance_m: float, speed_mps: float, slack_s: float = 60.0) -> float:
+    """A vehicle-time limit for flying ``distance_m``: at half the speed, plus slack."""
+    return distance_m / max(0.5 * speed_mps, 0.1) + slack_s
+
+
+# ---------------------------------------------------------------------- speed
+
+
+async def fit_speed(craft: Craft, spec: VehicleSpec, log: FlightLog) -> None:
+    """Read the vehicle's speed limits, set its cruise to the mission's, and refuse
+    (:class:`FlyError`, one line: vehicle, its limit, the mission's need) a mission
+    it cannot fly, before take-off.  Parameters it does not have are skipped."""
+    link, exp, d = craft.link, craft.expectations, craft.dialect
+    sp = d.speed_params()
+    need = spec.speed_mps
+    who = f"vehicle {craft.number} ({link.url}, {d.name} {'copter' if d.rotorcraft else 'plane'})"
+    if sp.takeoff_alt:
+        got = await commands.first_param(link, exp, sp.takeoff_alt)
+        if got is not None:
+            log.write("note", text=f"vehicle {craft.number}: {got[0]} = {got[1]:g} m "
+                                   f"(take-off to {spec.altitude_m:g} m is commanded)")
+    if sp.limit:
+        got = await commands.first_param(link, exp, sp.limit)
+        if got is not None and got[1] * sp.limit_unit + 1e-6 < need:
+            raise FlyError(f"{who}: {got[0]} = {got[1] * sp.limit_unit:g} m/s, the mission "
+                           f"needs {need:g} m/s (speed_mps)")
+    if not sp.cruise:
+        return
+    got = await commands.first_param(link, exp, sp.cruise)
+    if got is None:
+        return
+    name = got[0]
+    # Where the cruise is also the ceiling (ArduCopter in AUTO), leave room for the legs
+    # that catch up (dispatch trims up to 1.5x cruise).
+    want = (1.5 if sp.cruise_is_limit else 1.0) * need
+    try:
+        held = await commands.param_set(link, exp, name, want / sp.cruise_unit, retries=2)
+    except HandshakeTimeout:
+        held = got[1]
+    held_mps = held * sp.cruise_unit
+    log.write("note", text=f"vehicle {craft.number}: {name} = {held_mps:g} m/s")
+    if sp.cruise_is_limit and held_mps + 1e-6 < need:
+        raise FlyError(f"{who}: {name} = {held_mps:g} m/s (it would not take {want:g}), the "
+                       f"mission needs {need:g} m/s (speed_mps)")
+
+
+# ---------------------------------------------------------------------- arming
+
+
+async def arm_when_ready(craft: Craft, ready: Readiness, say: Callable[[str], None],
+                         limit_s: float, stall_s: float) -> None:
+    """Arm once the vehicle says it is ready, retrying; after ``limit_s`` of its time,
+    :class:`FlyError` naming what blocks it."""
+    link, exp, d = craft.link, craft.expectations, craft.dialect
+    start = link.vehicle_time_s
+    shown: list[str] | None = None
+    refused = ""
+    while True:
+        blockers = ready.blockers()
+        if not blockers:
+            result = await commands.send_command(link, exp, d.arm(), check=False)
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                return
+            refused = f"ARM -> {commands.result_name(result)}"
+            await vehicle_sleep(craft, 0.5)  # its pre-arm STATUSTEXT follows the ACK
+            blockers = ready.blockers() or [refused]
+        if blockers != shown:
+            shown = blockers
+            say(f"vehicle {craft.number}: waiting to arm: {'; '.join(blockers)}")
+        if link.vehicle_time_s - start > limit_s:
+            raise FlyError(f"vehicle {craft.number} ({link.url}) not ready to arm after "
+                           f"{limit_s:.0f} s of its time: {'; '.join(blockers)}")
+        await vehicle_sleep(craft, 1.0, stall_s)
 
 
 # ---------------------------------------------------------------------- take-off
 
+READY_LIMIT_S = 180.0  # vehicle seconds to become ready (ArduPilot's EKF takes 20-60 s)
+CLIMB_MPS = 0.5  # slowest climb a take-off limit allows for (PX4 MPC_TKO_SPEED 1.5)
+
 
 async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, log: FlightLog,
-                 timeout_s: float) -> None:
-    """Arm, take off and hold at the run-in point behind the start cell."""
+                 timeout_s: float, say: Callable[[str], None] | None = None) -> None:
+    """Arm, take off and hold at the run-in point behind the start cell.
+
+    A vehicle already in the air (at half its altitude or more, e.g. in AUTO or
+    loitering) is taken over as it is.  Take-off per dialect: a NAV_TAKEOFF
+    command (PX4: AMSL; ArduCopter: above home, from GUIDED) or, for ArduPlane,
+    a NAV_TAKEOFF mission item flown in AUTO.  Limits that stand for flight are
+    in the vehicle's time and scale with the distance and speed; ``timeout_s``
+    (wall) is how long the vehicle's clock may stand still.
+    """
     link, exp, d = craft.link, craft.expectations, craft.dialect
+    say = say or (lambda text: log.write("note", text=text))
     pos = craft.position
     assert pos is not None
+    ready = Readiness()
+    link.listeners.append(ready.feed)
     try:
-        with contextlib.suppress(HandshakeTimeout):
-            # A tight holding circle (PX4 fixed-wing loiter radius), best effort.
-            await commands.param_set(link, exp, "NAV_LOITER_RAD",
-                                     max(10.0, 0.3 * cell_m), retries=1)
-        if pos.rel_alt_m < 0.5 * spec.altitude_m:
-            for cmd, params in d.before_arm():
-                await commands.command_long(link, exp, cmd, params)
-            await commands.command_long(link, exp, *d.arm())
-            cmd, params = d.takeoff(pos.alt_amsl_m - pos.rel_alt_m + spec.altitude_m)
-            await commands.command_long(link, exp, cmd, params)
-            await until(lambda: craft.position is not None
-                        and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
-                        f"vehicle {craft.number} did not reach its altitude", timeout_s)
-        # Hold a few cells behind the start cell, on the start heading's line.
-        # Far enough back to line up on the start heading after turning in.
+        await fit_speed(craft, spec, log)
+        if d.supports_loiter_radius:
+            with contextlib.suppress(HandshakeTimeout):
+                # A tight holding circle (PX4 fixed-wing loiter radius), best effort.
+                await commands.param_set(link, exp, "NAV_LOITER_RAD",
+                                         max(10.0, 0.3 * cell_m), retries=1)
         r = turn_radius(craft, spec.speed_mps)
         run_in_cells = max(RUN_IN_CELLS, 2.5 * r / cell_m)
         hold = run_in_point(spec, geo, run_in_cells)
-        items = [change_speed(spec.speed_mps), waypoint(*hold, spec.altitude_m, 0.0)]
-        await upload(craft, items)
-        await start_mission(craft)
+        # Far enough back to line up on the start heading after turning in; the mission
+        # ends in an unlimited loiter there, never in the autopilot's mission-end action.
+        items = [change_speed(spec.speed_mps, d.speed_type),
+                 waypoint(*hold, spec.altitude_m, 0.0, yaw=d.yaw_unchanged),
+                 loiter_unlimited(*hold, spec.altitude_m)]
+        climb_s = spec.altitude_m / CLIMB_MPS + 30.0
+        airborne = pos.rel_alt_m >= 0.5 * spec.altitude_m
+        if not airborne:
+            for cmd in d.before_arm():
+                await commands.send_command(link, exp, cmd)
+            await arm_when_ready(craft, ready, say, READY_LIMIT_S, timeout_s)
+            if d.takeoff_by_mission:
+                items = [takeoff_item(pos.lat, pos.lon, spec.altitude_m), *items]
+                await fly_mission(craft, items, start=True)
+            else:
+                await commands.send_command(link, exp, d.takeoff(pos.alt_amsl_m - pos.rel_alt_m,
+                                                                  spec.altitude_m))
+            await until(lambda: craft.position is not None
+                        and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
+                        f"vehicle {craft.number} did not reach its altitude", craft, climb_s,
+                        timeout_s)
+        if airborne or not d.takeoff_by_mission:
+            await fly_mission(craft, items, start=True)
         reach = 0.5 * cell_m + 1.5 * r
+        limit = flight_time_s(path_to(craft.position, hold, geo, r), spec.speed_mps) + climb_s
         await until(lambda: distance_to(craft.position, hold) <= reach,
-                    f"vehicle {craft.number} did not reach its holding point", timeout_s)
+                    f"vehicle {craft.number} did not reach its holding point", craft, limit,
+                    timeout_s)
         craft.status = READY
         log.write("link", event="ready", vehicle=craft.number)
     except (HandshakeTimeout, commands.CommandFailed, MissionRejected) as exc:
         raise FlyError(f"vehicle {craft.number} ({link.url}): {exc}") from None
+    finally:
+        link.listeners.remove(ready.feed)
 
 
 # ---------------------------------------------------------------------- run-in
@@ -156,10 +287,14 @@ async def run_in(crafts: list[Craft], scenario: Scenario, geo: GridGeo,
                            f"time {t0:.1f} s")
     released = [False] * n
     last = [0.0] * n
-    deadline = time.monotonic() + timeout_s
+    clock, moved = crafts[0].link.vehicle_time_s, time.monotonic()
     while vehicle_now(crafts[0]) < t0 - 0.02 * sc.step_s:
-        if time.monotonic() > deadline:
-            raise FlyError("the run-in to the start cells did not finish")
+        # The loop ends on vehicle time; only a clock that stands still can stall it.
+        if crafts[0].link.vehicle_time_s != clock:
+            clock, moved = crafts[0].link.vehicle_time_s, time.monotonic()
+        elif time.monotonic() - moved > timeout_s:
+            raise FlyError(f"the run-in to the start cells did not finish: vehicle "
+                           f"{crafts[0].number}'s clock stood still for {timeout_s:g} s")
         for c in crafts:
             i = c.index
             spec = sc.vehicles[i]
@@ -168,23 +303,23 @@ async def run_in(crafts: list[Craft], scenario: Scenario, geo: GridGeo,
                 # Leave the holding circle when flying in at cruise takes what is left.
                 if path(c, starts[i]) >= 0.95 * left * spec.speed_mps:
                     released[i] = True
+                    d = c.dialect
                     ahead = [run_in_point(spec, geo, -j) for j in (1, 2, 3)]
-                    items = [change_speed(spec.speed_mps),
-                             waypoint(*starts[i], spec.altitude_m, 0.0)]
-                    items += [waypoint(*p, spec.altitude_m, 0.0) for p in ahead]
-                    await upload(c, items)
-                    await mission_protocol.set_current(c.link, c.expectations,
-                                                       c.dialect.first_waypoint_seq(),
-                                                       retries=2)
+                    items = [change_speed(spec.speed_mps, d.speed_type)]
+                    items += [waypoint(*p, spec.altitude_m, 0.0, yaw=d.yaw_unchanged)
+                              for p in (starts[i], *ahead)]
+                    items.append(loiter_unlimited(*ahead[-1], spec.altitude_m))
+                    await fly_mission(c, items)
                 continue
-            if left <= 0.05 * sc.step_s or c.mission_current > 1:
-                continue  # passed the start-cell centre (item 1): nothing left to trim
+            # The start-cell centre is the item after the speed, as the autopilot numbers it.
+            if left <= 0.05 * sc.step_s or c.mission_current > c.dialect.first_waypoint_seq() + 1:
+                continue  # passed the start-cell centre: nothing left to trim
             want = distance_to(c.position, starts[i]) / left
             want = min(max(want, 0.5 * spec.speed_mps), 1.5 * spec.speed_mps)
             if abs(want - last[i]) > 0.02 * spec.speed_mps:
                 last[i] = want
                 with contextlib.suppress(HandshakeTimeout, commands.CommandFailed):
-                    await commands.command_long(
-                        c.link, c.expectations, mavlink.MAV_CMD_DO_CHANGE_SPEED,
-                        (1.0, want, -1.0), retries=1)
+                    await commands.send_command(
+                        c.link, c.expectations, commands.change_speed(want, c.dialect.speed_type),
+                        retries=1)
         await asyncio.sleep(0.005)

@@ -1,26 +1,39 @@
 """Mission upload client (MAVLink mission protocol) and MISSION_SET_CURRENT.
 
-Upload: MISSION_COUNT -> the vehicle asks for each item (MISSION_REQUEST_INT,
-or legacy MISSION_REQUEST as ArduPilot does) -> we answer with MISSION_ITEM_INT
-(or MISSION_ITEM for a legacy request) -> MISSION_ACK.  Every step is one
-:func:`mavsearch.fly.handshake.request`: on a timeout we re-send what we sent
-last (the spec's rule for the side that is waiting); a repeated request for
-an item is answered again (it means our item was lost) but is not progress;
-if the vehicle stays silent the whole upload starts again, up to
-``upload_retries`` times.  An error ACK is final (:class:`MissionRejected`).
+Upload: MISSION_COUNT -> the vehicle asks for each item -> MISSION_ITEM_INT
+-> ... -> MISSION_ACK.  :class:`Upload` is the protocol without I/O; the
+driver :func:`upload_mission` feeds it from the link's receive path, so each
+item request is answered the moment it is read (PX4 gives up after 5 s of
+its own time, 50 ms of wall time at 100x).  The rules (MAVLink mission
+protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
+
+- every request is answered with MISSION_ITEM_INT, the legacy MISSION_REQUEST
+  too (a freshly booted PX4 asks that way and takes frames 5/6 only in int
+  mode; ArduPilot warns on a legacy MISSION_ITEM); a repeated request is
+  answered again (our item was lost);
+- only requests and ACKs addressed to us (target system and component) for
+  the mission list count: another ground station's transfer is never answered;
+- the vehicle drives the transfer and re-requests by itself, so after a
+  silence of ``timeout_s`` we re-send MISSION_COUNT, never an item;
+- MISSION_ACK: ACCEPTED ends it once every item went out (an earlier one is
+  a stale ACK of a previous upload); INVALID_SEQUENCE (an item it did not ask
+  for) means keep waiting; OPERATION_CANCELLED restarts the upload; any other
+  result is final (:class:`MissionRejected`, naming it).
 """
 
 from __future__ import annotations
 
-import math
+import asyncio
+import contextlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from mavsearch.fly.handshake import Expectations, HandshakeTimeout, request
-from mavsearch.fly.link import AUTOPILOT_COMPID, VehicleLink, mavlink
+from mavsearch.fly.handshake import Expectations, HandshakeTimeout, addressed_to, request
+from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink, mavlink
 
 MISSION_TYPE = mavlink.MAV_MISSION_TYPE_MISSION
 FRAME_REL_ALT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
+FRAME_AMSL = mavlink.MAV_FRAME_GLOBAL_INT  # 5
 FRAME_MISSION = mavlink.MAV_FRAME_MISSION  # 2, for DO_ items
 
 
@@ -37,109 +50,188 @@ class MissionItem:
     param1: float = 0.0
     param2: float = 0.0
     param3: float = 0.0
-    param4: float = math.nan
+    param4: float = 0.0
     lat: float = 0.0
     lon: float = 0.0
     alt: float = 0.0
     autocontinue: int = 1
 
-
-def waypoint(lat: float, lon: float, alt_m: float, acceptance_m: float = 0.0) -> MissionItem:
-    """NAV_WAYPOINT (16): pass through (hold 0 s), acceptance radius in param2."""
-    return MissionItem(
-        mavlink.MAV_CMD_NAV_WAYPOINT,
-        FRAME_REL_ALT,
-        0.0,
-        acceptance_m,
-        0.0,
-        math.nan,
-        lat,
-        lon,
-        alt_m,
-    )
+    @property
+    def is_nav(self) -> bool:
+        """A NAV_ item (it has a place; DO_ items run on the way)."""
+        return self.command < mavlink.MAV_CMD_NAV_LAST
 
 
-def change_speed(speed_mps: float) -> MissionItem:
-    """DO_CHANGE_SPEED (178): ground speed (param1 = 1) from here on."""
-    return MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, 1.0, speed_mps, -1.0, 0.0)
+def waypoint(lat: float, lon: float, alt_m: float, acceptance_m: float = 0.0, *,
+             yaw: float = 0.0) -> MissionItem:
+    """NAV_WAYPOINT (16): pass through (hold 0 s), acceptance radius in param2;
+    param4 yaw (NaN = unchanged, for autopilots that read it so)."""
+    return MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, FRAME_REL_ALT, 0.0, acceptance_m, 0.0,
+                       yaw, lat, lon, alt_m)
+
+
+def home_item(lat: float, lon: float, alt_amsl_m: float) -> MissionItem:
+    """Item 0 for an autopilot that keeps home there (ArduPilot): as QGC WPL's line 0."""
+    return MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, FRAME_AMSL, lat=lat, lon=lon,
+                       alt=alt_amsl_m)
+
+
+def loiter_unlimited(lat: float, lon: float, alt_m: float, radius_m: float = 0.0) -> MissionItem:
+    """NAV_LOITER_UNLIM (17): the end of every mission of ours, so that none runs out
+    into the autopilot's mission-end behaviour (ArduPlane: RTL; ArduCopter: stop)."""
+    return MissionItem(mavlink.MAV_CMD_NAV_LOITER_UNLIM, FRAME_REL_ALT, 0.0, 0.0, radius_m,
+                       0.0, lat, lon, alt_m)
+
+
+def takeoff_item(lat: float, lon: float, alt_m: float, pitch_deg: float = 15.0) -> MissionItem:
+    """NAV_TAKEOFF (22) as a mission item: param1 minimum pitch (planes), altitude
+    above home (ArduPlane takes off this way in AUTO)."""
+    return MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, FRAME_REL_ALT, pitch_deg, 0.0, 0.0, 0.0,
+                       lat, lon, alt_m)
+
+
+def change_speed(speed_mps: float, speed_type: int = 1) -> MissionItem:
+    """DO_CHANGE_SPEED (178): speed type (0 air, 1 ground), speed, throttle -1 = unchanged."""
+    return MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, float(speed_type),
+                       speed_mps, -1.0, 0.0)
 
 
 @dataclass
 class UploadResult:
     items: int
     attempts: int  # whole-upload attempts (1 = first time right)
-    resent: int  # items or counts sent again after a timeout or a repeated request
+    resent: int  # counts sent again after a silence, items sent again on a repeated request
 
 
-def _item_message(link: VehicleLink, seq: int, item: MissionItem, legacy: bool) -> object:
-    """MISSION_ITEM_INT (1e-7 degrees), or the legacy MISSION_ITEM when the vehicle asks so."""
-    encode = link.mav.mission_item_encode if legacy else link.mav.mission_item_int_encode
-    lat: float = item.lat if legacy else round(item.lat * 1e7)
-    lon: float = item.lon if legacy else round(item.lon * 1e7)
-    return encode(link.sysid or 0, AUTOPILOT_COMPID, seq, item.frame, item.command, 0,
-                  item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-                  lat, lon, item.alt, MISSION_TYPE)
-
-
-def _result_name(code: int) -> str:
+def result_name(code: int) -> str:
     entry = mavlink.enums["MAV_MISSION_RESULT"].get(code)
     return entry.name if entry is not None else str(code)
 
 
-_REPLIES = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+ACCEPTED, RESTART, REJECTED = "accepted", "restart", "rejected"
+
+
+@dataclass
+class Upload:
+    """One upload's protocol state, without I/O: :meth:`handle` takes a message from
+    the vehicle and returns what to send back at once (see the module docstring)."""
+
+    items: Sequence[MissionItem]
+    target: tuple[int, int]  # the vehicle (system, component)
+    me: tuple[int, int]  # us (system, component)
+    served: set[int] = field(default_factory=set)
+    repeated: int = 0  # requests for an item already sent
+    outcome: str | None = None  # ACCEPTED, RESTART or REJECTED
+    why: str = ""  # the MAV_MISSION_RESULT name of a rejection
+    heard: int = 0  # messages that were part of this transfer (progress)
+
+    def count(self) -> Message:
+        return mavlink.MAVLink_mission_count_message(*self.target, len(self.items), MISSION_TYPE)
+
+    def _ours(self, msg: Message) -> bool:
+        if getattr(msg, "mission_type", MISSION_TYPE) != MISSION_TYPE:
+            return False
+        return addressed_to(msg, self.me)
+
+    def handle(self, msg: Message) -> list[Message]:
+        kind = msg.get_type()
+        if kind not in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
+            return []
+        if self.outcome is not None or not self._ours(msg):
+            return []
+        if kind == "MISSION_ACK":
+            return self._ack(int(msg.type))
+        seq = int(msg.seq)
+        if not 0 <= seq < len(self.items):
+            return []  # a request for an item we never announced
+        self.heard += 1
+        if seq in self.served:
+            self.repeated += 1
+        self.served.add(seq)
+        return [self.item_message(seq)]
+
+    def _ack(self, result: int) -> list[Message]:
+        if result == mavlink.MAV_MISSION_ACCEPTED:
+            if len(self.served) == len(self.items):
+                self.outcome = ACCEPTED
+            # else: the late ACK of a previous upload, not ours
+        elif result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+            self.heard += 1  # an item it did not ask for (a duplicate): it asks again
+        elif result == mavlink.MAV_MISSION_OPERATION_CANCELLED:
+            self.outcome = RESTART
+        else:
+            self.outcome, self.why = REJECTED, result_name(result)
+        return []
+
+    def item_message(self, seq: int) -> Message:
+        item = self.items[seq]
+        return mavlink.MAVLink_mission_item_int_message(
+            *self.target, seq, item.frame, item.command, 0, item.autocontinue,
+            item.param1, item.param2, item.param3, item.param4,
+            round(item.lat * 1e7), round(item.lon * 1e7), item.alt, MISSION_TYPE)
 
 
 async def upload_mission(
     link: VehicleLink,
-    expectations: Expectations,
     items: Sequence[MissionItem],
     *,
-    timeout_s: float = 0.4,
+    timeout_s: float = 1.5,
     retries: int = 4,
     upload_retries: int = 3,
 ) -> UploadResult:
-    """Upload ``items`` (seq 0 = first item, PX4 style); returns once ACCEPTED."""
-    target = link.sysid or 0
+    """Upload ``items`` (seq 0 first, as given); returns once ACCEPTED.
+
+    ``timeout_s`` (wall) is the silence after which MISSION_COUNT goes again:
+    longer than a vehicle's own re-request interval at 1x (PX4 0.25 s,
+    ArduPilot about 1 s), so we never cut into a transfer the vehicle is still
+    driving; ``retries`` such silences in a row, or ``upload_retries``
+    cancellations, fail it with :class:`HandshakeTimeout`.
+    """
+    target = (link.sysid or 0, AUTOPILOT_COMPID)
+    me = (link.mav.srcSystem, link.mav.srcComponent)
     resent = 0
-    same_type = {"mission_type": MISSION_TYPE}
-    for attempt in range(1, upload_retries + 2):
-        last: object = link.mav.mission_count_encode(
-            target, AUTOPILOT_COMPID, len(items), MISSION_TYPE
-        )
-        served: set[int] = set()
-        try:
-            while True:
+    wake = asyncio.Event()
+    up = Upload(items, target, me)
 
-                def send(n: int, msg: object = last) -> None:
-                    nonlocal resent
-                    resent += n > 0
-                    link.send(msg)
+    def on_message(msg: Message) -> None:
+        heard, outcome = up.heard, up.outcome
+        for reply in up.handle(msg):
+            link.send(reply)  # at once, from the receive path
+        if up.heard != heard or up.outcome != outcome:
+            wake.set()
 
-                reply = await request(
-                    expectations, send, _REPLIES, same_type, timeout_s=timeout_s, retries=retries
-                )
-                if reply.get_type() == "MISSION_ACK":
-                    if reply.type == mavlink.MAV_MISSION_ACCEPTED:
-                        if served or not items:
-                            return UploadResult(len(items), attempt, resent)
-                        continue  # a late ACK of the previous upload: not ours
-                    why = _result_name(reply.type)
-                    raise MissionRejected(f"{link.url}: vehicle {target} refused it: {why}")
-                seq = reply.seq
-                if not 0 <= seq < len(items):
-                    continue  # a request for an item we never announced: ignore it
-                if seq in served:
-                    resent += 1
-                served.add(seq)
-                last = _item_message(link, seq, items[seq], reply.get_type() == "MISSION_REQUEST")
-                # The item is sent by the next request() round, which then awaits
-                # the vehicle's next request or its ACK.
-        except HandshakeTimeout:
-            continue
-    raise HandshakeTimeout(
-        f"mission upload to vehicle {target} ({link.url}) failed "
-        f"after {upload_retries + 1} attempts"
-    )
+    link.listeners.append(on_message)
+    try:
+        for attempt in range(1, upload_retries + 2):
+            up = Upload(items, target, me)
+            link.send(up.count())
+            silences = 0
+            while up.outcome is None:
+                wake.clear()
+                heard = up.heard
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(wake.wait(), timeout_s)
+                if up.outcome is not None or up.heard != heard:
+                    silences = 0
+                    continue
+                silences += 1
+                if silences > retries:
+                    raise HandshakeTimeout(
+                        f"mission upload to vehicle {target[0]} ({link.url}): no answer to "
+                        f"MISSION_COUNT ({len(items)} items) after {retries + 1} tries")
+                resent += 1
+                link.send(up.count())  # the vehicle re-requests items by itself
+            resent += up.repeated
+            if up.outcome == ACCEPTED:
+                return UploadResult(len(items), attempt, resent)
+            if up.outcome == REJECTED:
+                raise MissionRejected(f"{link.url}: vehicle {target[0]} refused the mission: "
+                                      f"MISSION_ACK {up.why}")
+        raise HandshakeTimeout(
+            f"mission upload to vehicle {target[0]} ({link.url}) was cancelled "
+            f"{upload_retries + 1} times")
+    finally:
+        link.listeners.remove(on_message)
 
 
 async def set_current(
@@ -147,16 +239,29 @@ async def set_current(
     expectations: Expectations,
     seq: int,
     *,
+    upto: int | None = None,
     timeout_s: float = 0.4,
     retries: int = 4,
-) -> None:
-    """MISSION_SET_CURRENT, confirmed by a MISSION_CURRENT naming ``seq``."""
+) -> Message:
+    """MISSION_SET_CURRENT, confirmed by a MISSION_CURRENT naming ``seq`` (or any item up
+    to ``upto``: PX4 runs DO items at once and reports the next one); returns it."""
     target = link.sysid or 0
-    await request(
+    last = seq if upto is None else max(seq, upto)
+    return await request(
         expectations,
         lambda _n: link.send(link.mav.mission_set_current_encode(target, AUTOPILOT_COMPID, seq)),
         "MISSION_CURRENT",
-        {"seq": seq},
+        predicate=lambda m: seq <= m.seq <= last,
         timeout_s=timeout_s,
         retries=retries,
     )
+
+
+def first_nav(items: Sequence[MissionItem], start: int) -> int:
+    """The index of the first NAV item at or after ``start`` (where a vehicle set to
+    ``start`` reports itself once it has run the DO items before it)."""
+    for i in range(start, len(items)):
+        if items[i].is_nav:
+            return i
+    return start
+

@@ -60,7 +60,6 @@ from mavsearch.protocol import CameraFrame, Detection
 from mavsearch.scenario import Scenario
 from sim_autopilot.world import Capture, World, footprint_cells
 
-MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
 
@@ -271,10 +270,11 @@ class Runner:
 
     async def _ask_position(self, craft: Craft) -> None:
         # Third-party autopilots may not stream positions by default; 5 Hz of vehicle time.
-        with contextlib.suppress(HandshakeTimeout, commands.CommandFailed):
-            await commands.command_long(
-                craft.link, craft.expectations, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 200_000), retries=1, check=False)
+        how = await commands.ask_stream(
+            craft.link, craft.expectations, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0,
+            data_stream=mavlink.MAV_DATA_STREAM_POSITION,
+            stream_params=craft.dialect.stream_params, arrived=craft.got_position)
+        self.log.write("link", event="position stream", vehicle=craft.number, asked=how)
 
     @staticmethod
     async def _wait_event(ev: asyncio.Event, timeout: float) -> bool:
@@ -328,7 +328,7 @@ class Runner:
         sc, timeout = self.scenario, self.opt.prepare_timeout_s
         self.launched = True  # from here on the vehicles fly for us
         await asyncio.gather(*(launch(c, sc.vehicles[c.index], sc.area.cell_m, self.geo,
-                                      self.log, timeout) for c in self.crafts))
+                                      self.log, timeout, self.say) for c in self.crafts))
         self.note("all vehicles at their holding points: timed run-in to the start cells")
         await run_in(self.crafts, sc, self.geo, self.vehicle_now, self.log, timeout)
         await self._start_cameras()
@@ -337,8 +337,9 @@ class Runner:
         """All cameras at once, at the end of the run-in (frame 0 = step 0)."""
         step_s = self.scenario.step_s
         results = await asyncio.gather(
-            *(commands.command_long(c.link, c.expectations, MAV_CMD_IMAGE_START_CAPTURE,
-                                    (0.0, step_s, 0.0), check=False) for c in self.crafts),
+            *(commands.send_command(c.link, c.expectations,
+                                    commands.image_start_capture(step_s), check=False)
+              for c in self.crafts),
             return_exceptions=True)
         self.camera_start_s = [self.vehicle_now(c) for c in self.crafts]
         for c, res in zip(self.crafts, results, strict=True):
@@ -645,14 +646,12 @@ class Runner:
 
     async def _exit_action(self, c: Craft) -> bool:
         options = c.dialect.rtl() if self.opt.on_exit == "rtl" else c.dialect.loiter()
-        for cmd, params in options:
-            try:
-                await asyncio.wait_for(
-                    commands.command_long(c.link, c.expectations, cmd, params, retries=2), 2.0)
-                return True
-            except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
-                continue
-        return False
+        try:
+            await asyncio.wait_for(
+                commands.perform(c.link, c.expectations, options, retries=2), 2.0 * len(options))
+            return True
+        except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
+            return False
 
 
 def heading_index(compass_deg: float) -> int:

@@ -1,0 +1,268 @@
+"""fly's protocol functions against scripted PX4- and ArduPilot-like peers over loopback UDP.
+
+One row per behaviour real autopilots showed (docs/architecture.md, "Real
+autopilots"): the peer (tests/mavsearch/fly/scripted_peer.py) plays it, fly's
+own functions are driven against it, and the row checks what the peer saw.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import pytest
+from emulator_harness import free_port_base
+from scripted_peer import ARDUPILOT, HOME, Behaviour, UdpPeer
+
+from mavsearch.core.agent import Agent
+from mavsearch.fly import commands, dispatch, mission_protocol
+from mavsearch.fly.autopilots import dialect_for
+from mavsearch.fly.craft import Craft
+from mavsearch.fly.flightlog import FlightLog
+from mavsearch.fly.launch import FlyError, arm_when_ready, fit_speed
+from mavsearch.fly.link import VehicleLink, mavlink, parse_url
+from mavsearch.fly.readiness import Readiness
+from mavsearch.scenario import load_scenario
+
+SCENARIO = load_scenario("missions/demo.toml")
+M = mavlink
+
+
+def _plan(n: int = 3) -> list[mission_protocol.MissionItem]:
+    items = []
+    for i in range(n):
+        items.append(mission_protocol.change_speed(10.0))
+        items.append(mission_protocol.waypoint(HOME[0] + 1e-3 * i, HOME[1], 30.0))
+    return items
+
+
+async def _craft(port: int) -> Craft:
+    link = VehicleLink(parse_url(f"udpin:127.0.0.1:{port}"))
+    craft = Craft(0, link, Agent(0, SCENARIO))
+    craft.attach()
+    link.open()
+    assert await link.wait_heartbeat(10.0), "no heartbeat from the scripted peer"
+    hb = link.heartbeat
+    craft.dialect = dialect_for(hb.autopilot, hb.type)
+    await asyncio.wait_for(craft.got_position.wait(), 10.0)
+    return craft
+
+
+async def _wait(cond: Callable[[], bool], timeout_s: float = 20.0) -> None:
+    for _ in range(int(timeout_s / 0.01)):
+        if cond():
+            return
+        await asyncio.sleep(0.01)
+    raise AssertionError("condition not met")
+
+
+# ------------------------------------------------------------------ the rows
+
+
+async def legacy_request(c: Craft, p: UdpPeer) -> None:
+    """A freshly booted PX4 asks with MISSION_REQUEST: answered with MISSION_ITEM_INT."""
+    res = await mission_protocol.upload_mission(c.link, _plan())
+    assert res.items == 6 and p.peer.legacy_items == 0
+    assert [m.get_type() for m in p.peer.items] == ["MISSION_ITEM_INT"] * 6
+    assert p.peer.items[1].frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+
+async def home_item0(c: Craft, p: UdpPeer) -> None:
+    """ArduPilot keeps home at item 0: our first item is 1, home is in AMSL."""
+    await dispatch.upload(c, _plan())
+    items = p.peer.items
+    assert len(items) == 7 and items[0].frame == M.MAV_FRAME_GLOBAL_INT
+    assert items[0].z == pytest.approx(HOME[2], abs=0.5)
+    assert items[1].command == M.MAV_CMD_DO_CHANGE_SPEED
+    assert c.dialect.first_waypoint_seq() == 1
+
+
+async def in_progress(c: Craft, p: UdpPeer) -> None:
+    """IN_PROGRESS acks (longer apart than our timeout) extend the wait, no re-send."""
+    result = await commands.send_command(c.link, c.expectations, commands.takeoff(30.0),
+                                         timeout_s=0.3, retries=1)
+    assert result == M.MAV_RESULT_ACCEPTED
+    assert sum(m.command == M.MAV_CMD_NAV_TAKEOFF for m in p.peer.commands) == 1
+
+
+async def invalid_sequence(c: Craft, p: UdpPeer) -> None:
+    """A duplicate request answered twice draws INVALID_SEQUENCE: keep waiting."""
+    res = await mission_protocol.upload_mission(c.link, _plan())
+    assert res.attempts == 1 and len(p.peer.items) == 6
+
+
+async def cancelled(c: Craft, p: UdpPeer) -> None:
+    """OPERATION_CANCELLED in the middle: the upload starts again and completes."""
+    res = await mission_protocol.upload_mission(c.link, _plan())
+    assert res.attempts == 2 and p.peer.uploads == 2 and len(p.peer.items) == 6
+
+
+async def stale_ack(c: Craft, p: UdpPeer) -> None:
+    """A MISSION_ACK ACCEPTED before any item went out is a previous upload's."""
+    res = await mission_protocol.upload_mission(c.link, _plan())
+    assert res.items == 6 and len(p.peer.items) == 6
+    assert sorted(p.peer.item_answers) == list(range(6))
+
+
+async def duplicate_requests(c: Craft, p: UdpPeer) -> None:
+    """Every request is answered, repeated ones too; counted as re-sent."""
+    res = await mission_protocol.upload_mission(c.link, _plan())
+    assert all(n == 2 for n in p.peer.item_answers.values()) and res.resent >= 6
+
+
+async def foreign_requests(c: Craft, p: UdpPeer) -> None:
+    """Requests addressed to another ground station (254) are not ours to answer."""
+    await mission_protocol.upload_mission(c.link, _plan())
+    assert p.peer.item_answers[5] == 1  # asked once by us; the foreign ask went unanswered
+
+
+async def nan_crash(c: Craft, p: UdpPeer) -> None:
+    """ArduPilot SITL dies on NaN: every command fly builds for it carries none."""
+    link, exp, d = c.link, c.expectations, c.dialect
+    for cmd in [*d.before_arm(), d.arm(), d.takeoff(HOME[2], 30.0), commands.change_speed(5.0),
+                commands.message_interval(33, 5.0), *[x for alt in d.start_mission()
+                                                      for x in alt]]:
+        await commands.send_command(link, exp, cmd, check=False)
+    await commands.command_int(link, exp, commands.reposition(5.0, yaw=d.yaw_unchanged),
+                               HOME[0], HOME[1], 30.0)
+    assert not p.peer.crashed and len(p.peer.commands) >= 7
+    # The peer really dies on NaN (so the row above can fail).
+    with pytest.raises(commands.HandshakeTimeout):
+        await commands.send_command(link, exp, commands.takeoff(30.0, yaw=math.nan), retries=1)
+    assert p.peer.crashed
+
+
+async def completed_stays_stopped(c: Craft, p: UdpPeer) -> None:
+    """ArduPilot: a finished mission stays stopped after a new upload and SET_CURRENT;
+    fly_mission restarts it (MISSION_START), DO_SET_MODE AUTO in AUTO would not."""
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    await dispatch.fly_mission(c, _plan(2), start=True)
+    await _wait(lambda: p.peer.complete)  # our plain list ends: the mission completes
+    await dispatch.fly_mission(c, _plan(2))
+    assert p.peer.running and not p.peer.complete and p.peer.mode == "AUTO"
+
+
+async def rtl_at_end(c: Craft, p: UdpPeer) -> None:
+    """ArduPlane RTLs at mission end: our missions end in an unlimited loiter."""
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    geo_items = dispatch.mission_items(
+        [(0, 0), (1, 0)], [10.0, 10.0], dispatch.GridGeo.from_area(SCENARIO.area), 30.0, 5.0,
+        speed_type=c.dialect.speed_type, yaw=c.dialect.yaw_unchanged)
+    await dispatch.fly_mission(c, geo_items, start=True)
+    last = len(p.peer.items) - 1
+    await _wait(lambda: p.peer.current == last)
+    await asyncio.sleep(3 * p.peer.b.item_s / p.speed)
+    assert p.peer.mode == "AUTO" and not p.peer.complete
+    assert p.peer.items[last].command == M.MAV_CMD_NAV_LOITER_UNLIM
+    assert all(m.param1 == 0 for m in p.peer.items if m.command == M.MAV_CMD_DO_CHANGE_SPEED)
+
+
+async def not_ready(c: Craft, p: UdpPeer) -> None:
+    """Arming refused until the EKF is ready: fly waits, says why, retries, arms."""
+    ready = Readiness()
+    c.link.listeners.append(ready.feed)
+    said: list[str] = []
+    await arm_when_ready(c, ready, said.append, limit_s=120.0, stall_s=10.0)
+    assert p.peer.armed and any("Need Position Estimate" in s for s in said)
+
+
+async def never_ready(c: Craft, p: UdpPeer) -> None:
+    """Never ready: one line naming what blocks arming."""
+    ready = Readiness()
+    c.link.listeners.append(ready.feed)
+    with pytest.raises(FlyError, match=r"not ready to arm.*PreArm: Need Position Estimate"):
+        await arm_when_ready(c, ready, lambda _s: None, limit_s=5.0, stall_s=10.0)
+    assert not p.peer.armed
+
+
+async def denied_interval(c: Craft, p: UdpPeer) -> None:
+    """SET_MESSAGE_INTERVAL denied: REQUEST_DATA_STREAM / stream parameters instead."""
+    c.got_position.clear()
+    how = await commands.ask_stream(c.link, c.expectations, 33, 5.0,
+                                    data_stream=M.MAV_DATA_STREAM_POSITION,
+                                    stream_params=c.dialect.stream_params,
+                                    arrived=c.got_position)
+    assert how.startswith("REQUEST_DATA_STREAM") and p.peer.streaming
+    await asyncio.wait_for(c.got_position.wait(), 10.0)
+
+
+async def not_startable(c: Craft, p: UdpPeer) -> None:
+    """PX4 rejects starting a fresh mission for about a second after its ACK."""
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    await dispatch.upload(c, _plan())
+    await dispatch.start_mission(c)
+    starts = [m for m in p.peer.commands if m.command in (M.MAV_CMD_DO_SET_MODE,
+                                                          M.MAV_CMD_MISSION_START)]
+    assert len(starts) >= 3 and p.peer.mode == "AUTO" and p.peer.running
+
+
+async def do_item_at_once(c: Craft, p: UdpPeer) -> None:
+    """PX4 runs a current DO item at once and reports the next: that confirms it."""
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    await dispatch.fly_mission(c, _plan(), start=True)
+    cur = await mission_protocol.set_current(c.link, c.expectations, 0, upto=1)
+    assert cur.seq == 1 and p.peer.current == 1
+
+
+async def speed_refused(c: Craft, p: UdpPeer) -> None:
+    """A PX4 copter limited to MPC_XY_VEL_MAX 12 m/s refuses a 29 m/s mission, in one line."""
+    spec = SCENARIO.vehicles[0]
+    assert spec.speed_mps > 12.0
+    with pytest.raises(FlyError, match=r"vehicle 1 .*PX4 copter.*MPC_XY_VEL_MAX = 12 m/s.*"
+                                       rf"needs {spec.speed_mps:g} m/s"):
+        await fit_speed(c, spec, FlightLog(None))
+
+
+async def wpnav_capped(c: Craft, p: UdpPeer) -> None:
+    """ArduCopter: WPNAV_SPEED set for the mission; refused when the vehicle caps it."""
+    spec = SCENARIO.vehicles[0]
+    with pytest.raises(FlyError, match=r"ArduPilot copter.*WPNAV_SPEED = 20 m/s"):
+        await fit_speed(c, spec, FlightLog(None))
+    assert p.peer.params["WPNAV_SPEED"] == 2000.0
+
+
+AP_COPTER = {"autopilot": ARDUPILOT, "home_item0": True, "legacy_request": True}
+AP_PLANE = {**AP_COPTER, "mav_type": M.MAV_TYPE_FIXED_WING}
+ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] = [
+    (legacy_request, {"legacy_request": True}),
+    (home_item0, AP_COPTER),
+    (in_progress, {"in_progress": 3}),
+    (invalid_sequence, {"invalid_sequence_once": True}),
+    (cancelled, {"cancel_first_upload": True}),
+    (stale_ack, {"stale_ack": True}),
+    (duplicate_requests, {"duplicate_requests": True}),
+    (foreign_requests, {"foreign_requests": True}),
+    (nan_crash, {**AP_COPTER, "nan_crash": True}),
+    (completed_stays_stopped, {**AP_COPTER, "completed_stays_stopped": True}),
+    (rtl_at_end, {**AP_PLANE, "rtl_at_end": True}),
+    (not_ready, {**AP_COPTER, "ready_after_s": 15.0}),
+    (never_ready, {**AP_COPTER, "ready_after_s": 1e9}),
+    (denied_interval, {**AP_COPTER, "deny_interval": True, "streaming": False}),
+    (not_startable, {"start_after_ack_s": 1.0}),
+    (do_item_at_once, {"do_item_at_once": True}),
+    (speed_refused, {}),
+    (wpnav_capped, AP_COPTER),
+]
+
+
+@pytest.mark.parametrize(("row", "flags"), ROWS, ids=[r.__name__ for r, _ in ROWS])
+def test_behaviour(row: Callable[[Craft, UdpPeer], Awaitable[None]],
+                   flags: dict[str, Any]) -> None:
+    port = free_port_base(1)
+
+    async def main() -> None:
+        with UdpPeer(Behaviour(**flags), port) as peer:
+            if not Behaviour(**flags).streaming:
+                peer.peer.streaming = True  # a first fix, then the stream stops
+                await asyncio.sleep(0.5)
+            craft = await _craft(port)
+            try:
+                if not Behaviour(**flags).streaming:
+                    peer.peer.streaming = False
+                await asyncio.wait_for(row(craft, peer), 60.0)
+            finally:
+                craft.link.close()
+
+    asyncio.run(main())
