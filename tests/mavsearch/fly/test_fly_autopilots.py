@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 from mavsearch.fly.autopilots import ArduPilot, Autopilot, Px4, dialect_for, px4_custom_mode
 from mavsearch.fly.link import mavlink
 
 
 def test_registry_picks_the_dialect_from_the_heartbeat() -> None:
-    assert isinstance(dialect_for(mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_FIXED_WING), Px4)
+    fw = dialect_for(mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_FIXED_WING)
+    assert isinstance(fw, Px4) and not fw.rotorcraft
     ap = dialect_for(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_QUADROTOR)
     assert isinstance(ap, ArduPilot) and ap.copter
     plane = dialect_for(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_FIXED_WING)
@@ -21,19 +24,33 @@ def test_px4_modes_and_mission_start() -> None:
     assert px4.mode_name(0, px4_custom_mode(4, 4)) == "AUTO.MISSION"
     assert px4.mode_name(0, px4_custom_mode(4, 3)) == "AUTO.LOITER"
     assert px4.mode_name(0, px4_custom_mode(3)) == "POSCTL"
+    assert px4.in_mission(px4_custom_mode(4, 4)) and not px4.in_mission(px4_custom_mode(4, 3))
     # MAVSDK's way first (DO_SET_MODE 1, 4, 4), then MISSION_START as MAVProxy users do.
-    (cmd1, p1), (cmd2, _) = px4.start_mission()
-    assert cmd1 == mavlink.MAV_CMD_DO_SET_MODE and p1 == (1.0, 4.0, 4.0)
+    ((cmd1, p1),), ((cmd2, _),) = px4.start_mission()
+    assert cmd1 == mavlink.MAV_CMD_DO_SET_MODE and p1 == (1.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0)
     assert cmd2 == mavlink.MAV_CMD_MISSION_START
-    assert px4.loiter()[0][1] == (1.0, 4.0, 3.0)
-    assert px4.first_waypoint_seq() == 0 and px4.supports_mission_int
+    assert px4.loiter()[0][0].params[:3] == (1.0, 4.0, 3.0)
+    assert px4.first_waypoint_seq() == 0
     assert px4.is_armed(mavlink.MAV_MODE_FLAG_SAFETY_ARMED | 1) and not px4.is_armed(1)
+    # PX4 reads NAV_TAKEOFF's param7 as AMSL; yaw NaN = unchanged, every other param 0.
+    cmd, params = px4.takeoff(488.0, 30.0)
+    assert params[6] == 518.0 and math.isnan(params[3])
+    assert [p for i, p in enumerate(params) if i not in (3, 6)] == [0.0] * 5
 
 
 def test_ardupilot_quirks() -> None:
-    plane, copter = ArduPilot(), ArduPilot(copter=True)
+    plane, copter = ArduPilot(), ArduPilot(rotorcraft=True)
     assert plane.mode_name(0, 10) == "AUTO" and copter.mode_name(0, 3) == "AUTO"
-    assert plane.start_mission()[0][1] == (1.0, 10.0)
-    assert copter.before_arm()[0][1] == (1.0, 4.0)  # GUIDED before arming a copter
+    assert plane.in_mission(10) and copter.in_mission(3) and not copter.in_mission(4)
+    # MISSION_START also restarts a completed mission; the mode way goes through LOITER.
+    (first,), (loiter, auto) = copter.start_mission()
+    assert first.command == mavlink.MAV_CMD_MISSION_START
+    assert (loiter.params[1], auto.params[1]) == (5.0, 3.0)
+    assert copter.before_arm()[0].params[:2] == (1.0, 4.0)  # GUIDED before arming a copter
     assert plane.first_waypoint_seq() == 1  # item 0 is home
-    assert not plane.supports_mission_int and plane.position_zero_until_fix
+    assert plane.position_zero_until_fix and plane.takeoff_by_mission
+    assert not copter.takeoff_by_mission
+    # ArduCopter reads param7 above home; nothing NaN (ArduPilot SITL dies on it).
+    _, params = copter.takeoff(488.0, 30.0)
+    assert params[6] == 30.0 and not any(math.isnan(p) for p in params)
+    assert plane.speed_type == 0 and copter.speed_type == 1  # ArduPlane: airspeed

@@ -63,7 +63,7 @@ def test_upload_round_trip_commands_and_params(emulator_factory: Any) -> None:
             assert link.sysid == 1
             assert isinstance(dialect_for(hb.autopilot, hb.type), Px4)
             items = _plan(4)
-            res = await mission_protocol.upload_mission(link, exp, items)
+            res = await mission_protocol.upload_mission(link, items)
             assert res.items == 8
             back = await _download(link, exp)
             assert [m.command for m in back] == [i.command for i in items]
@@ -95,7 +95,7 @@ def test_upload_survives_loss_and_garbage_is_counted(emulator_factory: Any, cont
         link, exp = await _connect(emu.gcs_ports[0])
         try:
             for _ in range(3):
-                res = await mission_protocol.upload_mission(link, exp, _plan(6), timeout_s=0.2,
+                res = await mission_protocol.upload_mission(link, _plan(6), timeout_s=0.2,
                                                             retries=8)
                 assert res.items == 12
             back = await _download(link, exp)
