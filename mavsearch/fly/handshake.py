@@ -101,8 +101,8 @@ async def request(
     back at once cannot be missed.  ``send=None`` only waits.  A message of
     ``types``/``fields`` that satisfies ``progress`` (e.g. COMMAND_ACK
     IN_PROGRESS) means the request arrived: from then on a silence extends
-    the wait instead of re-sending, at most ``progress_limit`` times.  Raises :class:`HandshakeTimeout` after
-    ``1 + retries`` silent attempts.
+    the wait instead of re-sending, at most ``progress_limit`` times.
+    Raises :class:`HandshakeTimeout` after ``1 + retries`` silent attempts.
     """
     heard = 0
 

@@ -48,6 +48,7 @@ from mavsearch.core.grid import UavState
 from mavsearch.errors import UsageError
 from mavsearch.fly import commands
 from mavsearch.fly.autopilots import dialect_for
+from mavsearch.fly.clock import SwarmClock
 from mavsearch.fly.craft import DONE, LOST, SEARCHING, Craft
 from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog
@@ -62,6 +63,7 @@ from sim_autopilot.world import Capture, World, footprint_cells
 
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
+BEHIND_LOST_STEPS = 3  # frames missed in a row while the others' come: lost
 
 __all__ = ["FlyError", "FlyOptions", "FlyResult", "Runner", "StepRecord"]
 
@@ -137,7 +139,10 @@ class Runner:
         self.crafts: list[Craft] = []
         self.result = FlyResult(sc, options)
         self.k = -1
-        self.mission_t0: float | None = None  # vehicle time of frame 0
+        self.mission_t0: float | None = None  # swarm time of frame 0
+        self.swarm = SwarmClock.of(len(sc.vehicles))  # one clock for the whole swarm
+        self._behind: dict[int, int] = {}  # craft index -> frames missed in a row
+        self._clock_start: list[float] = [0.0] * len(sc.vehicles)  # offsets at camera start
         self.world: World | None = None  # the simulated camera, only without a real one
         self._wall0 = time.monotonic()
         self._tasks: list[asyncio.Task[None]] = []
@@ -171,6 +176,45 @@ class Runner:
         link = craft.link
         since = time.monotonic() - link._vehicle_time_wall
         return link.vehicle_time_s + since * self.speed_factor
+
+    def swarm_now(self, craft: Craft) -> float:
+        """Now on the swarm clock (vehicle 1's), read through ``craft``'s own clock."""
+        return self.swarm.to_swarm(craft.index, self.vehicle_now(craft), time.monotonic())
+
+    def to_craft_time(self, craft: Craft, swarm_t: float) -> float:
+        return self.swarm.to_vehicle(craft.index, swarm_t, time.monotonic())
+
+    def _clock_listener(self, craft: Craft) -> Callable[[object], None]:
+        def feed(msg: object) -> None:
+            if msg.get_type() == "GLOBAL_POSITION_INT":  # type: ignore[attr-defined]
+                self.swarm.feed(craft.index, time.monotonic(),
+                                msg.time_boot_ms / 1000.0)  # type: ignore[attr-defined]
+        return feed
+
+    def _check_behind(self, k: int, frames: dict[int, CameraFrame]) -> None:
+        """A searching vehicle whose frames stop coming while the others' come is behind
+        (its clock, or its link): reported, and after BEHIND_LOST_STEPS frames lost."""
+        if not frames:
+            return
+        for c in self.crafts:
+            if c.status != SEARCHING or c.index in frames:
+                self._behind.pop(c.index, None)
+                continue
+            n = self._behind.get(c.index, 0) + 1
+            self._behind[c.index] = n
+            # Drift since the cameras started together (boot-time offsets cancel out).
+            lag = self.swarm.lag(c.index, self._clock_start[c.index], time.monotonic())
+            if n == 1:
+                self.event("behind", c, lag_s=round(lag, 2))
+            if n >= BEHIND_LOST_STEPS:
+                c.status = LOST
+                c.lost_count += 1
+                c.lost_since_step = k
+                c.lost_wall = time.monotonic()
+                self._behind.pop(c.index, None)
+                self.event("lost", c, behind_steps=n, lag_s=round(lag, 2))
+                self.note(f"vehicle {c.number} ({c.link.url}) missed {n} frames in a row "
+                          f"(its clock {lag:+.1f} s from the swarm's): treated as lost")
 
     def stop(self) -> None:
         self._stop.set()
@@ -221,6 +265,7 @@ class Runner:
                 craft.on_radio = self.radio.on_tunnel
             craft.attach()
             link.listeners.append(self._telemetry_logger(craft))
+            link.listeners.append(self._clock_listener(craft))
             self.crafts.append(craft)
             link.open(hub)
         self._tasks.append(asyncio.create_task(self._gcs_heartbeat()))
@@ -330,7 +375,7 @@ class Runner:
         await asyncio.gather(*(launch(c, sc.vehicles[c.index], sc.area.cell_m, self.geo,
                                       self.log, timeout, self.say) for c in self.crafts))
         self.note("all vehicles at their holding points: timed run-in to the start cells")
-        await run_in(self.crafts, sc, self.geo, self.vehicle_now, self.log, timeout)
+        await run_in(self.crafts, sc, self.geo, self.swarm_now, self.log, timeout)
         await self._start_cameras()
 
     async def _start_cameras(self) -> None:
@@ -342,6 +387,8 @@ class Runner:
               for c in self.crafts),
             return_exceptions=True)
         self.camera_start_s = [self.vehicle_now(c) for c in self.crafts]
+        self._clock_start = [self.swarm.to_vehicle(c.index, 0.0, time.monotonic())
+                             for c in self.crafts]
         for c, res in zip(self.crafts, results, strict=True):
             c.status = SEARCHING
             if isinstance(res, BaseException) or res != mavlink.MAV_RESULT_ACCEPTED:
@@ -399,6 +446,7 @@ class Runner:
                 break
             self.k = k
             frames = await self._gather_frames(k)
+            self._check_behind(k, frames)
             t_s = k * sc.step_s
             alive = np.array([c.status == SEARCHING and c.index in frames for c in self.crafts])
             cells = np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts])
@@ -438,7 +486,8 @@ class Runner:
                 self.log.write("decision", vehicle=c.number, step=k, mission_s=t_s, u=dec.u,
                                cell=[dec.next_state.x, dec.next_state.y], mode=dec.mode,
                                neighbours=[j for j, _ in heard], sequence=list(dec.sequence))
-                dispatcher.plan(c, k, dec, self.mission_t0)
+                dispatcher.plan(c, k, dec, None if self.mission_t0 is None
+                                else self.to_craft_time(c, self.mission_t0))
             self.result.records.append(StepRecord(k, alive, cells, headings, exchanges, r,
                                                   time.monotonic() - self._wall0))
             self.result.mission_s = t_s
@@ -485,7 +534,8 @@ class Runner:
             if k in c.frames:
                 got[c.index] = c.frames[k]
                 if self.mission_t0 is None:
-                    self.mission_t0 = c.frames[k].time_boot_ms / 1000.0 - k * self.scenario.step_s
+                    own = c.frames[k].time_boot_ms / 1000.0 - k * self.scenario.step_s
+                    self.mission_t0 = self.swarm.to_swarm(c.index, own, time.monotonic())
             elif c.status == SEARCHING:
                 self.result.missed_frames += 1
         return got

@@ -33,7 +33,7 @@ def test_px4_modes_and_mission_start() -> None:
     assert px4.first_waypoint_seq() == 0
     assert px4.is_armed(mavlink.MAV_MODE_FLAG_SAFETY_ARMED | 1) and not px4.is_armed(1)
     # PX4 reads NAV_TAKEOFF's param7 as AMSL; yaw NaN = unchanged, every other param 0.
-    cmd, params = px4.takeoff(488.0, 30.0)
+    _, params = px4.takeoff(488.0, 30.0)
     assert params[6] == 518.0 and math.isnan(params[3])
     assert [p for i, p in enumerate(params) if i not in (3, 6)] == [0.0] * 5
 

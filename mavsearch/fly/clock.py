@@ -1,0 +1,80 @@
+"""One swarm clock: each vehicle's clock against the wall, and against vehicle 1's.
+
+Separate autopilot processes (SITL instances, real vehicles) keep separate
+clocks: different boot times (offsets) and, under load, different rates.
+:class:`VehicleClock` fits vehicle time = offset + rate * wall to recent
+``time_boot_ms`` samples (least squares over a sliding window); the swarm
+clock is the first vehicle's, and :meth:`SwarmClock.to_vehicle` /
+:meth:`SwarmClock.to_swarm` carry a time between it and any vehicle's own.
+:meth:`SwarmClock.lag` says how far a vehicle's clock is behind the swarm's
+(docs/architecture.md, "Real autopilots": a vehicle that falls behind is
+reported and, past a limit, treated as lost).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+WINDOW = 64  # samples per fit
+MIN_SPAN_S = 0.2  # wall seconds of samples before a rate is fitted
+
+
+@dataclass
+class VehicleClock:
+    samples: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=WINDOW))
+    rate: float = 1.0  # vehicle seconds per wall second
+    offset: float = 0.0  # vehicle time at wall 0
+
+    def feed(self, wall: float, vehicle: float) -> None:
+        if self.samples and vehicle < self.samples[-1][1] - 60.0:
+            self.samples.clear()  # a reboot resets its clock
+        self.samples.append((wall, vehicle))
+        w = np.array([s[0] for s in self.samples])
+        v = np.array([s[1] for s in self.samples])
+        if w[-1] - w[0] >= MIN_SPAN_S:
+            self.rate, self.offset = (float(x) for x in np.polyfit(w - w[0], v, 1))
+            self.offset -= self.rate * w[0]
+        else:
+            self.offset = v[-1] - self.rate * w[-1]
+
+    @property
+    def known(self) -> bool:
+        return bool(self.samples)
+
+    def at(self, wall: float) -> float:
+        """The vehicle's time at monotonic wall time ``wall``."""
+        return self.offset + self.rate * wall
+
+
+@dataclass
+class SwarmClock:
+    clocks: list[VehicleClock]
+
+    @classmethod
+    def of(cls, n: int) -> SwarmClock:
+        return cls([VehicleClock() for _ in range(n)])
+
+    def feed(self, i: int, wall: float, vehicle: float) -> None:
+        self.clocks[i].feed(wall, vehicle)
+
+    def now(self, wall: float) -> float:
+        """Swarm time: the first vehicle's clock."""
+        return self.clocks[0].at(wall)
+
+    def to_vehicle(self, i: int, swarm_t: float, wall: float) -> float:
+        """Swarm time ``swarm_t`` on vehicle ``i``'s clock (offset measured at ``wall``)."""
+        c = self.clocks[i]
+        if not c.known or not self.clocks[0].known:
+            return swarm_t
+        return swarm_t + c.at(wall) - self.now(wall)
+
+    def to_swarm(self, i: int, vehicle_t: float, wall: float) -> float:
+        return vehicle_t - self.to_vehicle(i, 0.0, wall)
+
+    def lag(self, i: int, since_s: float, wall: float) -> float:
+        """Vehicle seconds by which vehicle ``i`` fell behind the swarm since the offsets
+        were ``since_s`` (what :meth:`to_vehicle` gave at the start): drift, not boot time."""
+        return since_s - self.to_vehicle(i, 0.0, wall)

@@ -1,0 +1,34 @@
+"""The swarm clock: offsets and rates of separate vehicle clocks, and lag."""
+
+from __future__ import annotations
+
+import pytest
+
+from mavsearch.fly.clock import SwarmClock
+
+
+def test_offsets_and_rates_carry_times_between_vehicle_clocks() -> None:
+    swarm = SwarmClock.of(2)
+    for i in range(50):
+        wall = 100.0 + 0.05 * i
+        swarm.feed(0, wall, 5.0 * (wall - 100.0) + 20.0)  # 5x, booted 20 s before
+        swarm.feed(1, wall, 4.5 * (wall - 100.0) + 3.0)  # 4.5x (a loaded process), later boot
+    a, b = swarm.clocks
+    assert a.rate == pytest.approx(5.0) and b.rate == pytest.approx(4.5)
+    wall = 102.45
+    assert swarm.now(wall) == pytest.approx(5.0 * 2.45 + 20.0)
+    # The same instant on vehicle 2's own clock, and back.
+    on_2 = swarm.to_vehicle(1, swarm.now(wall), wall)
+    assert on_2 == pytest.approx(4.5 * 2.45 + 3.0)
+    assert swarm.to_swarm(1, on_2, wall) == pytest.approx(swarm.now(wall))
+    # Vehicle 2 falls behind by 0.5 s of vehicle time per wall second.
+    start = swarm.to_vehicle(1, 0.0, 100.0)
+    assert swarm.lag(1, start, 102.0) == pytest.approx(1.0)
+
+
+def test_a_reboot_restarts_the_fit() -> None:
+    swarm = SwarmClock.of(1)
+    for i in range(20):
+        swarm.feed(0, 0.1 * i, 500.0 + 0.1 * i)
+    swarm.feed(0, 2.1, 0.1)  # rebooted
+    assert len(swarm.clocks[0].samples) == 1 and swarm.now(2.1) == pytest.approx(0.1)
