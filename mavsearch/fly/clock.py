@@ -3,7 +3,9 @@
 Separate autopilot processes (SITL instances, real vehicles) keep separate
 clocks: different boot times (offsets) and, under load, different rates.
 :class:`VehicleClock` fits vehicle time = offset + rate * wall to recent
-``time_boot_ms`` samples (least squares over a sliding window); the swarm
+``time_boot_ms`` samples: the rate by least squares over a sliding window,
+the offset from the least delayed sample (a message is only ever late, never
+early, so the upper envelope is the clock and the rest is queueing); the swarm
 clock is the first vehicle's, and :meth:`SwarmClock.to_vehicle` /
 :meth:`SwarmClock.to_swarm` carry a time between it and any vehicle's own.
 :meth:`SwarmClock.lag` says how far a vehicle's clock is behind the swarm's
@@ -18,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-WINDOW = 64  # samples per fit
+WINDOW = 256  # samples per fit
+REFIT = 8  # refit every this many samples (positions come at 5 Hz of vehicle time)
 MIN_SPAN_S = 0.2  # wall seconds of samples before a rate is fitted
 
 
@@ -27,18 +30,22 @@ class VehicleClock:
     samples: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=WINDOW))
     rate: float = 1.0  # vehicle seconds per wall second
     offset: float = 0.0  # vehicle time at wall 0
+    _fed: int = 0
 
     def feed(self, wall: float, vehicle: float) -> None:
         if self.samples and vehicle < self.samples[-1][1] - 60.0:
             self.samples.clear()  # a reboot resets its clock
+            self._fed = 0
         self.samples.append((wall, vehicle))
+        self._fed += 1
+        if self._fed % REFIT and len(self.samples) > 1:
+            self.offset = max(self.offset, vehicle - self.rate * wall)  # between refits
+            return
         w = np.array([s[0] for s in self.samples])
         v = np.array([s[1] for s in self.samples])
         if w[-1] - w[0] >= MIN_SPAN_S:
-            self.rate, self.offset = (float(x) for x in np.polyfit(w - w[0], v, 1))
-            self.offset -= self.rate * w[0]
-        else:
-            self.offset = v[-1] - self.rate * w[-1]
+            self.rate = float(np.polyfit(w - w[0], v, 1)[0])
+        self.offset = float(np.max(v - self.rate * w))
 
     @property
     def known(self) -> bool:
