@@ -309,7 +309,11 @@ async def run_in(crafts: list[Craft], scenario: Scenario, geo: GridGeo,
                     items += [waypoint(*p, spec.altitude_m, 0.0, yaw=d.yaw_unchanged)
                               for p in (starts[i], *ahead)]
                     items.append(loiter_unlimited(*ahead[-1], spec.altitude_m))
-                    await fly_mission(c, items)
+                    try:
+                        await fly_mission(c, items)
+                    except (HandshakeTimeout, commands.CommandFailed, MissionRejected) as exc:
+                        raise FlyError(f"vehicle {c.number} ({c.link.url}): run-in: "
+                                       f"{exc}") from None
                 continue
             # The start-cell centre is the item after the speed, as the autopilot numbers it.
             if left <= 0.05 * sc.step_s or c.mission_current > c.dialect.first_waypoint_seq() + 1:

@@ -177,7 +177,7 @@ async def upload_mission(
     *,
     timeout_s: float = 1.5,
     retries: int = 4,
-    upload_retries: int = 3,
+    upload_retries: int = 8,
 ) -> UploadResult:
     """Upload ``items`` (seq 0 first, as given); returns once ACCEPTED.
 
@@ -185,7 +185,8 @@ async def upload_mission(
     longer than a vehicle's own re-request interval at 1x (PX4 0.25 s,
     ArduPilot about 1 s), so we never cut into a transfer the vehicle is still
     driving; ``retries`` such silences in a row, or ``upload_retries``
-    cancellations, fail it with :class:`HandshakeTimeout`.
+    cancellations (a vehicle starved of CPU at a high speed-up times out on
+    its own clock: each restart is cheap), fail it with :class:`HandshakeTimeout`.
     """
     target = (link.sysid or 0, AUTOPILOT_COMPID)
     me = (link.mav.srcSystem, link.mav.srcComponent)
