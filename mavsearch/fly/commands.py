@@ -337,8 +337,11 @@ async def ask_stream(
     if result == mavlink.MAV_RESULT_ACCEPTED:
         if arrived is None:
             return "SET_MESSAGE_INTERVAL"
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(arrived.wait(), wait_s)
+        waiter = asyncio.ensure_future(arrived.wait())
+        try:
+            await asyncio.wait({waiter}, timeout=wait_s)  # not wait_for: see upload_mission
+        finally:
+            waiter.cancel()
         if arrived.is_set():
             return "SET_MESSAGE_INTERVAL"
     how = "REQUEST_DATA_STREAM"

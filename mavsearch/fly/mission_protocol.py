@@ -24,7 +24,6 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -171,6 +170,17 @@ class Upload:
             round(item.lat * 1e7), round(item.lon * 1e7), item.alt, MISSION_TYPE)
 
 
+async def _wait(event: asyncio.Event, timeout_s: float) -> None:
+    """Wait for ``event`` or ``timeout_s``.  Not asyncio.wait_for: on Python 3.11 a
+    cancellation that meets its timeout comes out as TimeoutError, and a cancelled
+    upload must end, not retry."""
+    waiter = asyncio.ensure_future(event.wait())
+    try:
+        await asyncio.wait({waiter}, timeout=timeout_s)
+    finally:
+        waiter.cancel()
+
+
 async def upload_mission(
     link: VehicleLink,
     items: Sequence[MissionItem],
@@ -210,8 +220,7 @@ async def upload_mission(
             while up.outcome is None:
                 wake.clear()
                 heard = up.heard
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(wake.wait(), timeout_s)
+                await _wait(wake, timeout_s)
                 if up.outcome is not None or up.heard != heard:
                     silences = 0
                     continue

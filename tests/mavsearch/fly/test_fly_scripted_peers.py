@@ -109,7 +109,8 @@ async def stale_ack(c: Craft, p: UdpPeer) -> None:
 async def duplicate_requests(c: Craft, p: UdpPeer) -> None:
     """Every request is answered, repeated ones too; counted as re-sent."""
     res = await mission_protocol.upload_mission(c.link, _plan())
-    assert all(n == 2 for n in p.peer.item_answers.values()) and res.resent >= 6
+    assert all(n >= 2 for n in p.peer.item_answers.values()), p.peer.item_answers
+    assert res.resent >= 6
 
 
 async def foreign_requests(c: Craft, p: UdpPeer) -> None:

@@ -1,0 +1,57 @@
+"""The demo flown by ``mavsearch fly`` on ArduPilot-style emulated vehicles (copter, plane).
+
+The emulator's ``--autopilot ardupilot`` personality plays what real ArduPilot
+SITL did (legacy MISSION_REQUEST, home at item 0, NaN kills the process,
+GUIDED take-off for copters and a NAV_TAKEOFF item for planes, WPNAV_SPEED,
+a finished mission that stays stopped or RTLs): fly must get through all of
+it without a shim (docs/architecture.md, "Real autopilots").
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from emulator_harness import control
+
+REPO = Path(__file__).resolve().parents[3]
+STEPS = 8
+
+
+@pytest.mark.parametrize("vehicle_type", ["multicopter", "fixed-wing"])
+def test_demo_flies_on_ardupilot_vehicles(emulator_factory: Any, tmp_path: Path,
+                                          vehicle_type: str) -> None:
+    scen = tmp_path / "demo.toml"
+    scen.write_text((REPO / "missions" / "demo.toml").read_text()
+                    .replace("steps = 120", f"steps = {STEPS}"))
+    emu = emulator_factory("--autopilot", "ardupilot", "--vehicle-type", vehicle_type,
+                           "--control-port", "0", "--radio-range", "0", vehicles=3,
+                           speed=10.0, scenario=scen)
+    out = tmp_path / "out"
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scen),
+         "--radio", "local", "--json", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["steps"] == STEPS
+    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    connected = [r for r in records if r.get("event") == "connected"]
+    assert [r["autopilot"] for r in connected] == ["ArduPilot"] * 3
+    # Every vehicle decided every step, and no upload failed.
+    decided = {(r["step"], r["vehicle"]) for r in records if r["kind"] == "decision"}
+    assert len(decided) == 3 * STEPS
+    uploads = [r for r in records if r["kind"] == "upload"]
+    assert uploads and not [r for r in uploads if "failed" in r]
+    # Speeds were set where the vehicle keeps them (WPNAV_SPEED / AIRSPEED_CRUISE).
+    name = "WPNAV_SPEED" if vehicle_type == "multicopter" else "AIRSPEED_CRUISE"
+    assert sum(name in r.get("text", "") for r in records if r["kind"] == "note") == 3
+    # Nothing fly sent killed an autopilot (a NaN would have), and all are still flying.
+    counters = control(emu, cmd="counters")
+    assert set(counters["fpe_traps"].values()) == {0}
+    assert all(counters["alive"].values())
