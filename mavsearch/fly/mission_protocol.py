@@ -227,19 +227,17 @@ async def upload_mission(
                 silences += 1
                 if silences > retries:
                     raise HandshakeTimeout(
-                        f"mission upload to vehicle {target[0]} ({link.url}): no answer to "
-                        f"MISSION_COUNT ({len(items)} items) after {retries + 1} tries")
+                        f"mission upload: no answer to MISSION_COUNT ({len(items)} items) "
+                        f"after {retries + 1} tries")
                 resent += 1
                 link.send(up.count())  # the vehicle re-requests items by itself
             resent += up.repeated
             if up.outcome == ACCEPTED:
                 return UploadResult(len(items), attempt, resent)
             if up.outcome == REJECTED:
-                raise MissionRejected(f"{link.url}: vehicle {target[0]} refused the mission: "
-                                      f"MISSION_ACK {up.why}")
+                raise MissionRejected(f"the vehicle refused the mission: MISSION_ACK {up.why}")
         raise HandshakeTimeout(
-            f"mission upload to vehicle {target[0]} ({link.url}) was cancelled "
-            f"{upload_retries + 1} times")
+            f"mission upload: cancelled by the vehicle {upload_retries + 1} times")
     finally:
         link.listeners.remove(on_message)
 
