@@ -109,7 +109,9 @@ async def stale_ack(c: Craft, p: UdpPeer) -> None:
 async def duplicate_requests(c: Craft, p: UdpPeer) -> None:
     """Every request is answered, repeated ones too; counted as re-sent."""
     res = await mission_protocol.upload_mission(c.link, _plan())
-    assert all(n >= 2 for n in p.peer.item_answers.values()), p.peer.item_answers
+    # The second answer of the last item may still be on its way when the ACK is in.
+    await _wait(lambda: len(p.peer.item_answers) == 6 and
+                all(n >= 2 for n in p.peer.item_answers.values()))
     assert res.resent >= 6
 
 
