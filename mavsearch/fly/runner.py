@@ -63,7 +63,7 @@ from sim_autopilot.world import Capture, World, footprint_cells
 
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
-BEHIND_LOST_STEPS = 3  # frames missed in a row while the others' come: lost
+BEHIND_LOST_STEPS = 3  # frames missed in a row by a vehicle whose clock is behind: lost
 
 __all__ = ["FlyError", "FlyOptions", "FlyResult", "Runner", "StepRecord"]
 
@@ -192,18 +192,21 @@ class Runner:
         return feed
 
     def _check_behind(self, k: int, frames: dict[int, CameraFrame]) -> None:
-        """A searching vehicle whose frames stop coming while the others' come is behind
-        (its clock, or its link): reported, and after BEHIND_LOST_STEPS frames lost."""
+        """A searching vehicle whose clock fell more than half a step behind the swarm's
+        (separate autopilot processes drift apart) misses its frames: reported, and
+        after BEHIND_LOST_STEPS such frames in a row treated as lost.  A frame missed
+        with the clocks together (a loaded machine) is only counted, as before."""
         if not frames:
             return
+        half = 0.5 * self.scenario.step_s
         for c in self.crafts:
-            if c.status != SEARCHING or c.index in frames:
+            # Drift since the cameras started together (boot-time offsets cancel out).
+            lag = self.swarm.lag(c.index, self._clock_start[c.index], time.monotonic())
+            if c.status != SEARCHING or c.index in frames or lag <= half:
                 self._behind.pop(c.index, None)
                 continue
             n = self._behind.get(c.index, 0) + 1
             self._behind[c.index] = n
-            # Drift since the cameras started together (boot-time offsets cancel out).
-            lag = self.swarm.lag(c.index, self._clock_start[c.index], time.monotonic())
             if n == 1:
                 self.event("behind", c, lag_s=round(lag, 2))
             if n >= BEHIND_LOST_STEPS:
@@ -213,8 +216,8 @@ class Runner:
                 c.lost_wall = time.monotonic()
                 self._behind.pop(c.index, None)
                 self.event("lost", c, behind_steps=n, lag_s=round(lag, 2))
-                self.note(f"vehicle {c.number} ({c.link.url}) missed {n} frames in a row "
-                          f"(its clock {lag:+.1f} s from the swarm's): treated as lost")
+                self.note(f"vehicle {c.number} ({c.link.url}): its clock is {lag:.1f} s behind "
+                          f"the swarm's and it missed {n} frames in a row: treated as lost")
 
     def stop(self) -> None:
         self._stop.set()
