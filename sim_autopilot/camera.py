@@ -91,7 +91,9 @@ class Camera:
         self.interval_s = default_interval_s
         self.count = 0  # 0 = until stopped
         self.start_s = 0.0
+        self.first_frame = 0
         self.next_frame = 0
+        self.others_capturing: Callable[[], bool] = lambda: False  # set by the fleet's extension
 
     def install(self) -> None:
         self.vehicle.command_hooks[MAV_CMD_IMAGE_START_CAPTURE] = self.start_command
@@ -109,19 +111,23 @@ class Camera:
             interval = self.default_interval_s
         if not MIN_INTERVAL_S <= interval < math.inf:
             return mavlink2.MAV_RESULT_DENIED  # no camera shoots faster (nor every ~0 s)
-        self.start(now, interval, int(count))
+        self.start(now, interval, int(count), self.others_capturing())
         return mavlink2.MAV_RESULT_ACCEPTED
 
     def stop_command(self, msg: Any, now: float) -> int:
         self.running = False
         return mavlink2.MAV_RESULT_ACCEPTED
 
-    def start(self, now: float, interval_s: float, count: int = 0) -> None:
-        self.clock.start(now)
+    def start(self, now: float, interval_s: float, count: int = 0,
+              others_capturing: bool = False) -> None:
+        self.clock.start(now, others_capturing)
         self.running = True
         self.interval_s = interval_s
         self.count = count
         self.start_s = now
+        # Frames are numbered on the mission clock: a camera (re)started while the
+        # mission runs (a rebooted vehicle) sends the step it shoots, not 0.
+        self.first_frame = round(self.clock.mission_time(now) / interval_s)
         self.next_frame = 0
         # Frame 0 is due now and goes out on the fleet's next tick (it asks
         # for one at next_due()), so the COMMAND_ACK reaches the ground first.
@@ -140,7 +146,7 @@ class Camera:
             due = self.start_s + self.next_frame * self.interval_s
             if due > now + 1e-9:
                 break
-            self.shoot(self.next_frame, due)
+            self.shoot(self.first_frame + self.next_frame, due)
             self.next_frame += 1
             if self.count and self.next_frame >= self.count:
                 self.running = False

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import math
 from collections.abc import Callable, Mapping
@@ -127,6 +128,8 @@ class Extensions:
             for sysid, vehicle in self.vehicles.items()
             if camera
         }
+        for sysid, cam in self.cameras.items():
+            cam.others_capturing = functools.partial(self._capturing, sysid)
         range_at: Callable[[float], float]
         if radio_range_m is not None:
             fixed = float(radio_range_m)
@@ -149,6 +152,16 @@ class Extensions:
         """Vehicle failure: the fleet's kill, and its link closed for good."""
         self._fleet_kill(sysid, now)
         self.links[sysid].close()
+
+    def _capturing(self, but: int) -> bool:
+        """Whether a camera other than vehicle ``but``'s is capturing on a live vehicle."""
+        return any(c.running and c.vehicle.alive for i, c in self.cameras.items() if i != but)
+
+    def reboot(self, sysid: int, now: float) -> None:
+        """A power cycle (``Vehicle.reboot``); its camera stops with it."""
+        self.vehicles[sysid].reboot(now)
+        if sysid in self.cameras:
+            self.cameras[sysid].running = False
 
     def install(self) -> None:
         for camera in self.cameras.values():
@@ -249,6 +262,13 @@ class FleetControl:
         self._link(vehicle)
         self._kill(vehicle, self.now())
 
+    def reboot(self, vehicle: int) -> None:
+        """Power-cycle a live vehicle (it boots disarmed on the ground, clock from 0)."""
+        self._link(vehicle)
+        if not self.ext.vehicles[vehicle].alive:
+            raise ControlError(f"reboot: vehicle {vehicle} is dead")
+        self.ext.reboot(vehicle, self.now())
+
     def counters(self, vehicle: int | None = None) -> dict[str, Any]:
         ext = self.ext
         ids = sorted(ext.links) if vehicle is None else [vehicle]
@@ -296,6 +316,7 @@ class FleetControl:
             "cut": {"cmd", "vehicle", "seconds", "direction"},
             "restore": {"cmd", "vehicle"},
             "kill": {"cmd", "vehicle"},
+            "reboot": {"cmd", "vehicle"},
             "counters": {"cmd", "vehicle"},
         }
         if cmd not in known:
@@ -320,6 +341,8 @@ class FleetControl:
             self.restore(vehicle)
         elif cmd == "kill":
             self.kill(vehicle)
+        elif cmd == "reboot":
+            self.reboot(vehicle)
         else:
             return self.counters(vehicle)
         return {}

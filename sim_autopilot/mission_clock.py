@@ -4,7 +4,11 @@ The scenario's R(t) schedule and fault schedule are written in mission time,
 the same clock ``mavsearch simulate`` counts decision steps on (step k at
 ``k * step_s``).  On the emulator the search begins when the first camera
 starts capturing (frame 0 is decision step 0), which happens after connecting,
-uploading and taking off; until then mission time is 0.
+uploading and taking off; until then mission time is 0.  A camera that starts
+while no other camera of the fleet is capturing starts a new mission (the
+clock restarts): a ground station that stops every camera and starts them
+again flies a search of its own.  The fault schedule is armed once, at the
+first start.
 """
 
 from __future__ import annotations
@@ -22,9 +26,10 @@ class MissionClock:
     def started(self) -> bool:
         return self.start_s is not None
 
-    def start(self, now: float) -> None:
-        """Start the mission at vehicle time ``now`` (only the first call counts)."""
-        if self.start_s is not None:
+    def start(self, now: float, others_capturing: bool = False) -> None:
+        """Start the mission at vehicle time ``now``; once started, it starts again
+        only when no other camera is capturing (``others_capturing`` False)."""
+        if self.start_s is not None and others_capturing:
             return
         self.start_s = now
         for listener in self._listeners:

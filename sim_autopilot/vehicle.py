@@ -296,6 +296,16 @@ class Vehicle:
         """A STATUSTEXT in the next reply or tick."""
         self._outbox.append(M.MAVLink_statustext_message(severity, text.encode()[:50]))
 
+    def reboot(self, now: float) -> None:
+        """Power cycle: it boots again at home, disarmed on the ground, its clock
+        (``time_boot_ms``) from 0 and its mission gone.  Parameters survive (PX4 keeps
+        them in flash) and so do the installed payload hooks (camera)."""
+        params, hooks, tunnel = self.params, self.command_hooks, self.tunnel_hook
+        log.info("vehicle %d: rebooted at %.1f s", self.sysid, now)
+        self.__init__(self.config, now)  # type: ignore[misc]
+        self.params, self.command_hooks, self.tunnel_hook = params, hooks, tunnel
+        self.kin.limits = self._limits()
+
     def kill(self, now: float) -> None:
         """Vehicle failure: motors off, it falls, and it never talks again."""
         if not self.alive:

@@ -3,13 +3,17 @@
     mavsearch fly --vehicles udp:14550,udp:14560,udp:14570 --mission missions/demo.toml
                   [--radio mesh|local] [--dispatch mission|reposition]
                   [--signing-key-file F] [--out DIR] [--json] [--seed N]
-                  [--link-timeout S] [--steps K] [--on-exit loiter|rtl]
+                  [--link-timeout S] [--lost-wait S] [--steps K] [--on-exit loiter|rtl]
     mavsearch fly --vehicles udp:14550#1-3 ...   (three vehicles on one port, by system id)
 
-Exit status: 0 done (also after Ctrl-C, with the report written), 1 the
-flight could not be started (no takeoff, start cell never reached), 2 bad
-input or an unreachable vehicle (the message names the connection string),
-130 a second Ctrl-C (abort at once; flight.jsonl holds what was flown).
+Exit status (``EXIT_*`` below; the README has the table): 0 the search
+completed; 1 setup failed (no take-off, start cell never reached, a vehicle
+refused fly's mission state); 2 bad input or an unreachable vehicle (the
+message names the connection string); 3 vehicles lost: every vehicle was lost
+and none came back within ``--lost-wait`` (report written); 4 interrupted by
+SIGINT, SIGTERM or SIGHUP (the vehicles told to loiter or return, report
+written); 128 + the signal's number when a second signal aborts at once
+(flight.jsonl holds what was flown; ``mavsearch report DIR`` rebuilds the rest).
 """
 
 from __future__ import annotations
@@ -28,12 +32,32 @@ from mavsearch.errors import UsageError
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.link import parse_vehicles
 from mavsearch.fly.radio import MODES
-from mavsearch.fly.runner import FlyError, FlyOptions, Runner
+from mavsearch.fly.runner import ALL_LOST, COMPLETED, FlyError, FlyOptions, Runner
 from mavsearch.resources import check_memory
 from mavsearch.scenario import Scenario, load_scenario
 from mavsearch.signing import load_key as load_signing_key
 
 POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
+EXIT_COMPLETED, EXIT_SETUP_FAILED, EXIT_BAD_INPUT, EXIT_VEHICLES_LOST, EXIT_INTERRUPTED = range(5)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Aborted(Exception):
+    """A second stop signal: fly ended at once (flight.jsonl kept, no report)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.status = 128 + signum
+
+
+def exit_status(summary: dict[str, Any]) -> int:
+    """What a script learns from fly's exit status (module docstring, README)."""
+    reason = summary.get("end_reason")
+    if reason == COMPLETED:
+        return EXIT_COMPLETED
+    if reason == ALL_LOST:
+        return EXIT_VEHICLES_LOST
+    return EXIT_INTERRUPTED
 
 EXAMPLES = """\
 examples:
@@ -62,7 +86,13 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link-timeout", type=argtypes.number(0.0, 3600.0, lo_open=True,
                                                                unit="seconds"),
                         default=3.0, metavar="S",
-                        help="seconds of heartbeat silence before a vehicle is lost (default 3)")
+                        help="seconds of vehicle time in heartbeat silence before a vehicle is "
+                             "lost (default 3; never less than 0.5 wall seconds)")
+    parser.add_argument("--lost-wait", type=argtypes.number(0.0, 86400.0, unit="seconds"),
+                        default=120.0, metavar="S",
+                        help="every vehicle lost: seconds of vehicle time to wait for one to "
+                             "come back before the search ends, exit 3 (default 120; never "
+                             "less than 10 wall seconds)")
     parser.add_argument("--connect-timeout", type=argtypes.number(0.0, 3600.0, lo_open=True,
                                                                   unit="seconds"),
                         default=15.0, metavar="S",
@@ -123,14 +153,17 @@ def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
                  key: bytes | None) -> FlyOptions:
     return FlyOptions(scenario=scenario, endpoints=endpoints, seed=args.seed, policy=args.policy,
                       radio=args.radio, dispatch=args.dispatch, signing_key=key,
-                      link_timeout_s=args.link_timeout, connect_timeout_s=args.connect_timeout,
+                      link_timeout_s=args.link_timeout, lost_wait_s=args.lost_wait,
+                      connect_timeout_s=args.connect_timeout,
                       steps=args.steps, on_exit=args.on_exit, lookahead=args.lookahead,
                       require_signed=getattr(args, "require_signing", False))
 
 
 async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None = None,
               tiles: str | None = None) -> tuple[Runner, dict[str, Any]]:
-    """Fly, then write the report; Ctrl-C ends the search cleanly (report still written).
+    """Fly, then write the report.  SIGINT, SIGTERM and SIGHUP end the search cleanly
+    (vehicles told to loiter or return, report written); a second one raises
+    :class:`Aborted` at once, with flight.jsonl flushed and nothing else written.
     With ``web`` ([HOST:]PORT) the browser map shows the flight (mavsearch.web.live)."""
     from mavsearch.fly.report import fly_summary, write_fly_outputs
 
@@ -151,18 +184,24 @@ async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None 
         live_cm = Live(view, console=console, refresh_per_second=4, transient=False)
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
-    presses = 0
+    signals: list[int] = []
 
-    def on_sigint() -> None:
-        nonlocal presses
-        presses += 1
-        if presses == 1:
+    def on_signal(signum: int) -> None:
+        signals.append(signum)
+        name = signal.Signals(signum).name
+        if len(signals) == 1:
+            runner.note(f"{name}: ending the search (a second signal aborts at once)")
             runner.stop()  # finish the step, tell the vehicles to loiter, write the report
-        elif task is not None:
-            task.cancel()
+        else:
+            runner.abort()
+            log.write("note", text=f"second signal ({name}): aborted")
+            log.flush()
+            if task is not None:
+                task.cancel()
 
-    with contextlib.suppress(NotImplementedError, RuntimeError):
-        loop.add_signal_handler(signal.SIGINT, on_sigint)
+    for sig in STOP_SIGNALS:
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(sig, on_signal, sig)
     try:
         web_cm: Any = contextlib.nullcontext()
         if web:
@@ -172,10 +211,16 @@ async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None 
         with live_cm:
             async with web_cm:
                 await runner.run()
+    except asyncio.CancelledError:
+        if len(signals) < 2:
+            raise
     finally:
-        with contextlib.suppress(Exception):
-            loop.remove_signal_handler(signal.SIGINT)
+        for sig in STOP_SIGNALS:
+            with contextlib.suppress(Exception):
+                loop.remove_signal_handler(sig)
         log.close()
+    if len(signals) >= 2:
+        raise Aborted(signals[-1])
     summary = fly_summary(runner)
     if out:  # interrupted before step 0 too: the report says so (0 steps)
         write_fly_outputs(runner, out)
@@ -190,14 +235,24 @@ def print_summary(summary: dict[str, Any]) -> None:
     t.add_column("what")
     t.add_column("value")
     fly_part = summary["fly"]
-    t.add_row("steps flown", str(summary["steps"]))
+    t.add_row("ended", summary["end_reason"])
+    last = summary["last_step_flown"]
+    t.add_row("steps flown", f"{summary['steps_flown']} of {summary['steps']}"
+              + (f" (last step {last})" if last is not None else ""))
     t.add_row("mission time", f"{fly_part['mission_s']:.0f} s at x{fly_part['speed_factor']:.1f}")
+    t.add_row("alive at the end", f"{summary['alive_end']} of {summary['uavs']}")
     t.add_row("coverage", f"{100 * summary['coverage']:.1f} %")
     caps = ", ".join(f"class {k}: {summary['captured'][k]}/{summary['targets'][k]}"
                      for k in summary["targets"] if summary["targets"][k])
     t.add_row("captured", caps or "-")
     t.add_row("exchanges", f"{summary['exchanges']} (radio {fly_part['radio']})")
-    t.add_row("failures", str(len(summary["failures"])))
+    t.add_row("failures", ", ".join(f"vehicle {f['vehicle']} at {f['time_s']:.0f} s "
+                                    f"({f['seen']})" for f in summary["failures"]) or "none")
+    for v in fly_part["vehicles"]:
+        heard = v.get("last_heard_mission_s")
+        t.add_row(f"vehicle {v['vehicle']}", f"{v['status']}, last heard at mission time "
+                  + (f"{heard:.0f} s" if heard is not None else "-")
+                  + (f", relaunched {v['relaunched']}x" if v.get("relaunched") else ""))
     t.add_row("uploads", str(sum(v["uploads"] for v in fly_part["vehicles"])))
     for note in fly_part["notes"]:
         t.add_row("note", note)
@@ -222,9 +277,18 @@ def run(args: argparse.Namespace) -> int:
         _runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
     except FlyError as exc:
         print(f"mavsearch fly: error: {exc}", file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print_summary(summary)
-    return 0
+        return EXIT_SETUP_FAILED
+    except Aborted as exc:
+        print(f"mavsearch fly: aborted by a second {exc}", file=sys.stderr)
+        return exc.status
+    show_summary(summary, args.json)
+    return exit_status(summary)
+
+
+def show_summary(summary: dict[str, Any], as_json: bool) -> None:
+    """The summary on stdout (JSON or a table); a closed terminal (SIGHUP) is no error."""
+    with contextlib.suppress(OSError):
+        if as_json:
+            print(json.dumps(summary), flush=True)
+        else:
+            print_summary(summary)

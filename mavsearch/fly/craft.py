@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from mavsearch.core.agent import Agent, Decision
 from mavsearch.fly.autopilots import Autopilot
@@ -20,6 +20,8 @@ from mavsearch.protocol import CAMERA_FRAME, CameraFrame, PayloadError
 
 # Link states shown to the operator.
 CONNECTING, READY, SEARCHING, LOST, DONE = "connecting", "ready", "searching", "lost", "done"
+RELAUNCHING, FAILED = "relaunching", "failed"  # after a reboot: flying back in, or given up
+REBOOT_BACKWARDS_S = 10.0  # time_boot_ms this far behind the last sample: the vehicle rebooted
 
 
 @dataclass
@@ -55,6 +57,18 @@ class Craft:
     rejoined_count: int = 0
     lost_since_step: int | None = None
     lost_wall: float = 0.0  # monotonic time it was marked lost
+    boots: int = 0  # reboots seen (its boot clock went backwards)
+    boots_handled: int = 0  # of those, relaunched (or given up on) by the runner
+    relaunches: int = 0
+    last_heard_vehicle_s: float | None = None  # its own clock at its last message
+    # Camera frames on the swarm's clock: frames stamped before camera_since_s are a
+    # previous capture's (dropped, counted); with mission_t0_s (its own vehicle time
+    # of mission time 0) frames are numbered by their stamp, so a camera restarted
+    # after a reboot still numbers frames by decision step.
+    step_s: float = 1.0
+    camera_since_s: float | None = None
+    mission_t0_s: float | None = None
+    stale_frames: int = 0
     simulated_camera: bool = False
     camera_frames: int = 0  # frames its own camera sent, ever (not only those kept)
     on_radio: Callable[[int, Message], None] | None = None
@@ -81,6 +95,10 @@ class Craft:
         elif mtype == "GLOBAL_POSITION_INT":
             if msg.lat == 0 and msg.lon == 0 and self.dialect.position_zero_until_fix:
                 return  # ArduPilot before its EKF has a fix
+            t = msg.time_boot_ms / 1000.0
+            if self.position is not None and t < self.position.time_s - REBOOT_BACKWARDS_S:
+                self.boots += 1  # the runner sees it and relaunches the vehicle
+            self.last_heard_vehicle_s = t
             hdg = msg.hdg / 100.0 if msg.hdg != 65535 else float("nan")
             self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
                                      msg.alt / 1000.0, hdg, msg.time_boot_ms / 1000.0)
@@ -95,9 +113,24 @@ class Craft:
                     self.frame_garbage += 1
                     return
                 self.camera_frames += 1
-                self.add_frame(frame)
+                on_clock = self.on_swarm_clock(frame)
+                if on_clock is None:
+                    self.stale_frames += 1
+                    return
+                self.add_frame(on_clock)
             elif self.on_radio is not None:
                 self.on_radio(self.index, msg)
+
+    def on_swarm_clock(self, frame: CameraFrame) -> CameraFrame | None:
+        """The frame numbered by decision step, None if from before our camera start."""
+        t = frame.time_boot_ms / 1000.0
+        if self.camera_since_s is None or t < self.camera_since_s - 1e-3:
+            return None
+        if self.mission_t0_s is None:  # the first start: frame n is step n
+            self.mission_t0_s = t - frame.frame * self.step_s
+            return frame
+        n = round((t - self.mission_t0_s) / self.step_s)
+        return frame if n == frame.frame else replace(frame, frame=n)
 
     def add_frame(self, frame: CameraFrame) -> None:
         if frame.frame not in self.frames:

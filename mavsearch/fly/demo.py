@@ -3,15 +3,20 @@
 Starts ``python -m sim_autopilot SCENARIO --gcs-port-base P --speed F`` as a
 subprocess on free loopback ports, flies the scenario on it with the same
 runner as ``mavsearch fly`` (live view on a terminal), writes the report and
-stops the emulator, whatever happened.
+stops the emulator, whatever happened: on the way out (also after SIGTERM,
+SIGHUP or a second signal), and, on Linux, even when demo itself is killed
+(SIGKILL): the emulator is started with the parent-death signal set
+(``prctl(PR_SET_PDEATHSIG, SIGTERM)``), so the kernel stops it when demo dies.
+Exit statuses are fly's (``mavsearch/fly/cli.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import atexit
 import contextlib
-import json
+import ctypes
 import os
 import signal
 import socket
@@ -23,12 +28,15 @@ from pathlib import Path
 
 from mavsearch.errors import UsageError
 from mavsearch.fly.cli import (
+    EXIT_SETUP_FAILED,
+    Aborted,
     add_common,
     check_common,
     check_scenario,
+    exit_status,
     fly,
     options_from,
-    print_summary,
+    show_summary,
 )
 from mavsearch.fly.link import parse_url
 from mavsearch.fly.runner import FlyError
@@ -37,6 +45,25 @@ from mavsearch.scenario import load_scenario
 DEFAULT_SCENARIO = "demo"  # the bundled missions/demo.toml
 DEFAULT_SPEED = 30.0
 PORT_STEP = 10
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: the kernel sends it SIGTERM when its parent dies."""
+    with contextlib.suppress(Exception):  # not Linux: the cleanup on exit still holds
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """SIGINT (the emulator's clean stop), then SIGKILL if it lingers."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 EXAMPLES = """\
 examples:
@@ -78,17 +105,14 @@ def emulator(scenario: str, n: int, speed: float, seed: int, extra: list[str] | 
     # Its own session: a Ctrl-C at the terminal is for fly (loiter, report), and
     # the emulator must keep flying until fly has told the vehicles so.
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                            cwd=Path(__file__).resolve().parents[2], start_new_session=True)
+                            cwd=Path(__file__).resolve().parents[2], start_new_session=True,
+                            preexec_fn=_die_with_parent)
+    atexit.register(_stop, proc)  # whatever way demo's interpreter exits
     try:
         yield ports, proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        _stop(proc)
+        atexit.unregister(_stop)
         log.close()
 
 
@@ -119,13 +143,13 @@ def run(args: argparse.Namespace) -> int:
             _runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
         except FlyError as exc:
             print(f"mavsearch demo: error: {exc}", file=sys.stderr)
-            return 1
+            return EXIT_SETUP_FAILED
+        except Aborted as exc:
+            print(f"mavsearch demo: aborted by a second {exc}", file=sys.stderr)
+            return exc.status
         except UsageError as exc:
             if proc.poll() is not None:
                 raise UsageError(f"the emulator exited with status {proc.returncode}") from None
             raise exc
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print_summary(summary)
-    return 0
+    show_summary(summary, args.json)
+    return exit_status(summary)

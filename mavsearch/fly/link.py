@@ -432,7 +432,7 @@ class VehicleLink:
         boot_ms = getattr(msg, "time_boot_ms", None)
         if isinstance(boot_ms, int) and mtype != "TUNNEL":
             t = boot_ms / 1000.0
-            if t >= self.vehicle_time_s or t < self.vehicle_time_s - 60.0:  # a reboot resets it
+            if t >= self.vehicle_time_s or t < self.vehicle_time_s - 10.0:  # a reboot resets it
                 self.vehicle_time_s = t
                 self._vehicle_time_wall = now
         for listener in list(self.listeners):

@@ -5,7 +5,14 @@ alive mask, coverage, exchanges, captures from the cameras' target ids) so
 that ``summary_of`` / ``write_outputs`` make exactly the files ``simulate``
 makes; what only a flight has (links, uploads, radio bytes, speed factor)
 goes under the summary's ``fly`` key.  Failures are what was seen: a vehicle
-lost and never heard again.
+lost and never heard again, or one that rebooted and could not be relaunched.
+
+What the summary says agrees with the timeline: ``steps`` counts the steps of
+the swarm clock the search went through (gaps when no vehicle flew included),
+``steps_flown`` those in which at least one vehicle flew, ``alive_end`` is the
+last timeline row's live count, and ``end_reason`` says why the search ended
+(completed, interrupted, all vehicles lost).  :mod:`mavsearch.fly.replay`
+makes the same summary from flight.jsonl alone.
 """
 
 from __future__ import annotations
@@ -15,8 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from mavsearch.fly.craft import Craft
-from mavsearch.fly.runner import FlyResult, Runner
+from mavsearch.fly.runner import FlyResult, Runner, vehicle_facts
 from mavsearch.simulate import SimResult, summary_of, write_outputs
 
 
@@ -59,56 +65,53 @@ def sim_result_of(runner: Runner) -> SimResult:
     )
 
 
-def _last_heard_mission_s(c: Craft, step_s: float) -> float:
-    """Mission time of the last message from a vehicle, on its own clock: its
-    frames tie time_boot_ms to steps (frame k is taken at k * step_s).  Without
-    a frame, the step at which it was marked lost."""
-    if c.frames and c.link.vehicle_time_s > 0:
-        f = next(iter(c.frames.values()))
-        t0 = f.time_boot_ms / 1000.0 - f.frame * step_s
-        return round(max(c.link.vehicle_time_s - t0, 0.0), 1)
-    return max(c.lost_since_step or 0, 0) * step_s
-
-
 def fly_summary(runner: Runner, sim: SimResult | None = None) -> dict[str, Any]:
     sim = sim or sim_result_of(runner)
     res = runner.result
     out = summary_of(sim)
-    step_s = runner.scenario.step_s
-    failures = []
-    for c in runner.crafts:
-        if c.status == "lost":
-            failures.append({"vehicle": c.number, "time_s": _last_heard_mission_s(c, step_s),
-                             "seen": "link lost, not heard again"})
-    out["failures"] = failures
-    out["alive_end"] = len(runner.crafts) - len(failures)
+    vehicles = [vehicle_facts(c) for c in runner.crafts]
     radio = runner.radio
-    out["fly"] = {
+    fly_part = {
         "radio": runner.radio_mode,  # what was flown
         "dispatch": runner.opt.dispatch,
-        "mission_s": res.mission_s,
         "speed_factor": round(res.speed_factor, 2),
         "interrupted": res.interrupted,
-        "cell_mismatch": res.cell_mismatch,
-        "missed_frames": res.missed_frames,
         "notes": list(res.notes),
         "radio_bytes_per_message": round(radio.counters.bytes_per_message, 1) if radio else None,
         "radio_late": radio.counters.late if radio else 0,
         "radio_garbage": radio.dropped if radio else 0,
         "link_events": list(res.events),
-        "vehicles": [
-            {
-                "vehicle": c.number, "url": c.link.url, "sysid": c.link.sysid,
-                "autopilot": c.dialect.name, "status": c.status, "uploads": c.uploads,
-                "upload_retries": c.upload_retries, "upload_failures": c.upload_failures,
-                "lost": c.lost_count, "rejoined": c.rejoined_count,
-                "garbage": c.link.counters.garbage, "dropped": c.dropped,
-                "skipped_unused": c.link.counters.skipped,
-                "simulated_camera": c.simulated_camera,
-            }
-            for c in runner.crafts
-        ],
+        "vehicles": vehicles,
     }
+    lost_step = {c.number: c.lost_since_step for c in runner.crafts}
+    return finish_summary(out, sim, fly_part, res.end_reason or "setup failed",
+                          res.cell_mismatch, res.missed_frames, lost_step)
+
+
+def finish_summary(out: dict[str, Any], sim: SimResult, fly_part: dict[str, Any],
+                   end_reason: str, cell_mismatch: int, missed_frames: int,
+                   lost_step: dict[int, int | None]) -> dict[str, Any]:
+    """The fly-only parts of a summary, the same from a live runner or from flight.jsonl."""
+    step_s = sim.scenario.step_s
+    failures = []
+    for v in fly_part["vehicles"]:
+        if v["status"] in ("lost", "failed"):
+            seen = ("link lost, not heard again" if v["status"] == "lost"
+                    else "rebooted and could not be relaunched")
+            t = v.get("last_heard_mission_s")
+            if t is None:
+                t = max(lost_step.get(v["vehicle"]) or 0, 0) * step_s
+            failures.append({"vehicle": v["vehicle"], "time_s": t, "seen": seen})
+    flown = np.flatnonzero(sim.alive.any(axis=1)) if sim.steps else np.array([], dtype=int)
+    out["failures"] = failures
+    out["alive_end"] = int(sim.alive[-1].sum()) if sim.steps else 0
+    out["steps_flown"] = len(flown)
+    out["last_step_flown"] = int(flown[-1]) if len(flown) else None
+    out["end_reason"] = end_reason
+    out["fly"] = {**fly_part,
+                  "mission_s": float(flown[-1]) * step_s if len(flown) else 0.0,
+                  "end_reason": end_reason,
+                  "cell_mismatch": cell_mismatch, "missed_frames": missed_frames}
     return out
 
 

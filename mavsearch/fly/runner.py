@@ -17,14 +17,23 @@ cell plus the rest of the planned sequence, each leg's DO_CHANGE_SPEED set so
 that the vehicle reaches the next cell centre at the next step time) or by
 DO_REPOSITION.
 
-Links: a vehicle silent for ``link_timeout_s`` (wall) is lost; its agent stops
-deciding and nobody waits for it.  When it is heard again it is re-synchronised
-(its agent re-anchored on its reported cell) and rejoins with the next frame;
-one that never comes back counts as a failure.  Nothing of this stops the run.
+Before the search, every vehicle gets fly's own mission state (camera stopped,
+mission cleared: :func:`mavsearch.fly.recovery.establish`), so flying an
+emulator that is still running the last search flies a search of its own.
+
+Links: a vehicle silent for ``link_timeout_s`` of vehicle time (at least
+``LINK_FLOOR_WALL_S`` wall seconds) is lost; its agent stops deciding and
+nobody waits for it.  Heard again armed, it is re-synchronised (its agent
+re-anchored on its reported cell) and rejoins with the next frame; heard again
+after a reboot (its boot clock went backwards) or disarmed, it is relaunched
+(:func:`mavsearch.fly.recovery.relaunch`) or reported failed.  When no vehicle
+is left searching, fly waits ``lost_wait_s`` of vehicle time (at least
+``LOST_WAIT_FLOOR_WALL_S`` wall seconds, and for as long as a relaunch is under
+way) and then ends the search: ``end_reason`` says why it ended.
 
 Time: mission time is vehicle time (camera frames carry ``time_boot_ms``);
-wall clock is used only for protocol timeouts, for link loss and for bounded
-waits, each scaled by the measured speed factor where it stands for mission time.
+wall clock is used only for protocol timeouts and for bounded waits, each
+scaled by the measured speed factor where it stands for mission time.
 
 Take-off and the timed run-in are in :mod:`mavsearch.fly.launch`; turning
 decisions into missions or repositions, in :mod:`mavsearch.fly.dispatch`.
@@ -38,6 +47,7 @@ import math
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -46,9 +56,9 @@ from mavsearch.core.agent import Agent, SharedState
 from mavsearch.core.comm import comm_matrix
 from mavsearch.core.grid import UavState
 from mavsearch.errors import UsageError
-from mavsearch.fly import commands
+from mavsearch.fly import commands, recovery
 from mavsearch.fly.autopilots import dialect_for
-from mavsearch.fly.craft import DONE, LOST, SEARCHING, Craft
+from mavsearch.fly.craft import DONE, FAILED, LOST, RELAUNCHING, SEARCHING, Craft
 from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
@@ -63,6 +73,12 @@ from sim_autopilot.world import Capture, World, footprint_cells
 MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
+LINK_FLOOR_WALL_S = 0.5  # a link is never lost after less wall time than this
+LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
+LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
+
+# Why a search ended (FlyResult.end_reason); the exit status follows from it (fly/cli.py).
+COMPLETED, INTERRUPTED, ALL_LOST = "completed", "interrupted", "all vehicles lost"
 
 __all__ = ["FlyError", "FlyOptions", "FlyResult", "Runner", "StepRecord"]
 
@@ -77,7 +93,8 @@ class FlyOptions:
     dispatch: str = "mission"
     signing_key: bytes | None = None
     require_signed: bool = False  # drop unsigned or wrongly signed vehicle messages
-    link_timeout_s: float = 3.0
+    link_timeout_s: float = 3.0  # vehicle time
+    lost_wait_s: float = 120.0  # vehicle time: all lost, wait this long for one to come back
     connect_timeout_s: float = 15.0
     prepare_timeout_s: float = 120.0
     steps: int | None = None
@@ -113,6 +130,7 @@ class FlyResult:
     mission_s: float = 0.0
     speed_factor: float = 0.0
     interrupted: bool = False
+    end_reason: str = ""  # COMPLETED, INTERRUPTED, ALL_LOST ("" before the search ends)
     notes: list[str] = field(default_factory=list)
 
 
@@ -145,6 +163,13 @@ class Runner:
         self._stop = asyncio.Event()
         self._speed_ref: tuple[float, float] | None = None  # (wall, vehicle) at first fix
         self.launched = False  # armed and sent off by us: on exit, told to loiter/return
+        self.aborted = False
+        self._last_step: tuple[float, float] | None = None  # (wall, mission_s) of the last step
+        # What the step record of flight.jsonl carries (mavsearch/fly/replay.py reads it).
+        self._observed: list[list[int]] = []
+        self._captured_now: set[int] = set()
+        self._mismatch_before = self._missed_before = 0
+        self._relaunching: dict[int, asyncio.Task[None]] = {}
 
     # ------------------------------------------------------------------ helpers
 
@@ -173,7 +198,27 @@ class Runner:
         since = time.monotonic() - link._vehicle_time_wall
         return link.vehicle_time_s + since * self.speed_factor
 
+    def vehicle_timeout(self, vehicle_s: float, floor_wall_s: float = LINK_FLOOR_WALL_S) -> float:
+        """Wall seconds standing for ``vehicle_s`` of vehicle time, at least the floor."""
+        return max(vehicle_s / self.speed_factor, floor_wall_s)
+
+    def mission_now(self) -> float:
+        """The swarm clock: mission time now, read off a searching vehicle's own clock,
+        else run on from the last step at the measured speed (nobody to read it from)."""
+        for c in self.crafts:
+            if c.status == SEARCHING and c.mission_t0_s is not None:
+                return self.vehicle_now(c) - c.mission_t0_s
+        if self._last_step is None:
+            return 0.0
+        wall, mission_s = self._last_step
+        return mission_s + (time.monotonic() - wall) * self.speed_factor
+
     def stop(self) -> None:
+        self._stop.set()
+
+    def abort(self) -> None:
+        """End at once: no exit action (the caller cancels the run)."""
+        self.aborted = True
         self._stop.set()
 
     # ------------------------------------------------------------------ run
@@ -217,7 +262,8 @@ class Runner:
         for i, ep in enumerate(self.opt.endpoints):
             link = VehicleLink(ep, signing_key=self.opt.signing_key,
                                require_signed=self.opt.require_signed)
-            craft = Craft(i, link, Agent(i, sc, policy=self.opt.policy, seed=self.opt.seed))
+            craft = Craft(i, link, Agent(i, sc, policy=self.opt.policy, seed=self.opt.seed),
+                          step_s=sc.step_s)
             if self.radio is not None:
                 craft.on_radio = self.radio.on_tunnel
             craft.attach()
@@ -254,6 +300,7 @@ class Runner:
                              f"within {t:g} s")
         self._measure_speed_start()
         self._check_start_positions()
+        await asyncio.gather(*(recovery.establish(c) for c in self.crafts))
 
     async def _gcs_heartbeat(self) -> None:
         """GCS HEARTBEAT to every vehicle at 1 Hz of vehicle time, as QGC and MAVSDK
@@ -282,17 +329,25 @@ class Runner:
             await asyncio.wait_for(ev.wait(), timeout)
         return ev.is_set()
 
-    def _measure_speed_start(self) -> None:
-        self._speed_ref = (time.monotonic(), self.crafts[0].link.vehicle_time_s)
+    def _measure_speed_start(self, idx: int = 0) -> None:
+        c = self.crafts[idx]
+        self._speed_ref = (time.monotonic(), c.link.vehicle_time_s, idx, c.boots)
 
     def _update_speed(self) -> None:
+        """Vehicle time per wall second on one reference vehicle's clock; a reference
+        lost or rebooted is replaced (the last measurement stands meanwhile)."""
         if self._speed_ref is None:
             return
-        wall0, veh0 = self._speed_ref
-        live = [c for c in self.crafts if c.status != LOST] or self.crafts
+        wall0, veh0, idx, boots = self._speed_ref
+        ref = self.crafts[idx]
+        if ref.status in (LOST, FAILED, RELAUNCHING) or ref.boots != boots:
+            live = [c.index for c in self.crafts if c.status == SEARCHING]
+            if live:
+                self._measure_speed_start(live[0])
+            return
         dt = time.monotonic() - wall0
         if dt > 0.5:
-            dv = max(c.link.vehicle_time_s for c in live) - veh0
+            dv = ref.link.vehicle_time_s - veh0
             if dv > 0:
                 self.result.speed_factor = dv / dt
 
@@ -336,6 +391,9 @@ class Runner:
     async def _start_cameras(self) -> None:
         """All cameras at once, at the end of the run-in (frame 0 = step 0)."""
         step_s = self.scenario.step_s
+        for c in self.crafts:  # frames stamped before this are not of our search
+            c.camera_since_s = c.link.vehicle_time_s  # its clock when last heard: <= now
+            c.mission_t0_s = None
         results = await asyncio.gather(
             *(commands.command_long(c.link, c.expectations, MAV_CMD_IMAGE_START_CAPTURE,
                                     (0.0, step_s, 0.0), check=False) for c in self.crafts),
@@ -385,6 +443,7 @@ class Runner:
         sc = self.scenario
         area = sc.area
         self.result.observations = np.zeros((area.width, area.height), dtype=np.int64)
+        self._log_run()
         if self.radio is None:
             self.note("radio local: map sharing is gated inside the planner by the vehicles' "
                       "reported cells and the scenario's R(t), not by a real radio")
@@ -392,18 +451,35 @@ class Runner:
         for c in self.crafts:
             self._tasks.append(asyncio.create_task(dispatcher.serve(c)))
         self._tasks.append(asyncio.create_task(self._watch_links()))
-        for k in range(self.steps):
+        k = 0
+        while k < self.steps:
             if self._stop.is_set():
                 self.result.interrupted = True
                 break
+            if not any(c.status == SEARCHING for c in self.crafts):
+                if not await self._wait_for_a_vehicle():
+                    break
+                # Back on the swarm clock: the steps nobody flew meanwhile are gaps.
+                now_k = min(int(self.mission_now() // sc.step_s), self.steps)
+                while k < now_k:
+                    self._record_gap(k)
+                    k += 1
+                continue
             self.k = k
             frames = await self._gather_frames(k)
+            if self._stop.is_set():  # stopped while gathering: step k is not flown
+                self.result.interrupted = True
+                break
             t_s = k * sc.step_s
+            self._last_step = (time.monotonic(), t_s)
             alive = np.array([c.status == SEARCHING and c.index in frames for c in self.crafts])
             cells = np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts])
             headings = np.array([c.agent.state.heading for c in self.crafts])
 
             # 1. Observe.
+            self._observed, self._captured_now = [], set()
+            self._mismatch_before, self._missed_before = (self.result.cell_mismatch,
+                                                         self.result.missed_frames)
             for c in self.crafts:
                 if alive[c.index]:
                     self._observe(c, frames[c.index], k)
@@ -437,16 +513,60 @@ class Runner:
                 self.log.write("decision", vehicle=c.number, step=k, mission_s=t_s, u=dec.u,
                                cell=[dec.next_state.x, dec.next_state.y], mode=dec.mode,
                                neighbours=[j for j, _ in heard], sequence=list(dec.sequence))
-                dispatcher.plan(c, k, dec, self.mission_t0)
+                t0 = c.mission_t0_s if c.mission_t0_s is not None else self.mission_t0
+                dispatcher.plan(c, k, dec, t0)
             self.result.records.append(StepRecord(k, alive, cells, headings, exchanges, r,
                                                   time.monotonic() - self._wall0))
             self.result.mission_s = t_s
             self._update_speed()
             self._log_telemetry(k)
-            self.log.flush()
+            self._log_step(self.result.records[-1])
             if self.on_update is not None:
                 self.on_update(self)
-        self.k = len(self.result.records)
+            k += 1
+        # Steps at the end that nobody flew (all lost) are not part of the search.
+        while self.result.records and not self.result.records[-1].alive.any():
+            self.result.records.pop()
+            self.result.coverage.pop()
+            if not self.result.interrupted and not any(c.status == SEARCHING
+                                                       for c in self.crafts):
+                self.result.end_reason = ALL_LOST
+        recs = self.result.records
+        self.result.mission_s = recs[-1].k * sc.step_s if recs else 0.0
+        self.k = len(recs)
+        if not self.result.end_reason:
+            self.result.end_reason = INTERRUPTED if self.result.interrupted else COMPLETED
+
+    async def _wait_for_a_vehicle(self) -> bool:
+        """No vehicle is searching: wait (``lost_wait_s``, and while a relaunch is under
+        way) for one to come back; False when the search ends here."""
+        limit = self.vehicle_timeout(self.opt.lost_wait_s, LOST_WAIT_FLOOR_WALL_S)
+        self.note(f"no vehicle is searching: waiting up to {limit:.0f} s for one to come back")
+        deadline = time.monotonic() + limit
+        while not self._stop.is_set():
+            if any(c.status == SEARCHING for c in self.crafts):
+                return True
+            relaunching = any(c.status == RELAUNCHING for c in self.crafts)
+            if time.monotonic() > deadline and not relaunching:
+                self.result.end_reason = ALL_LOST
+                self.note(f"all vehicles lost: none came back within {limit:.0f} s; "
+                          "the search ends here")
+                return False
+            await asyncio.sleep(0.05)
+        self.result.interrupted = True
+        return False
+
+    def _record_gap(self, k: int) -> None:
+        """A step of the swarm clock that no vehicle flew (all lost meanwhile)."""
+        sc = self.scenario
+        n = len(self.crafts)
+        rec = StepRecord(k, np.zeros(n, dtype=bool),
+                         np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts]),
+                         np.array([c.agent.state.heading for c in self.crafts]), 0,
+                         sc.range_at(k * sc.step_s), time.monotonic() - self._wall0)
+        self.result.records.append(rec)
+        self.result.coverage.append(self.result.coverage[-1] if self.result.coverage else 0.0)
+        self._log_step(rec)
 
     async def _gather_frames(self, k: int) -> dict[int, CameraFrame]:
         """Wait until every searching craft has frame k, bounded.
@@ -457,7 +577,7 @@ class Runner:
         """
         step_wall = self.scenario.step_s / self.speed_factor
         start = time.monotonic()
-        overall = start + max(2.0 * step_wall, self.opt.link_timeout_s)
+        overall = start + max(2.0 * step_wall, self.vehicle_timeout(self.opt.link_timeout_s))
         first_in: float | None = None
         while True:
             self._synthesise_frames()
@@ -506,6 +626,7 @@ class Runner:
         hits = {(d.x, d.y) for d in frame.detections}
         detected = np.array([(int(a), int(b)) in hits for a, b in fp], dtype=bool)
         c.agent.observe(k, fp, detected)
+        self._observed.append([c.number, x, y])
         counts = self.result.observations
         assert counts is not None
         counts[fp[:, 0], fp[:, 1]] += 1
@@ -517,6 +638,7 @@ class Runner:
                 cls = sc.targets[d.target_id].target_class
                 self.result.captures[d.target_id] = Capture(d.target_id, cls, k, c.number,
                                                             d.x + 0.5, d.y + 0.5)
+                self._captured_now.add(d.target_id)
 
     async def _share(self, k: int, alive: np.ndarray, cells: np.ndarray, reported: np.ndarray,
                      r: float) -> tuple[list[list[tuple[int, tuple[int, int]]]], int]:
@@ -570,21 +692,51 @@ class Runner:
     # ------------------------------------------------------------------ links
 
     async def _watch_links(self) -> None:
-        """Lost after link_timeout_s of silence; back when heard again (re-synchronised)."""
+        """Lost after link_timeout_s of vehicle time in silence; heard again: rejoined if
+        armed and on the same boot, else relaunched (module docstring)."""
+        last = time.monotonic()
         while True:
+            await asyncio.sleep(0.05)
+            now = time.monotonic()
+            # Woken late, our own process was starved: the sockets hold messages not
+            # yet read, so silence says nothing about the links this round.
+            starved = now - last > LOOP_LATE_S
+            last = now
+            timeout = self.vehicle_timeout(self.opt.link_timeout_s)
             for c in self.crafts:
+                if c.status in (RELAUNCHING, FAILED, DONE):
+                    continue
+                heard_since_lost = (c.link.last_heard or 0.0) > c.lost_wall
+                if c.boots > c.boots_handled or (
+                        c.status == LOST and heard_since_lost and not c.armed) or (
+                        c.status == SEARCHING and not c.armed and c.link.silent_for() < timeout):
+                    # A reboot (its boot clock went backwards) or a vehicle that stopped
+                    # flying: relaunch it, never let it "search" from the ground.
+                    c.boots_handled = c.boots
+                    if c.status == SEARCHING:
+                        c.lost_since_step = self.k
+                    self._relaunching[c.index] = asyncio.create_task(recovery.relaunch(self, c))
+                    continue
+                if starved:
+                    continue
                 silent = c.link.silent_for()
-                if c.status == SEARCHING and silent > self.opt.link_timeout_s:
+                if c.status == SEARCHING and silent > timeout:
                     c.status = LOST
                     c.lost_count += 1
                     c.lost_since_step = self.k
                     c.lost_wall = time.monotonic()
-                    self.event("lost", c, silent_s=round(silent, 2))
-                elif c.status == LOST and (c.link.last_heard or 0.0) > c.lost_wall:
+                    self.event("lost", c, silent_s=round(silent, 2),
+                               silent_vehicle_s=round(silent * self.speed_factor, 1))
+                elif c.status == LOST and heard_since_lost:
                     self._resync(c)  # a heartbeat since we gave it up: it is back
-            await asyncio.sleep(0.05)
 
-    def _resync(self, c: Craft) -> None:
+    def rejoin(self, c: Craft, first_step: int) -> None:
+        """A relaunched craft searches again from the step of its first frame."""
+        if c.simulated_camera:
+            self.camera_start_s[c.index] = c.mission_t0_s or 0.0
+        self._resync(c, event=False)
+
+    def _resync(self, c: Craft, event: bool = True) -> None:
         c.status = SEARCHING
         c.rejoined_count += 1
         pos = c.position
@@ -595,7 +747,44 @@ class Runner:
                 c.agent.state = UavState(x, y, heading_index(pos.heading_deg))
         # Frames from before the loss are stale; the next frame re-enters the step loop.
         c.frames = {n: f for n, f in c.frames.items() if n > self.k}
-        self.event("rejoined", c, cell=[c.agent.state.x, c.agent.state.y])
+        if event:
+            self.event("rejoined", c, cell=[c.agent.state.x, c.agent.state.y])
+
+    def _log_run(self) -> None:
+        """The search's inputs, enough to rebuild its report from flight.jsonl alone."""
+        sc, o = self.scenario, self.opt
+        try:
+            toml = Path(sc.source).read_text(encoding="utf-8")
+        except OSError:
+            toml = None
+        self.log.write("run", scenario_file=sc.source, scenario_toml=toml,
+                       origin=[sc.area.origin_lat, sc.area.origin_lon], seed=o.seed,
+                       policy=o.policy, radio=self.radio_mode, dispatch=o.dispatch,
+                       steps=self.steps, link_timeout_s=o.link_timeout_s,
+                       lost_wait_s=o.lost_wait_s,
+                       vehicles=[{"vehicle": c.number, "url": c.link.url, "sysid": c.link.sysid,
+                                  "autopilot": c.dialect.name} for c in self.crafts])
+        self.log.flush()
+
+    def _log_step(self, rec: StepRecord) -> None:
+        """One step as the report needs it; flushed with the step."""
+        res = self.result
+        fresh = rec.alive.any()
+        caps = [res.captures[t] for t in sorted(self._captured_now)] if fresh else []
+        self.log.write(
+            "step", step=rec.k, mission_s=rec.k * self.scenario.step_s,
+            alive=[bool(a) for a in rec.alive], cells=rec.cells.tolist(),
+            headings=rec.headings.tolist(), exchanges=rec.exchanges, range_m=rec.range_m,
+            coverage=res.coverage[-1] if res.coverage else 0.0,
+            observed=self._observed if fresh else [],
+            captures=[[c.target, c.target_class, c.vehicle, c.x, c.y] for c in caps],
+            mismatch=res.cell_mismatch - self._mismatch_before if fresh else 0,
+            missed=res.missed_frames - self._missed_before if fresh else 0,
+            status=[c.status for c in self.crafts],
+            speed_factor=round(res.speed_factor, 3), step_wall_s=round(rec.wall_s, 3))
+        self._observed, self._captured_now = [], set()
+        self._mismatch_before, self._missed_before = res.cell_mismatch, res.missed_frames
+        self.log.flush()
 
     def _telemetry_logger(self, craft: Craft) -> Callable[[object], None]:
         """Every position sample and mission progress message goes to flight.jsonl."""
@@ -625,23 +814,40 @@ class Runner:
     # ------------------------------------------------------------------ finish
 
     async def _finish(self) -> None:
-        for t in self._tasks:
+        tasks = [*self._tasks, *self._relaunching.values()]
+        for t in tasks:
             t.cancel()
-        for t in self._tasks:
+        for t in tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self.result.wall_s = time.monotonic() - self._wall0
-        if self.crafts and self.launched:
+        if self.crafts and self.launched and not self.aborted:
             verbs = {"loiter": "loiter", "rtl": "return"}
             outcomes = await asyncio.gather(*(self._exit_action(c) for c in self.crafts
-                                              if c.status != LOST), return_exceptions=True)
+                                              if c.status not in (LOST, FAILED)),
+                                            return_exceptions=True)
             told = sum(1 for o in outcomes if o is True)
             self.log.write("note", text=f"{told} vehicle(s) told to {verbs[self.opt.on_exit]}")
         for c in self.crafts:
-            if c.status != LOST:
+            if c.status not in (LOST, FAILED):
                 c.status = DONE
             c.link.close()
+        if not self.result.end_reason and self.result.interrupted:
+            self.result.end_reason = INTERRUPTED
+        self._log_end()
         self.log.flush()
+
+    def _log_end(self) -> None:
+        """How the run ended and each vehicle's counters (the report's ``fly`` part)."""
+        res = self.result
+        self.log.write("end", end_reason=res.end_reason or "setup failed",
+                       interrupted=res.interrupted, wall_s=round(res.wall_s, 3),
+                       speed_factor=round(res.speed_factor, 3),
+                       vehicles=[vehicle_facts(c) for c in self.crafts],
+                       radio_bytes_per_message=round(self.radio.counters.bytes_per_message, 1)
+                       if self.radio else None,
+                       radio_late=self.radio.counters.late if self.radio else 0,
+                       radio_garbage=self.radio.dropped if self.radio else 0)
 
     async def _exit_action(self, c: Craft) -> bool:
         options = c.dialect.rtl() if self.opt.on_exit == "rtl" else c.dialect.loiter()
@@ -653,6 +859,22 @@ class Runner:
             except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
                 continue
         return False
+
+
+def vehicle_facts(c: Craft) -> dict[str, object]:
+    """One vehicle's line in the report: its link, its fate and its counters."""
+    return {
+        "vehicle": c.number, "url": c.link.url, "sysid": c.link.sysid,
+        "autopilot": c.dialect.name, "status": c.status, "uploads": c.uploads,
+        "upload_retries": c.upload_retries, "upload_failures": c.upload_failures,
+        "lost": c.lost_count, "rejoined": c.rejoined_count, "relaunched": c.relaunches,
+        "reboots": c.boots, "garbage": c.link.counters.garbage, "dropped": c.dropped,
+        "skipped_unused": c.link.counters.skipped, "stale_frames": c.stale_frames,
+        "simulated_camera": c.simulated_camera,
+        "last_heard_vehicle_s": c.last_heard_vehicle_s,
+        "last_heard_mission_s": None if c.last_heard_vehicle_s is None or c.mission_t0_s is None
+        else round(max(c.last_heard_vehicle_s - c.mission_t0_s, 0.0), 1),
+    }
 
 
 def heading_index(compass_deg: float) -> int:
