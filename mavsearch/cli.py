@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "missions": ("mavsearch.missions_cli", "list the bundled scenarios"),
     "completion": ("mavsearch.completion", "print a shell-completion script"),
     "sweep": ("mavsearch.sweep.cli", "many seeded headless runs of a scenario with varied keys"),
+    "report": ("mavsearch.fly.replay", "rebuild a flight's report from its flight.jsonl"),
 }
 
 

@@ -164,7 +164,8 @@ class Camera:
         self.counters.detections += len(detections)
         return CameraFrame(
             frame=n,
-            time_boot_ms=round(at_s * 1000),
+            # On the vehicle's own boot clock, as its telemetry (a rebooted one restarts it).
+            time_boot_ms=round((at_s - getattr(self.vehicle, "boot", 0.0)) * 1000),
             # Far off the grid the cell may not fit the frame's int16: any
             # cell out there is equally "outside", so clamp rather than fail.
             x=clamp_i16(x),

@@ -5,7 +5,7 @@ test path, see pyproject.toml); the conftest.py files re-export its
 fixtures:
 
 - :func:`start_emulator` (``*args, vehicles=1, speed=20.0, scenario=None,
-  port_step=1``) starts ``python -m sim_autopilot`` on free ground ports and
+  port_step=1, gcs_port_base=None``) starts ``python -m sim_autopilot`` on free ground ports and
   returns an :class:`Emulator` (``gcs_ports``, ``vehicle_ports``,
   ``control_port``, ``gcs(i)``); the ``emulator_factory`` fixture stops them all
   with SIGTERM at the end of the test (and they must exit 0).
@@ -275,9 +275,11 @@ def start_emulator(
     scenario: str | Path | None = None,
     port_step: int = 1,
     timeout: float = 30.0,
+    gcs_port_base: int | None = None,
 ) -> Emulator:
+    """``gcs_port_base``: these ground ports (an emulator restarted where the last one was)."""
     n = vehicles or 1
-    base = free_port_base(n, port_step)
+    base = free_port_base(n, port_step) if gcs_port_base is None else gcs_port_base
     cmd = [sys.executable, "-m", "sim_autopilot"]
     if scenario is not None:
         cmd.append(str(scenario))

@@ -199,6 +199,12 @@ async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None 
             if task is not None:
                 task.cancel()
 
+    def on_first_after(signum: int, _frame: object) -> None:
+        # The search is over and the vehicles told: a first signal now changes nothing,
+        # the next one aborts the report.
+        signals.append(signum)
+        signal.signal(signum, abort_now)
+
     for sig in STOP_SIGNALS:
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
             loop.add_signal_handler(sig, on_signal, sig)
@@ -221,9 +227,19 @@ async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None 
         log.close()
     if len(signals) >= 2:
         raise Aborted(signals[-1])
-    summary = fly_summary(runner)
-    if out:  # interrupted before step 0 too: the report says so (0 steps)
-        write_fly_outputs(runner, out)
+
+    def abort_now(signum: int, _frame: object) -> None:  # while the report is written
+        raise Aborted(signum)
+
+    before = {sig: signal.signal(sig, abort_now if signals else on_first_after) for sig in
+              STOP_SIGNALS}
+    try:
+        summary = fly_summary(runner)
+        if out:  # interrupted before step 0 too: the report says so (0 steps)
+            write_fly_outputs(runner, out)  # all or nothing: an abort leaves no half file
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
     return runner, summary
 
 

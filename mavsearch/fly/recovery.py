@@ -107,13 +107,14 @@ async def relaunch(runner: Runner, c: Craft) -> None:
     """Bring a rebooted vehicle back into the search, or mark it failed (module docstring)."""
     sc = runner.scenario
     c.status = RELAUNCHING
+    runner.pause_dispatch(c)
     c.relaunches += 1
     c.camera_since_s = None  # whatever its camera sent before now is not on our clock
     c.mission_t0_s = None
     c.frames.clear()
     runner.event("relaunching", c, armed=c.armed,
                  rel_alt_m=None if c.position is None else round(c.position.rel_alt_m, 1))
-    timeout = runner.vehicle_timeout(runner.opt.prepare_timeout_s)
+    timeout = runner.opt.prepare_timeout_s  # the first launch's bound
     try:
         c.got_position.clear()
         if not await runner._wait_event(c.got_position, timeout):

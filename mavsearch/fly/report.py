@@ -17,20 +17,33 @@ makes the same summary from flight.jsonl alone.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mavsearch.fly.runner import FlyResult, Runner, vehicle_facts
+from mavsearch.fly.runner import FlyResult, Runner, StepRecord, vehicle_facts
+from mavsearch.scenario import Scenario
 from mavsearch.simulate import SimResult, summary_of, write_outputs
+from sim_autopilot.world import Capture
 
 
 def sim_result_of(runner: Runner) -> SimResult:
     res: FlyResult = runner.result
     sc = runner.scenario
+    obs = res.observations if res.observations is not None else np.zeros(
+        (sc.area.width, sc.area.height), dtype=np.int64)
+    return sim_result_from(sc, runner.opt.seed, runner.opt.policy, res.records, res.coverage,
+                           obs, [res.captures[t] for t in sorted(res.captures)],
+                           dict(res.modes), res.wall_s)
+
+
+def sim_result_from(sc: Scenario, seed: int, policy: str, recs: Sequence[StepRecord],
+                    coverage: Sequence[float], observations: np.ndarray,
+                    captures: list[Capture], modes: dict[str, int], wall_s: float) -> SimResult:
+    """A flight's steps as a SimResult (live, or read back from flight.jsonl)."""
     n = len(sc.vehicles)
-    recs = res.records
     k = len(recs)
     tracks = np.zeros((k, n, 3), dtype=np.int64)
     alive = np.zeros((k, n), dtype=bool)
@@ -38,8 +51,6 @@ def sim_result_of(runner: Runner) -> SimResult:
         tracks[r.k, :, :2] = r.cells
         tracks[r.k, :, 2] = r.headings
         alive[r.k] = r.alive
-    obs = res.observations if res.observations is not None else np.zeros(
-        (sc.area.width, sc.area.height), dtype=np.int64)
     sep = None
     for r in recs:
         idx = np.flatnonzero(r.alive)
@@ -49,19 +60,19 @@ def sim_result_of(runner: Runner) -> SimResult:
             sep = m if sep is None else min(sep, m)
     return SimResult(
         scenario=sc,
-        seed=runner.opt.seed,
-        policy=runner.opt.policy,
+        seed=seed,
+        policy=policy,
         steps=k,
         tracks=tracks,
         alive=alive,
-        coverage_curve=np.array(res.coverage[:k]),
+        coverage_curve=np.array(coverage[:k], dtype=np.float64),
         exchanges=np.array([r.exchanges for r in recs], dtype=np.int64),
-        range_m=np.array([r.range_m for r in recs]),
-        observations=obs,
-        captures=[res.captures[t] for t in sorted(res.captures)],
+        range_m=np.array([r.range_m for r in recs], dtype=np.float64),
+        observations=observations,
+        captures=captures,
         min_separation_m=sep,
-        modes=dict(res.modes),
-        wall_s=res.wall_s,
+        modes=modes,
+        wall_s=wall_s,
     )
 
 

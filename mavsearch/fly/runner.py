@@ -170,18 +170,20 @@ class Runner:
         self._captured_now: set[int] = set()
         self._mismatch_before = self._missed_before = 0
         self._relaunching: dict[int, asyncio.Task[None]] = {}
+        self._dispatcher: Dispatcher | None = None
+        self._serving: dict[int, asyncio.Task[None]] = {}  # per craft: its dispatcher task
 
     # ------------------------------------------------------------------ helpers
 
     def note(self, text: str) -> None:
         self.result.notes.append(text)
-        self.log.write("note", text=text)
+        self.log.write("note", text=text, report=True)  # report: in the summary's notes
         self.say(text)
 
     def event(self, kind: str, craft: Craft, **fields: object) -> None:
         rec = {"event": kind, "vehicle": craft.number, "step": self.k, **fields}
         self.result.events.append(rec)
-        self.log.write("link", **rec)
+        self.log.write("link", **rec, report=True)  # report: in the summary's link_events
 
     @property
     def radio_mode(self) -> str:
@@ -283,6 +285,7 @@ class Runner:
                 raise UsageError(f"cannot connect to {', '.join(down)} within {t:g} s")
             raise UsageError(f"no heartbeat from {', '.join(lk.url for lk in missing)} within "
                              f"{t:g} s (is the vehicle running and sending to that address?)")
+        self.log.write("begin", vehicles=len(self.crafts))  # a flight starts here in the log
         for c in self.crafts:
             hb = c.link.heartbeat
             assert hb is not None  # wait_heartbeat said so
@@ -448,8 +451,9 @@ class Runner:
             self.note("radio local: map sharing is gated inside the planner by the vehicles' "
                       "reported cells and the scenario's R(t), not by a real radio")
         dispatcher = Dispatcher(sc, self.geo, self.log, self.opt.dispatch, self.opt.lookahead)
+        self._dispatcher = dispatcher
         for c in self.crafts:
-            self._tasks.append(asyncio.create_task(dispatcher.serve(c)))
+            self.resume_dispatch(c)
         self._tasks.append(asyncio.create_task(self._watch_links()))
         k = 0
         while k < self.steps:
@@ -466,6 +470,8 @@ class Runner:
                     k += 1
                 continue
             self.k = k
+            self._mismatch_before, self._missed_before = (self.result.cell_mismatch,
+                                                         self.result.missed_frames)
             frames = await self._gather_frames(k)
             if self._stop.is_set():  # stopped while gathering: step k is not flown
                 self.result.interrupted = True
@@ -478,8 +484,6 @@ class Runner:
 
             # 1. Observe.
             self._observed, self._captured_now = [], set()
-            self._mismatch_before, self._missed_before = (self.result.cell_mismatch,
-                                                         self.result.missed_frames)
             for c in self.crafts:
                 if alive[c.index]:
                     self._observe(c, frames[c.index], k)
@@ -584,7 +588,8 @@ class Runner:
             searching = [c for c in self.crafts if c.status == SEARCHING]
             waiting = [c for c in searching if k not in c.frames and max(c.frames, default=-1) < k]
             now = time.monotonic()
-            if first_in is None and len(waiting) < len(searching):
+            # The first frame k in (not a vehicle whose frames are already past k).
+            if first_in is None and any(k in c.frames for c in searching):
                 first_in = now
             if (not waiting or now > overall or self._stop.is_set()
                     or (first_in is not None and now > first_in + 0.5 * step_wall)):
@@ -730,11 +735,25 @@ class Runner:
                 elif c.status == LOST and heard_since_lost:
                     self._resync(c)  # a heartbeat since we gave it up: it is back
 
+    def pause_dispatch(self, c: Craft) -> None:
+        """No more plans to this craft, and the upload in flight abandoned (a relaunch
+        uploads its own missions)."""
+        task = self._serving.pop(c.index, None)
+        if task is not None:
+            task.cancel()
+        c.pending_plan = None
+        c.plan_ready.clear()
+
+    def resume_dispatch(self, c: Craft) -> None:
+        if self._dispatcher is not None and c.index not in self._serving:
+            self._serving[c.index] = asyncio.create_task(self._dispatcher.serve(c))
+
     def rejoin(self, c: Craft, first_step: int) -> None:
         """A relaunched craft searches again from the step of its first frame."""
         if c.simulated_camera:
             self.camera_start_s[c.index] = c.mission_t0_s or 0.0
         self._resync(c, event=False)
+        self.resume_dispatch(c)
 
     def _resync(self, c: Craft, event: bool = True) -> None:
         c.status = SEARCHING
@@ -814,13 +833,13 @@ class Runner:
     # ------------------------------------------------------------------ finish
 
     async def _finish(self) -> None:
-        tasks = [*self._tasks, *self._relaunching.values()]
+        tasks = [*self._tasks, *self._relaunching.values(), *self._serving.values()]
         for t in tasks:
             t.cancel()
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
-        self.result.wall_s = time.monotonic() - self._wall0
+        self.result.wall_s = round(time.monotonic() - self._wall0, 3)  # as flight.jsonl has it
         if self.crafts and self.launched and not self.aborted:
             verbs = {"loiter": "loiter", "rtl": "return"}
             outcomes = await asyncio.gather(*(self._exit_action(c) for c in self.crafts
@@ -842,6 +861,7 @@ class Runner:
         res = self.result
         self.log.write("end", end_reason=res.end_reason or "setup failed",
                        interrupted=res.interrupted, wall_s=round(res.wall_s, 3),
+                       cell_mismatch=res.cell_mismatch, missed_frames=res.missed_frames,
                        speed_factor=round(res.speed_factor, 3),
                        vehicles=[vehicle_facts(c) for c in self.crafts],
                        radio_bytes_per_message=round(self.radio.counters.bytes_per_message, 1)
