@@ -460,7 +460,7 @@ class Runner:
             if self._stop.is_set():
                 self.result.interrupted = True
                 break
-            if not any(c.status == SEARCHING for c in self.crafts):
+            if not any(c.status == SEARCHING or k in c.frames for c in self.crafts):
                 if not await self._wait_for_a_vehicle():
                     break
                 # Back on the swarm clock: the steps nobody flew meanwhile are gaps.
@@ -478,7 +478,10 @@ class Runner:
                 break
             t_s = k * sc.step_s
             self._last_step = (time.monotonic(), t_s)
-            alive = np.array([c.status == SEARCHING and c.index in frames for c in self.crafts])
+            # Who flew step k is who sent frame k: a vehicle given up on since (fly ran
+            # behind the vehicles' clock) still flew the steps whose frames are in.
+            alive = np.array([c.status in (SEARCHING, LOST) and c.index in frames
+                              for c in self.crafts])
             cells = np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts])
             headings = np.array([c.agent.state.heading for c in self.crafts])
 
@@ -575,24 +578,36 @@ class Runner:
     async def _gather_frames(self, k: int) -> dict[int, CameraFrame]:
         """Wait until every searching craft has frame k, bounded.
 
-        Once the first frame k is in, the others get half a step (wall time
-        scaled by the speed factor): a silent vehicle must not stall the
+        A craft is waited for until its own clock (the ``time_boot_ms`` of what
+        it sent after) is half a step past step k: its frame k, sent before on
+        the same link, is then lost, however late we read it (so a starved
+        ground station decides as an idle one).  A craft that says nothing at
+        all is waited for half a step of wall time (scaled by the speed factor)
+        after the first frame k is in: a silent vehicle must not stall the
         survivors, whose rolling missions hold only a few steps of waypoints.
         """
-        step_wall = self.scenario.step_s / self.speed_factor
+        step_s = self.scenario.step_s
+        step_wall = step_s / self.speed_factor
         start = time.monotonic()
         overall = start + max(2.0 * step_wall, self.vehicle_timeout(self.opt.link_timeout_s))
         first_in: float | None = None
+
+        def past_k(c: Craft) -> bool:
+            t0 = c.mission_t0_s
+            return t0 is not None and c.link.vehicle_time_s - t0 > (k + 0.5) * step_s
+
         while True:
             self._synthesise_frames()
             searching = [c for c in self.crafts if c.status == SEARCHING]
-            waiting = [c for c in searching if k not in c.frames and max(c.frames, default=-1) < k]
+            waiting = [c for c in searching if k not in c.frames
+                       and max(c.frames, default=-1) < k and not past_k(c)]
             now = time.monotonic()
             # The first frame k in (not a vehicle whose frames are already past k).
             if first_in is None and any(k in c.frames for c in searching):
                 first_in = now
-            if (not waiting or now > overall or self._stop.is_set()
-                    or (first_in is not None and now > first_in + 0.5 * step_wall)):
+            silent = first_in is not None and now > first_in + 0.5 * step_wall and all(
+                c.link.silent_for() > 0.5 * step_wall for c in waiting)
+            if not waiting or now > overall or self._stop.is_set() or silent:
                 break
             if k >= NO_CAMERA_STEPS and self.mission_t0 is not None:
                 for c in waiting:
@@ -800,7 +815,10 @@ class Runner:
             mismatch=res.cell_mismatch - self._mismatch_before if fresh else 0,
             missed=res.missed_frames - self._missed_before if fresh else 0,
             status=[c.status for c in self.crafts],
-            speed_factor=round(res.speed_factor, 3), step_wall_s=round(rec.wall_s, 3))
+            speed_factor=round(res.speed_factor, 3), step_wall_s=round(rec.wall_s, 3),
+            # How late (mission time) the step was decided: a starved ground station
+            # shows here, not as a different search.
+            lag_s=round(self.mission_now() - rec.k * self.scenario.step_s, 3) if fresh else None)
         self._observed, self._captured_now = [], set()
         self._mismatch_before, self._missed_before = res.cell_mismatch, res.missed_frames
         self.log.flush()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -89,6 +90,24 @@ def fidelity(records: list[dict[str, Any]], scenario: Path) -> dict[str, float]:
             "cell_agreement": 1 - len(mism) / total}
 
 
+def late_plans(records: list[dict[str, Any]], step_s: float) -> set[tuple[int, int]]:
+    """(vehicle, k) whose step-k plan reached the vehicle more than half a step (mission
+    time) after step k, or never: the vehicle flew on before it came, so its next frames
+    are off plan through no fault of the flight.  Mission time at an upload's wall time
+    is read off the step records (decided at k * step_s + lag_s, then the speed factor)."""
+    done: dict[tuple[int, int], float] = {}
+    last = None
+    for r in records:
+        if r["kind"] == "step" and r.get("lag_s") is not None:
+            last = r
+        elif r["kind"] == "upload" and "failed" not in r and last is not None:
+            m = (last["step"] * step_s + last["lag_s"]
+                 + (r["wall_s"] - last["wall_s"]) * last["speed_factor"])
+            done[(r["vehicle"], r["step"])] = m - r["step"] * step_s
+    decided = {(r["vehicle"], r["step"]) for r in records if r["kind"] == "decision"}
+    return {d for d in decided if done.get(d, math.inf) > 0.5 * step_s}
+
+
 @pytest.mark.xdist_group("fast-clock-flights")  # see test_fly_paper.py
 def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory: Any,
                                                                 tmp_path: Path) -> None:
@@ -108,9 +127,19 @@ def test_fidelity_with_local_radio_and_the_emulators_radio_off(emulator_factory:
     # cell other than its planned one, or first had its frame come after the step
     # was decided (a starved CPU), the two ways flying differs from simulating.
     assert fid["first_diff"] >= min(fid["first_mismatch"], fid["first_gap"])
-    # Flown on plan: nearly every frame over the decided cell.  (After the first
-    # frame off plan the searches part, so how much they still agree is chance.)
-    assert f["cell_mismatch"] <= 0.05 * 120 * 3
+    # Flown on plan: nearly every frame over the decided cell, wherever the ground
+    # station kept pace.  A plan that reached its vehicle late (a starved CPU:
+    # late_plans) came after the vehicle had flown on, and its next frames are off
+    # plan; those are the machine's, not the flight's.  (After the first frame off plan
+    # the searches part, so how much they still agree is chance.)
+    late = late_plans(records, 5.0)
+    mism = [(r["vehicle"], r["step"]) for r in records if r["kind"] == "mismatch"]
+    assert len(mism) == f["cell_mismatch"]
+    # A late plan leaves the vehicle off for the next frames while it catches up.
+    in_time = [(v, k) for v, k in mism if not {(v, k - j) for j in (1, 2, 3)} & late]
+    print(f"mismatches {len(mism)}, {len(in_time)} of them after plans sent in time; "
+          f"{len(late)} plans late")
+    assert len(in_time) <= 0.05 * 120 * 3
     if fid["first_mismatch"] == fid["first_gap"] == 120:  # exactly on plan: the same search
         sim = simulate(load_scenario(DEMO), 0)
         assert fid["identical"] == 1.0

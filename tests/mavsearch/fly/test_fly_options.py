@@ -13,6 +13,8 @@ from typing import Any
 
 from emulator_harness import control
 
+from mavsearch.fly.cli import EXIT_INTERRUPTED
+
 REPO = Path(__file__).resolve().parents[3]
 DEMO = REPO / "missions" / "demo.toml"
 
@@ -111,7 +113,7 @@ def test_ctrl_c_loiters_and_writes_the_report(emulator_factory: Any, tmp_path: P
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
     summary = json.loads(stdout)
     assert summary["fly"]["interrupted"] is True
     assert 5 <= summary["steps"] < 120
@@ -135,7 +137,7 @@ def test_ctrl_c_during_takeoff_loiters_at_once_and_writes_the_report(emulator_fa
     time.sleep(2.0)  # ... and has armed them and sent them up
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=30)
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
     summary = json.loads(stdout)
     assert summary["fly"]["interrupted"] is True and summary["steps"] == 0
     assert json.loads((out / "summary.json").read_text())["steps"] == 0
@@ -177,7 +179,7 @@ def test_ctrl_c_at_the_terminal_stops_demo_cleanly(tmp_path: Path) -> None:
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
     assert json.loads(stdout)["fly"]["interrupted"] is True
     notes = [json.loads(x) for x in log.read_text().splitlines()]
     assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"] for r in notes)
