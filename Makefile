@@ -2,11 +2,13 @@
 #   make demo   installs into .venv and flies the demo search on the bundled emulator
 #   make test   installs into .venv (with test extras) and runs the whole test suite
 #               (not the real-SITL tests: make test-sitl SITL_DIR=DIR, docs/operators.md)
+#   make test-fast  the unit and sans-IO tests only (no emulator, no processes), for the
+#               edit-test loop: under a minute on an idle 2-core machine (tests/conftest.py)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: install install-test demo test test-sitl sitl-dir lint bench clean
+.PHONY: install install-test demo test test-fast test-sitl sitl-dir lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +36,10 @@ sitl-dir:
 	@test -n "$(SITL_DIR)" || { echo "make test-sitl: set SITL_DIR=DIR (docs/operators.md)"; exit 2; }
 	@test -d "$(SITL_DIR)" || { echo "make test-sitl: SITL_DIR=$(SITL_DIR) is not a directory"; exit 2; }
 	@mkdir -p out
+
+test-fast: install-test
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -n 2 -q -m "not io"
 
 bench: install-test
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done

@@ -871,7 +871,8 @@ class Runner:
             c.link.close()
         if not self.result.end_reason and self.result.interrupted:
             self.result.end_reason = INTERRUPTED
-        self._log_end()
+        if self.log.records:  # a run that never reached a vehicle leaves no log
+            self._log_end()
         self.log.flush()
 
     def _log_end(self) -> None:

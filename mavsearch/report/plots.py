@@ -39,10 +39,18 @@ def draw_map(d: MapData) -> Figure:
     fig, (ax, keys) = plt.subplots(2, 1, figsize=(9.5, 7.5 * aspect + 2.0), dpi=100,
                                    layout="constrained", height_ratios=(7.5 * aspect, 1.35))
     keys.axis("off")
+    # Nothing observed (a run of 0 steps): uncertainty 1 everywhere would be a black
+    # page; draw it light and say why.
+    nothing = not np.any(d.uncertainty < 1.0)
     im = ax.imshow(d.uncertainty.T, origin="lower", extent=(0, d.width, 0, d.height),
-                   cmap="Greys", vmin=0.0, vmax=1.0, interpolation="nearest")
-    fig.colorbar(im, ax=ax, fraction=0.035,
-                 label="uncertainty ψ (Eq. 23): white = well searched, black = never seen")
+                   cmap="Greys", vmin=0.0, vmax=4.0 if nothing else 1.0,
+                   interpolation="nearest")
+    if nothing:
+        ax.text(d.width / 2, d.height / 2, "nothing observed: no decision step was flown",
+                ha="center", va="center", fontsize=12)
+    else:
+        fig.colorbar(im, ax=ax, fraction=0.035,
+                     label="uncertainty ψ (Eq. 23): white = well searched, black = never seen")
     classes = sorted({int(c) for c in d.target_classes})
     for j in range(d.target_tracks.shape[1]):
         live = d.target_alive[:, j]
@@ -141,6 +149,10 @@ def plot_coverage(path: Path, t: TimelineData, n_uavs: int, n_cells: int) -> Non
     h2, l2 = low2.get_legend_handles_labels()
     low.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
     low.set_xlabel("mission time (s)")
+    if not len(t.time_s):  # 0 steps: an empty but readable frame, and why
+        low.set_xlim(0.0, 1.0)
+        ax.text(0.5, 0.5, "no decision step was flown", ha="center", va="center",
+                fontsize=12, transform=ax.transAxes)
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)
