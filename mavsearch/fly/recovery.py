@@ -56,9 +56,10 @@ async def clear_mission(craft: Craft) -> None:
                                                     mavlink.MAV_MISSION_TYPE_MISSION))
 
     try:
+        # Sent once: a repeated clear landing during the first upload would cancel it.
         ack = await request(craft.expectations, send, "MISSION_ACK",
                             {"mission_type": mavlink.MAV_MISSION_TYPE_MISSION},
-                            timeout_s=0.5, retries=3)
+                            timeout_s=2.0, retries=0)
     except HandshakeTimeout:
         return  # some autopilots do not answer a clear; the first upload replaces it anyway
     if ack.type != mavlink.MAV_MISSION_ACCEPTED:

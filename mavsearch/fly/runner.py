@@ -478,6 +478,11 @@ class Runner:
                 break
             t_s = k * sc.step_s
             self._last_step = (time.monotonic(), t_s)
+            for c in self.crafts:
+                f = frames.get(c.index)
+                if c.status == LOST and f is not None and c.armed and \
+                        f.time_boot_ms / 1000.0 > c.lost_vehicle_s:
+                    self._resync(c)  # a frame newer than the loss: it is back
             # Who flew step k is who sent frame k: a vehicle given up on since (fly ran
             # behind the vehicles' clock) still flew the steps whose frames are in.
             alive = np.array([c.status in (SEARCHING, LOST) and c.index in frames
@@ -740,15 +745,31 @@ class Runner:
                 if starved:
                     continue
                 silent = c.link.silent_for()
-                if c.status == SEARCHING and silent > timeout:
+                behind = self._behind(c)
+                if c.status == SEARCHING and silent > timeout and \
+                        behind > self.opt.link_timeout_s:
                     c.status = LOST
                     c.lost_count += 1
                     c.lost_since_step = self.k
                     c.lost_wall = time.monotonic()
+                    c.lost_vehicle_s = c.link.vehicle_time_s
                     self.event("lost", c, silent_s=round(silent, 2),
-                               silent_vehicle_s=round(silent * self.speed_factor, 1))
-                elif c.status == LOST and heard_since_lost:
-                    self._resync(c)  # a heartbeat since we gave it up: it is back
+                               behind_vehicle_s=round(behind, 1))
+                elif c.status == LOST and heard_since_lost and \
+                        c.link.vehicle_time_s > c.lost_vehicle_s:
+                    self._resync(c)  # newer than anything before we gave it up: it is back
+
+    def _behind(self, c: Craft) -> float:
+        """Vehicle seconds the craft's last message is behind the swarm: behind the
+        freshest other searching vehicle's clock (so a ground station that reads late
+        reads everyone late, and judges no one), or, with no one else to compare, its
+        wall-clock silence at the measured speed."""
+        others = [o for o in self.crafts if o is not c and o.status == SEARCHING
+                  and o.mission_t0_s is not None]
+        if not others or c.mission_t0_s is None:
+            return c.link.silent_for() * self.speed_factor
+        swarm = max(o.link.vehicle_time_s - o.mission_t0_s for o in others)
+        return swarm - (c.link.vehicle_time_s - c.mission_t0_s)
 
     def pause_dispatch(self, c: Craft) -> None:
         """No more plans to this craft, and the upload in flight abandoned (a relaunch
