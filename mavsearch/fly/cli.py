@@ -87,7 +87,7 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                                                                unit="seconds"),
                         default=3.0, metavar="S",
                         help="seconds of vehicle time in heartbeat silence before a vehicle is "
-                             "lost (default 3; never less than 0.5 wall seconds)")
+                             "lost (default 3; never less than 1 wall second)")
     parser.add_argument("--lost-wait", type=argtypes.number(0.0, 86400.0, unit="seconds"),
                         default=120.0, metavar="S",
                         help="every vehicle lost: seconds of vehicle time to wait for one to "

@@ -73,7 +73,7 @@ from sim_autopilot.world import Capture, World, footprint_cells
 MAV_CMD_IMAGE_START_CAPTURE = 2000
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
-LINK_FLOOR_WALL_S = 0.5  # a link is never lost after less wall time than this
+LINK_FLOOR_WALL_S = 1.0  # a link is never lost after less wall time than this
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
 LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
 
@@ -463,12 +463,7 @@ class Runner:
             if not any(c.status == SEARCHING or k in c.frames for c in self.crafts):
                 if not await self._wait_for_a_vehicle():
                     break
-                # Back on the swarm clock: the steps nobody flew meanwhile are gaps.
-                now_k = min(int(self.mission_now() // sc.step_s), self.steps)
-                while k < now_k:
-                    self._record_gap(k)
-                    k += 1
-                continue
+                continue  # the steps nobody flew meanwhile come out as rows with alive 0
             self.k = k
             self._mismatch_before, self._missed_before = (self.result.cell_mismatch,
                                                          self.result.missed_frames)
@@ -567,18 +562,6 @@ class Runner:
             await asyncio.sleep(0.05)
         self.result.interrupted = True
         return False
-
-    def _record_gap(self, k: int) -> None:
-        """A step of the swarm clock that no vehicle flew (all lost meanwhile)."""
-        sc = self.scenario
-        n = len(self.crafts)
-        rec = StepRecord(k, np.zeros(n, dtype=bool),
-                         np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts]),
-                         np.array([c.agent.state.heading for c in self.crafts]), 0,
-                         sc.range_at(k * sc.step_s), time.monotonic() - self._wall0)
-        self.result.records.append(rec)
-        self.result.coverage.append(self.result.coverage[-1] if self.result.coverage else 0.0)
-        self._log_step(rec)
 
     async def _gather_frames(self, k: int) -> dict[int, CameraFrame]:
         """Wait until every searching craft has frame k, bounded.
@@ -745,7 +728,7 @@ class Runner:
                 if starved:
                     continue
                 silent = c.link.silent_for()
-                behind = self._behind(c)
+                behind = self._behind(c, timeout)
                 if c.status == SEARCHING and silent > timeout and \
                         behind > self.opt.link_timeout_s:
                     c.status = LOST
@@ -759,13 +742,13 @@ class Runner:
                         c.link.vehicle_time_s > c.lost_vehicle_s:
                     self._resync(c)  # newer than anything before we gave it up: it is back
 
-    def _behind(self, c: Craft) -> float:
+    def _behind(self, c: Craft, timeout_wall: float) -> float:
         """Vehicle seconds the craft's last message is behind the swarm: behind the
         freshest other searching vehicle's clock (so a ground station that reads late
-        reads everyone late, and judges no one), or, with no one else to compare, its
-        wall-clock silence at the measured speed."""
+        reads everyone late, and judges no one), or, with no one else heard within
+        ``timeout_wall``, its wall-clock silence at the measured speed."""
         others = [o for o in self.crafts if o is not c and o.status == SEARCHING
-                  and o.mission_t0_s is not None]
+                  and o.mission_t0_s is not None and o.link.silent_for() <= timeout_wall]
         if not others or c.mission_t0_s is None:
             return c.link.silent_for() * self.speed_factor
         swarm = max(o.link.vehicle_time_s - o.mission_t0_s for o in others)

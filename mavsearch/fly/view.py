@@ -12,7 +12,7 @@ from mavsearch.fly.runner import Runner
 from mavsearch.report import CLASSES
 
 _STYLE = {"searching": "green", "lost": "bold red", "ready": "cyan", "connecting": "yellow",
-          "done": "dim"}
+          "done": "dim", "relaunching": "magenta", "failed": "bold red"}
 
 
 def vehicle_table(runner: Runner) -> Table:
