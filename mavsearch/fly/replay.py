@@ -36,6 +36,11 @@ from mavsearch.simulate import summary_of, write_outputs
 from sim_autopilot.world import Capture, footprint_cells
 
 KILLED = "log ends without an end record (fly was killed)"
+EXAMPLES = """\
+examples:
+  mavsearch report out/fly            # summary.json, timeline.csv, map.png, coverage.png again
+  mavsearch report out/fly --json     # and the summary on stdout
+"""
 _NOT_THE_EVENT = ("kind", "wall_s", "report")
 
 
