@@ -132,12 +132,14 @@ class PoolBackend:
                 if child.is_alive():
                     child.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
-        if manager is not None and not manager.is_alive():
+        if manager is not None:
             # CPython 3.11 wakes every pool's manager thread at exit, through a pipe that a
             # pool broken by a dead worker may have closed already ("Exception ignored ...
-            # Bad file descriptor" on stderr); this one has ended, there is nothing to wake.
+            # Bad file descriptor" on stderr).  This pool is shut down: once its manager
+            # has ended (a loaded machine may take a moment) there is nothing to wake.
             from concurrent.futures import process
 
+            manager.join(timeout=10.0)
             process._threads_wakeups.pop(manager, None)
 
 
