@@ -159,11 +159,12 @@ class Runner:
         self.k = -1
         self.mission_t0: float | None = None  # swarm time of frame 0
         self.swarm = SwarmClock.of(len(sc.vehicles))  # one clock for the whole swarm
-        self._behind: dict[int, int] = {}  # craft index -> frames missed in a row
+        self._missed_behind: dict[int, int] = {}  # craft index -> frames missed in a row
         self._clock_start: list[float] = [0.0] * len(sc.vehicles)  # offsets at camera start
         self.world: World | None = None  # the simulated camera, only without a real one
         self._wall0 = time.monotonic()
         self._tasks: list[asyncio.Task[None]] = []
+        self.internal_error: str | None = None  # a background task failed (_background)
         self._stop = asyncio.Event()
         self._speed_ref: tuple[float, float] | None = None  # (wall, vehicle) at first fix
         self.launched = False  # armed and sent off by us: on exit, told to loiter/return
@@ -230,10 +231,10 @@ class Runner:
             # Drift since the cameras started together (boot-time offsets cancel out).
             lag = self.swarm.lag(c.index, self._clock_start[c.index], time.monotonic())
             if c.status != SEARCHING or c.index in frames or lag <= half:
-                self._behind.pop(c.index, None)
+                self._missed_behind.pop(c.index, None)
                 continue
-            n = self._behind.get(c.index, 0) + 1
-            self._behind[c.index] = n
+            n = self._missed_behind.get(c.index, 0) + 1
+            self._missed_behind[c.index] = n
             if n == 1:
                 self.event("behind", c, lag_s=round(lag, 2))
             if n >= BEHIND_LOST_STEPS:
@@ -241,7 +242,7 @@ class Runner:
                 c.lost_count += 1
                 c.lost_since_step = k
                 c.lost_wall = time.monotonic()
-                self._behind.pop(c.index, None)
+                self._missed_behind.pop(c.index, None)
                 self.event("lost", c, behind_steps=n, lag_s=round(lag, 2))
                 self.note(f"vehicle {c.number} ({c.link.url}): its clock is {lag:.1f} s behind "
                           f"the swarm's and it missed {n} frames in a row: treated as lost")
@@ -282,7 +283,24 @@ class Runner:
             self.result.interrupted = True
         finally:
             await self._finish()
+        if self.internal_error is not None:
+            raise FlyError(f"internal error: {self.internal_error}")
         return self.result
+
+    def _background(self, work: Coroutine[Any, Any, None], what: str) -> asyncio.Task[None]:
+        """A task that runs for the whole flight; should it fail, the flight must not go
+        on without it (a dead link watcher would lose no vehicle ever again): it stops."""
+        task = asyncio.create_task(work)
+
+        def ended(t: asyncio.Task[None]) -> None:
+            if t.cancelled() or t.exception() is None:
+                return
+            self.internal_error = f"{what} failed: {t.exception()!r}"
+            self.note(f"internal error: {self.internal_error}; stopping")
+            self._stop.set()
+
+        task.add_done_callback(ended)
+        return task
 
     async def _unless_stopped(self, work: Coroutine[Any, Any, None]) -> bool:
         """Run ``work`` unless stop() comes first (then cancel it): True if it ran."""
@@ -319,7 +337,7 @@ class Runner:
             link.listeners.append(self._clock_listener(craft))
             self.crafts.append(craft)
             link.open(hub)
-        self._tasks.append(asyncio.create_task(self._gcs_heartbeat()))
+        self._tasks.append(self._background(self._gcs_heartbeat(), "the ground-station heartbeat"))
         t = self.opt.connect_timeout_s
         ok = await asyncio.gather(*(c.link.wait_heartbeat(t) for c in self.crafts))
         missing = [c.link for c, good in zip(self.crafts, ok, strict=True) if not good]
@@ -505,7 +523,7 @@ class Runner:
         self._dispatcher = dispatcher
         for c in self.crafts:
             self.resume_dispatch(c)
-        self._tasks.append(asyncio.create_task(self._watch_links()))
+        self._tasks.append(self._background(self._watch_links(), "the link watcher"))
         k = 0
         while k < self.steps:
             if self._stop.is_set():
@@ -785,7 +803,7 @@ class Runner:
                 if starved:
                     continue
                 silent = c.link.silent_for()
-                behind = self._behind(c, timeout)
+                behind = self._behind_s(c, timeout)
                 if c.status == SEARCHING and silent > timeout and \
                         behind > self.opt.link_timeout_s:
                     c.status = LOST
@@ -799,7 +817,7 @@ class Runner:
                         c.link.vehicle_time_s > c.lost_vehicle_s:
                     self._resync(c)  # newer than anything before we gave it up: it is back
 
-    def _behind(self, c: Craft, timeout_wall: float) -> float:
+    def _behind_s(self, c: Craft, timeout_wall: float) -> float:
         """Vehicle seconds the craft's last message is behind the swarm: behind the
         freshest other searching vehicle's clock (so a ground station that reads late
         reads everyone late, and judges no one), or, with no one else heard within
