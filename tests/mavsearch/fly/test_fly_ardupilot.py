@@ -55,3 +55,29 @@ def test_demo_flies_on_ardupilot_vehicles(emulator_factory: Any, tmp_path: Path,
     counters = control(emu, cmd="counters")
     assert set(counters["fpe_traps"].values()) == {0}
     assert all(counters["alive"].values())
+
+
+@pytest.mark.parametrize("vehicle_type", ["multicopter", "fixed-wing"])
+def test_demo_flies_on_strict_px4_vehicles(emulator_factory: Any, tmp_path: Path,
+                                           vehicle_type: str) -> None:
+    """PX4 as its SITL behaved after boot (``--px4-strict``): legacy MISSION_REQUEST
+    until fly sends MISSION_ITEM_INT, a mission startable about a second after its ACK,
+    SET_CURRENT onto a DO item runs it and reports the next."""
+    scen = tmp_path / "demo.toml"
+    scen.write_text((REPO / "missions" / "demo.toml").read_text()
+                    .replace("steps = 120", f"steps = {STEPS}"))
+    emu = emulator_factory("--px4-strict", "--vehicle-type", vehicle_type, vehicles=3,
+                           speed=10.0, scenario=scen)
+    out = tmp_path / "out"
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scen),
+         "--json", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["steps"] == STEPS
+    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    decided = {(r["step"], r["vehicle"]) for r in records if r["kind"] == "decision"}
+    assert len(decided) == 3 * STEPS
+    uploads = [r for r in records if r["kind"] == "upload"]
+    assert uploads and not [r for r in uploads if "failed" in r]
