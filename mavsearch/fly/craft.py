@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from mavsearch.core.agent import Agent, Decision
 from mavsearch.fly.autopilots import Autopilot
 from mavsearch.fly.handshake import Expectations
-from mavsearch.fly.link import Message, VehicleLink
+from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink
 from mavsearch.protocol import CAMERA_FRAME, CameraFrame, PayloadError
 
 # Link states shown to the operator.
@@ -91,6 +91,8 @@ class Craft:
     def _on_message(self, msg: Message) -> None:
         mtype = msg.get_type()
         if mtype == "HEARTBEAT":
+            if msg.get_srcComponent() != AUTOPILOT_COMPID:
+                return  # another component of the vehicle (a camera): not its mode
             self.mode = self.dialect.mode_name(msg.base_mode, msg.custom_mode)
             self.armed = self.dialect.is_armed(msg.base_mode)
         elif mtype == "GLOBAL_POSITION_INT":

@@ -172,7 +172,7 @@ def test_live_map_shows_the_demo_flying(browser: Any, tmp_path: Path) -> None:
     finally:
         code = demo.stop()
     assert (tmp_path / "live-map.png").stat().st_size > 10_000
-    assert code in (0, 130)
+    assert code in (0, 4)  # completed, or interrupted by our SIGINT (README's exit table)
 
 
 @needs_browser
