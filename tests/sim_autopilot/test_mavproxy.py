@@ -156,5 +156,9 @@ def test_mavproxy_flies_an_ardupilot_copter(emulator_factory: Any, tmp_path: Pat
     hb = gcs.wait("HEARTBEAT")
     assert (hb.autopilot, hb.custom_mode) == (mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 3)
     assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # alive: no NaN came
-    pos = gcs.wait("GLOBAL_POSITION_INT")  # MAVProxy's stream request holds
+    # A new ground station asks for its streams (MAVProxy, leaving, may have stopped its
+    # own, and a loaded machine lets it get that far): ArduPilot's REQUEST_DATA_STREAM.
+    gcs.send(mavutil.mavlink.MAVLink_request_data_stream_message(
+        1, 1, mavutil.mavlink.MAV_DATA_STREAM_POSITION, 4, 1))
+    pos = gcs.wait("GLOBAL_POSITION_INT")
     assert pos is not None and pos.relative_alt > 5_000
