@@ -11,6 +11,7 @@ armed, AUTO.MISSION, and the mission downloaded back item for item.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -136,13 +137,21 @@ def test_mavproxy_flies_an_ardupilot_copter(emulator_factory: Any, tmp_path: Pat
     try:
         mp.expect(r"^online system 1")
         mp.expect(r"^Mode STABILIZE$")
-        mp.expect(r"EKF3 IMU0 is using GPS", timeout=30.0)
+        mp.expect(r"Received \d+ parameters", timeout=30.0)
         mp.send("param show WPNAV_SPEED")
         assert float(mp.expect(r"^WPNAV_SPEED\s+(\S+)", timeout=20.0)[1]) == 1000.0
         mp.send("mode GUIDED")
         mp.expect(r"^Mode GUIDED$")
-        mp.send("arm throttle")
-        mp.expect(r"^ARMED$")
+        # Arming fails ("PreArm: Need Position Estimate") until the EKF is ready, a
+        # few seconds after boot; an operator tries again (MAVProxy may have started after
+        # the one-off "EKF3 IMU0 is using GPS" text went out).
+        for _ in range(30):
+            mp.send("arm throttle")
+            if mp.expect(r"^ARMED$|COMPONENT_ARM_DISARM: FAILED", timeout=20.0)[0] == "ARMED":
+                break
+            time.sleep(1.0)
+        else:
+            raise AssertionError("MAVProxy could not arm the copter")
         mp.send("takeoff 10")
         mp.expect(r"^Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED")
         mp.send(f"wp load {plan}")
