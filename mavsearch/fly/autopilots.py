@@ -234,10 +234,17 @@ class ArduPilot(Autopilot):
     def start_mission(self) -> Alternatives:
         # MISSION_START also runs a mission that is already loaded in AUTO; DO_SET_MODE AUTO
         # while in AUTO returns early, so the mode way goes through LOITER first.
-        return [(commands.mission_start(),), (self._mode("LOITER"), self._mode("AUTO"))]
+        return [(commands.mission_start(),), (self._mode(self.hold_mode), self._mode("AUTO"))]
+
+    @property
+    def hold_mode(self) -> str:
+        """Where a vehicle is parked: ArduCopter's LOITER follows the pilot's throttle
+        (a SITL or an idle transmitter holds it at minimum: the copter lands and
+        disarms), so copters hold in GUIDED, which keeps position and height."""
+        return "GUIDED" if self.rotorcraft else "LOITER"
 
     def loiter(self) -> Alternatives:
-        return [(self._mode("LOITER"),)]
+        return [(self._mode(self.hold_mode),)]
 
     def rtl(self) -> Alternatives:
         return [(self._mode("RTL"),)]

@@ -6,9 +6,11 @@ only where the command defines it ("yaw unchanged"); the caller says whether
 its autopilot tolerates even that (ArduPilot SITL traps floating-point
 exceptions, so a NaN kills it: docs/architecture.md, "Real autopilots").
 
-Sending: a retry bumps ``confirmation``; COMMAND_ACK IN_PROGRESS extends the
-wait instead of re-sending; replies addressed to another ground station are
-not ours.
+Sending: each try waits :data:`COMMAND_WALL_S` of wall time and
+:data:`COMMAND_VEHICLE_S` of the vehicle's; a retry bumps ``confirmation``;
+COMMAND_ACK IN_PROGRESS extends the wait instead of re-sending; replies
+addressed to another ground station are not ours.  Every failure names the
+command (its MAV_CMD name).
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ from mavsearch.fly.handshake import Expectations, HandshakeTimeout, addressed_to
 from mavsearch.fly.link import AUTOPILOT_COMPID, VehicleLink, mavlink
 
 IN_PROGRESS_LIMIT = 60  # IN_PROGRESS acks that may extend one command's wait
+# Patience per try: this much wall time, and this much of the vehicle's own time (a
+# loaded SITL answers after 2-10 s of wall time, its clock running slow meanwhile).
+COMMAND_WALL_S = 3.0
+COMMAND_VEHICLE_S = 3.0
 
 
 class CommandFailed(RuntimeError):
@@ -106,6 +112,11 @@ def message_interval(msg_id: int, rate_hz: float) -> Command:
     return build(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz)
 
 
+def request_message(msg_id: int) -> Command:
+    """REQUEST_MESSAGE: send ``msg_id`` once (e.g. HOME_POSITION)."""
+    return build(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
+
+
 def image_start_capture(interval_s: float) -> Command:
     return build(mavlink.MAV_CMD_IMAGE_START_CAPTURE, 0.0, interval_s, 0.0)
 
@@ -119,15 +130,28 @@ def ours(link: VehicleLink) -> Callable[[object], bool]:
     return lambda msg: addressed_to(msg, me)
 
 
+def send_once(link: VehicleLink, cmd: Command) -> None:
+    """Send ``cmd`` without awaiting its ACK (a request repeated until what it asks for
+    arrives, e.g. REQUEST_MESSAGE HOME_POSITION)."""
+    link.send(link.mav.command_long_encode(link.sysid or 0, AUTOPILOT_COMPID, cmd.command, 0,
+                                           *cmd.params))
+
+
 async def _acked(link: VehicleLink, expectations: Expectations, command: int,
-                 send: Callable[[int], None], timeout_s: float, retries: int,
+                 send: Callable[[int], None], timeout_s: float | None, retries: int,
                  check: bool) -> int:
-    """Send (retrying) until the final COMMAND_ACK for ``command``; IN_PROGRESS waits on."""
+    """Send (retrying) until the final COMMAND_ACK for ``command``; IN_PROGRESS waits on.
+    ``timeout_s`` None: the patient default (wall floor and vehicle time per try)."""
     mine = ours(link)
+    patient = timeout_s is None
     ack = await request(expectations, send, "COMMAND_ACK", {"command": command},
                         lambda m: mine(m) and m.result != mavlink.MAV_RESULT_IN_PROGRESS,
                         progress=lambda m: mine(m) and m.result == mavlink.MAV_RESULT_IN_PROGRESS,
-                        progress_limit=IN_PROGRESS_LIMIT, timeout_s=timeout_s, retries=retries)
+                        progress_limit=IN_PROGRESS_LIMIT,
+                        timeout_s=COMMAND_WALL_S if timeout_s is None else timeout_s,
+                        retries=retries,
+                        vehicle_clock=(lambda: link.vehicle_time_s) if patient else None,
+                        vehicle_s=COMMAND_VEHICLE_S, what=command_name(command))
     if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
         raise CommandFailed(command, ack.result, link.url)
     return int(ack.result)
@@ -138,7 +162,7 @@ async def send_command(
     expectations: Expectations,
     cmd: Command,
     *,
-    timeout_s: float = 0.5,
+    timeout_s: float | None = None,
     retries: int = 4,
     check: bool = True,
 ) -> int:
@@ -153,7 +177,7 @@ async def command_long(
     command: int,
     params: Sequence[float] = (),
     *,
-    timeout_s: float = 0.5,
+    timeout_s: float | None = None,
     retries: int = 4,
     check: bool = True,
 ) -> int:
@@ -182,7 +206,7 @@ async def command_int(
     alt: float,
     *,
     frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    timeout_s: float = 0.5,
+    timeout_s: float | None = None,
     retries: int = 4,
     check: bool = True,
 ) -> int:
@@ -208,7 +232,7 @@ async def param_set(
     value: float,
     *,
     param_type: int = mavlink.MAV_PARAM_TYPE_REAL32,
-    timeout_s: float = 0.5,
+    timeout_s: float | None = None,
     retries: int = 4,
 ) -> float:
     """PARAM_SET, confirmed by the PARAM_VALUE echo; returns the value the vehicle holds."""
@@ -222,8 +246,11 @@ async def param_set(
         ),
         "PARAM_VALUE",
         predicate=lambda m: m.param_id.rstrip("\x00") == name,
-        timeout_s=timeout_s,
+        timeout_s=COMMAND_WALL_S if timeout_s is None else timeout_s,
         retries=retries,
+        vehicle_clock=(lambda: link.vehicle_time_s) if timeout_s is None else None,
+        vehicle_s=COMMAND_VEHICLE_S,
+        what=f"PARAM_SET {name}",
     )
     return float(reply.param_value)
 

@@ -46,6 +46,9 @@ class Craft:
     mode: str = "?"
     armed: bool = False
     mission_current: int = -1
+    home: tuple[float, float] | None = None  # HOME_POSITION lat, lon: the autopilot has a fix
+    home_at_s: float | None = None  # the last vehicle time when it arrived
+    gps_fix: int | None = None  # GPS_RAW_INT.fix_type, where it reaches us
     frames: dict[int, CameraFrame] = field(default_factory=dict)
     frame_garbage: int = 0
     last_decision: Decision | None = None
@@ -106,6 +109,12 @@ class Craft:
             self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
                                      msg.alt / 1000.0, hdg, msg.time_boot_ms / 1000.0)
             self.got_position.set()
+        elif mtype == "HOME_POSITION":
+            if msg.latitude or msg.longitude:
+                self.home = (msg.latitude / 1e7, msg.longitude / 1e7)
+                self.home_at_s = self.link.vehicle_time_s
+        elif mtype == "GPS_RAW_INT":
+            self.gps_fix = int(msg.fix_type)
         elif mtype == "MISSION_CURRENT":
             self.mission_current = int(msg.seq)
         elif mtype == "TUNNEL":

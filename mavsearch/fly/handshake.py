@@ -14,6 +14,7 @@ vehicle's speed factor; mission timing is in vehicle time elsewhere.
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -94,6 +95,10 @@ async def request(
     progress_limit: int = 0,
     timeout_s: float = 0.5,
     retries: int = 3,
+    vehicle_clock: Callable[[], float] | None = None,
+    vehicle_s: float = 0.0,
+    cap_s: float = 30.0,
+    what: str = "",
 ) -> Message:
     """Send (``send(attempt)``, attempt = 0, 1, ...) and await the matching reply.
 
@@ -102,7 +107,12 @@ async def request(
     ``types``/``fields`` that satisfies ``progress`` (e.g. COMMAND_ACK
     IN_PROGRESS) means the request arrived: from then on a silence extends
     the wait instead of re-sending, at most ``progress_limit`` times.
-    Raises :class:`HandshakeTimeout` after ``1 + retries`` silent attempts.
+    Each attempt waits ``timeout_s`` of wall time and, with ``vehicle_clock``,
+    also until ``vehicle_s`` of the vehicle's time has passed (a loaded vehicle
+    whose clock runs slow gets longer; one whose clock stands still, no longer),
+    at most ``cap_s`` wall seconds.
+    Raises :class:`HandshakeTimeout` after ``1 + retries`` silent attempts,
+    naming ``what`` was asked.
     """
     heard = 0
 
@@ -113,22 +123,38 @@ async def request(
             return False
         return predicate is None or bool(predicate(msg))
 
+    async def wait_once() -> bool:
+        began, v0 = time.monotonic(), vehicle_clock() if vehicle_clock else 0.0
+        done, _ = await asyncio.wait({fut}, timeout=timeout_s)
+        if vehicle_clock is None:
+            return bool(done)
+        mark, moved = vehicle_clock(), time.monotonic()
+        while not done and vehicle_clock() - v0 < vehicle_s and time.monotonic() - began < cap_s:
+            if vehicle_clock() != mark:
+                mark, moved = vehicle_clock(), time.monotonic()
+            elif time.monotonic() - moved > timeout_s:
+                break  # a silent vehicle: its clock stands still, nothing to wait for
+            done, _ = await asyncio.wait({fut}, timeout=0.05)
+        return bool(done)
+
     fut = expectations.expect(types, fields, check)
+    wall0 = time.monotonic()
     try:
         attempt, extended = 0, 0
         while attempt <= retries:
             if send is not None:
                 send(attempt)
             while True:
-                done, _ = await asyncio.wait({fut}, timeout=timeout_s)
-                if done:
+                if await wait_once():
                     return fut.result()
                 if not heard or extended >= progress_limit:
                     break
                 extended += 1  # the vehicle is working on it: wait on, do not re-send
             attempt += 1
         names = "/".join(sorted([types] if isinstance(types, str) else types))
-        raise HandshakeTimeout(f"no {names} after {retries + 1} tries")
+        about = f" for {what}" if what else ""
+        raise HandshakeTimeout(f"no {names}{about} after {retries + 1} tries "
+                               f"({time.monotonic() - wall0:.1f} s)")
     finally:
         if not fut.done():
             fut.cancel()  # pruned from the pending list by the next feed()

@@ -118,6 +118,57 @@ def flight_time_s(distance_m: float, speed_mps: float, slack_s: float = 60.0) ->
     return distance_m / max(0.5 * speed_mps, 0.1) + slack_s
 
 
+# ---------------------------------------------------------------------- fix
+
+FIX_LIMIT_S = 180.0  # vehicle seconds for a first fix (ArduPilot's EKF takes 20-60 s)
+NO_FIX_NEWS_S = 10.0  # vehicle seconds: one that reports no home or GPS is taken as it is
+HOME_NEAR_M = 10_000.0  # a position farther than this from home is not yet a fix
+NULL_ISLAND_DEG = 0.05  # within this of 0, 0 a position is an estimate before a fix
+
+
+def near_null(lat: float, lon: float) -> bool:
+    """Near 0, 0: where ArduPilot's estimate starts before it has an origin."""
+    return abs(lat) < NULL_ISLAND_DEG and abs(lon) < NULL_ISLAND_DEG
+
+
+async def await_fix(c: Craft, stall_s: float) -> None:
+    """Wait until the vehicle's position is a real fix, not an estimate before one.
+
+    ArduPilot's first positions, before it has a home and an EKF origin, are dead
+    reckoning from 0, 0 (near it, not on it): for ArduPilot a HOME_POSITION is
+    needed (asked with REQUEST_MESSAGE every 2 s of its time), then a position
+    after it, near that home.  Other autopilots: home, or a 3D GPS fix, or, from a
+    vehicle that reports neither within :data:`NO_FIX_NEWS_S`, its position as it is.
+    Never a position near 0, 0.  Limits in the vehicle's time (:data:`FIX_LIMIT_S`)."""
+    link, stall = c.link, stall_s  # stall_s: wall seconds its clock may stand still
+    start = asked = mark = link.vehicle_time_s
+    asked -= 1e9
+    moved = time.monotonic()
+    while True:
+        p, now = c.position, link.vehicle_time_s
+        real = p is not None and not near_null(p.lat, p.lon)
+        if real and c.home is not None and c.home_at_s is not None:
+            assert p is not None
+            if p.time_s >= c.home_at_s and distance_m(p.lat, p.lon, *c.home) <= HOME_NEAR_M:
+                return
+        elif real and not c.dialect.position_zero_until_fix and (
+                (c.gps_fix or 0) >= mavlink.GPS_FIX_TYPE_3D_FIX
+                or (c.gps_fix is None and now - start >= NO_FIX_NEWS_S)):
+            return
+        if now != mark:
+            mark, moved = now, time.monotonic()
+        where = f"last position {p.lat:.6f}, {p.lon:.6f}" if p else "no position"
+        why = "no home position yet" if c.home is None else "position far from its home"
+        if now - start > FIX_LIMIT_S or time.monotonic() - moved > stall:
+            raise FlyError(f"vehicle {c.number} ({link.url}) has no position fix after "
+                           f"{now - start:.0f} s of its time: {why} ({where})")
+        if now - asked >= 2.0:
+            asked = now
+            commands.send_once(link, commands.request_message(
+                mavlink.MAVLINK_MSG_ID_HOME_POSITION))
+        await asyncio.sleep(0.02)
+
+
 # ---------------------------------------------------------------------- speed
 
 
@@ -164,15 +215,16 @@ async def fit_speed(craft: Craft, spec: VehicleSpec, log: FlightLog) -> None:
 
 async def arm_when_ready(craft: Craft, ready: Readiness, say: Callable[[str], None],
                          limit_s: float, stall_s: float) -> None:
-    """Arm once the vehicle says it is ready, retrying; after ``limit_s`` of its time,
-    :class:`FlyError` naming what blocks it."""
+    """Arm, retrying while the vehicle refuses (tried whenever it has a position: its
+    answer decides, not our reading of its sensor flags); after ``limit_s`` of its
+    time, :class:`FlyError` naming what blocks it in its own words where it gave them."""
     link, exp, d = craft.link, craft.expectations, craft.dialect
     start = link.vehicle_time_s
     shown: list[str] | None = None
     refused = ""
     while True:
         blockers = ready.blockers()
-        if not blockers:
+        if ready.may_try():
             result = await commands.send_command(link, exp, d.arm(), check=False)
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return
@@ -325,5 +377,5 @@ async def run_in(crafts: list[Craft], scenario: Scenario, geo: GridGeo,
                 with contextlib.suppress(HandshakeTimeout, commands.CommandFailed):
                     await commands.send_command(
                         c.link, c.expectations, commands.change_speed(want, c.dialect.speed_type),
-                        retries=1)
+                        timeout_s=0.5, retries=1)  # a trim: the next one follows soon
         await asyncio.sleep(0.005)

@@ -6,8 +6,9 @@ PX4 set), EKF_STATUS_REPORT (ArduPilot: a horizontal position estimate), the
 GPS fix (GPS_RAW_INT, where it reaches us) and the last pre-arm STATUSTEXT
 ("PreArm: Need Position Estimate" from ArduPilot, "Preflight Fail: ..." from
 PX4).  :meth:`Readiness.blockers` names what stands in the way; an empty list
-means "try arming" (a vehicle that reports none of these is armed at once and
-its answer decides).  See docs/architecture.md, "Real autopilots".
+means nothing is known to block it.  Arming is tried whenever the vehicle
+has a position (:meth:`Readiness.may_try`) and its answer decides.  See
+docs/architecture.md, "Real autopilots".
 """
 
 from __future__ import annotations
@@ -58,7 +59,9 @@ class Readiness:
                 self.prearm_ok = bool(health & prearm)
                 if self.prearm_ok:
                     self.text = None
-            self.unhealthy = _sensor_names(enabled & ~health & ~prearm)
+            # Only sensors both present and enabled count: PX4 SITL marks its RC receiver
+            # enabled but absent (and the pre-arm bit healthy but absent).
+            self.unhealthy = _sensor_names(enabled & present & ~health & ~prearm)
         elif kind == "EKF_STATUS_REPORT":
             flags = int(msg.flags)
             self.ekf_ok = flags & EKF_NEEDED == EKF_NEEDED and not \
@@ -69,6 +72,13 @@ class Readiness:
             text = str(msg.text).rstrip("\x00").strip()
             if text.lower().startswith(PREARM_PREFIXES):
                 self.text, self.text_at_s = text, self.now_s
+
+    def may_try(self) -> bool:
+        """Worth asking to arm: nothing says the vehicle has no position.  Unhealthy
+        sensors and pre-arm flags do not hold the attempt back (ArduPlane SITL reports
+        TERRAIN unhealthy when no ground station serves terrain, yet arms): the
+        autopilot's own answer decides, and its PreArm text names the blocker."""
+        return self.ekf_ok is not False and (self.gps_fix is None or self.gps_fix >= GPS_3D)
 
     def blockers(self) -> list[str]:
         """What keeps the vehicle from arming, in its own words where it gave them."""

@@ -63,7 +63,7 @@ from mavsearch.fly.craft import DONE, FAILED, LOST, RELAUNCHING, SEARCHING, Craf
 from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.handshake import HandshakeTimeout
-from mavsearch.fly.launch import FlyError, area_anchored_at, launch, run_in
+from mavsearch.fly.launch import FlyError, area_anchored_at, await_fix, launch, near_null, run_in
 from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
 from mavsearch.fly.radio import MeshRadio
 from mavsearch.geo import GridGeo, distance_m
@@ -71,6 +71,7 @@ from mavsearch.protocol import CameraFrame, Detection
 from mavsearch.scenario import Scenario
 from sim_autopilot.world import Capture, World, footprint_cells
 
+EXIT_WAIT_S = 30.0  # wall seconds for each way of loitering/returning at the end (loaded SITL)
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
 BEHIND_LOST_STEPS = 3  # frames missed in a row by a vehicle whose clock is behind: lost
@@ -366,6 +367,7 @@ class Runner:
         if missing:
             raise UsageError(f"no position (GLOBAL_POSITION_INT) from {', '.join(missing)} "
                              f"within {t:g} s")
+        await asyncio.gather(*(await_fix(c, self.opt.connect_timeout_s) for c in self.crafts))
         self._measure_speed_start()
         self._check_start_positions()
         await asyncio.gather(*(recovery.establish(c) for c in self.crafts))
@@ -429,6 +431,9 @@ class Runner:
         sx, sy = sc.vehicles[0].start
         lat, lon = self.geo.cell_center_latlon(sx, sy)
         far = distance_m(lat, lon, first.position.lat, first.position.lon)
+        if far > REANCHOR_FACTOR * diag and near_null(first.position.lat, first.position.lon):
+            raise FlyError(f"vehicle 1 ({first.link.url}) reports {first.position.lat:.6f}, "
+                           f"{first.position.lon:.6f}, near 0, 0: not a fix to carry the grid to")
         if far > REANCHOR_FACTOR * diag:
             # A vehicle somewhere else entirely (a SITL at its own default home):
             # carry the grid to it rather than fly tens of kilometres.
@@ -971,7 +976,8 @@ class Runner:
         options = c.dialect.rtl() if self.opt.on_exit == "rtl" else c.dialect.loiter()
         try:
             await asyncio.wait_for(
-                commands.perform(c.link, c.expectations, options, retries=2), 2.0 * len(options))
+                commands.perform(c.link, c.expectations, options, retries=2),
+                EXIT_WAIT_S * len(options))
             return True
         except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
             return False

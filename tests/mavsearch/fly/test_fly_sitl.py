@@ -160,9 +160,13 @@ def test_three_vehicles_fly_the_search(autopilot: str, kind: str, how: str,
     if how == "payload":
         assert "simulating its camera" not in " ".join(notes), notes  # our payload's camera
         assert attach is not None and attach.returncode == 0
+    # ArduCopter holds in GUIDED: its LOITER follows the pilot's throttle, which SITL
+    # holds at minimum, so a copter parked in LOITER lands and disarms.
+    holds = ("LOITER", "RTL", "HOLD") + (("GUIDED",) if (autopilot, kind) == (
+        "ardupilot", "copter") else ())
     for st in states:
         assert st.get("armed") and st.get("rel_alt_m", 0.0) > 5.0, st  # still flying
-        assert any(w in st.get("mode", "") for w in ("LOITER", "RTL", "HOLD")), st
+        assert any(w in st.get("mode", "") for w in holds), st
 
 
 # ---------------------------------------------------------------- without SITL
