@@ -51,6 +51,12 @@ class Behaviour:
     item_s: float = 1.0  # vehicle seconds to fly each NAV item
     streaming: bool = True  # sends GLOBAL_POSITION_INT without being asked
     wpnav_max_cms: float = 2000.0  # the most WPNAV_SPEED it takes
+    # SYS_STATUS (present, enabled, health) instead of the pre-arm bit alone, e.g. PX4
+    # SITL's RC receiver enabled but absent, ArduPlane's TERRAIN unhealthy without a GCS.
+    sys_status: tuple[int, int, int] | None = None
+    ack_delay_s: float = 0.0  # every COMMAND_ACK this many wall seconds late (a loaded SITL)
+    silent: frozenset[int] = frozenset()  # commands it never acknowledges
+    home_after_s: float | None = None  # ArduPilot: positions near 0, 0 and no home before this
 
     @property
     def ardupilot(self) -> bool:
@@ -139,7 +145,15 @@ class ScriptedPeer:
 
     def _command(self, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_message]:
         c = msg.command
+        if c in self.b.silent:
+            return []
         result = self._result(msg, now)
+        if c == M.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == M.MAVLINK_MSG_ID_HOME_POSITION \
+                and result == M.MAV_RESULT_ACCEPTED:
+            return [self._ack(c, result), self._home()]
+        if self.b.ack_delay_s:
+            self._pending.append((time.monotonic() + self.b.ack_delay_s, self._ack(c, result)))
+            return []
         if self.b.in_progress and result == M.MAV_RESULT_ACCEPTED:
             for i in range(self.b.in_progress):
                 self._pending.append((time.monotonic() + 0.4 * i,
@@ -185,10 +199,20 @@ class ScriptedPeer:
             self.mode = "AUTO"
             self._start(now)
             return M.MAV_RESULT_ACCEPTED
+        if c == M.MAV_CMD_REQUEST_MESSAGE and self.b.home_after_s is not None:
+            return M.MAV_RESULT_ACCEPTED if self._has_home(now) else M.MAV_RESULT_FAILED
         if c in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_DO_REPOSITION,
                  M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_UNLIM):
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
+
+    def _has_home(self, now: float) -> bool:
+        return self.b.home_after_s is None or now >= self.b.home_after_s
+
+    def _home(self) -> M.MAVLink_message:
+        return M.MAVLink_home_position_message(int(HOME[0] * 1e7), int(HOME[1] * 1e7),
+                                               int(HOME[2] * 1000), 0, 0, 0, [1, 0, 0, 0],
+                                               0, 0, 0)
 
     def _mode_from(self, msg: M.MAVLink_message) -> str | None:
         if self.b.ardupilot:
@@ -329,14 +353,18 @@ class ScriptedPeer:
                                                    self.custom_mode(), M.MAV_STATE_ACTIVE, 3))
             ready = now >= self.b.ready_after_s
             prearm = M.MAV_SYS_STATUS_PREARM_CHECK
-            out.append(M.MAVLink_sys_status_message(prearm, prearm, prearm if ready else 0,
+            present, enabled, health = self.b.sys_status or (
+                prearm, prearm, prearm if ready else 0)
+            out.append(M.MAVLink_sys_status_message(present, enabled, health,
                                                     0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
             out.append(self._mission_current())
             if not ready and self._every("prearm", 2.0, now):
                 out.append(self._text("PreArm: Need Position Estimate"))
         if self.streaming and self._every("pos", 0.2, now):
+            # Before home, ArduPilot's estimate is dead reckoning from 0, 0 (near it, not on it).
+            lat, lon = HOME[:2] if self._has_home(now) else (-0.001048, -0.002265)
             out.append(M.MAVLink_global_position_int_message(
-                ms, int(HOME[0] * 1e7), int(HOME[1] * 1e7), int((HOME[2] + 30) * 1000),
+                ms, int(lat * 1e7), int(lon * 1e7), int((HOME[2] + 30) * 1000),
                 30_000, 0, 0, 0, 9000))
         wall = time.monotonic()
         due = [m for t, m in self._pending if t <= wall]

@@ -21,9 +21,10 @@ from mavsearch.fly import commands, dispatch, mission_protocol
 from mavsearch.fly.autopilots import dialect_for
 from mavsearch.fly.craft import Craft
 from mavsearch.fly.flightlog import FlightLog
-from mavsearch.fly.launch import FlyError, arm_when_ready, fit_speed
+from mavsearch.fly.launch import FlyError, arm_when_ready, await_fix, fit_speed
 from mavsearch.fly.link import VehicleLink, mavlink, parse_url
 from mavsearch.fly.readiness import Readiness
+from mavsearch.geo import distance_m
 from mavsearch.scenario import load_scenario
 
 SCENARIO = load_scenario("missions/demo.toml")
@@ -226,6 +227,62 @@ async def wpnav_capped(c: Craft, p: UdpPeer) -> None:
     assert p.peer.params["WPNAV_SPEED"] == 2000.0
 
 
+async def absent_rc(c: Craft, p: UdpPeer) -> None:
+    """PX4 SITL: RC receiver enabled but neither present nor healthy, the pre-arm bit
+    healthy but not present: nothing blocks, fly arms at once."""
+    ready = Readiness()
+    c.link.listeners.append(ready.feed)
+    await _wait(lambda: ready.prearm_ok is not None or ready.now_s > 0)
+    said: list[str] = []
+    await arm_when_ready(c, ready, said.append, limit_s=60.0, stall_s=10.0)
+    assert p.peer.armed and ready.unhealthy == [] and said == []
+
+
+async def terrain_unhealthy(c: Craft, p: UdpPeer) -> None:
+    """ArduPlane SITL without a terrain server: TERRAIN present, enabled and unhealthy,
+    yet it arms: fly asks, and the autopilot's answer decides."""
+    ready = Readiness()
+    c.link.listeners.append(ready.feed)
+    await _wait(lambda: ready.unhealthy != [])
+    assert ready.unhealthy == ["TERRAIN"]
+    await arm_when_ready(c, ready, lambda _s: None, limit_s=60.0, stall_s=10.0)
+    assert p.peer.armed
+
+
+async def slow_acks(c: Craft, p: UdpPeer) -> None:
+    """A loaded SITL answers commands after seconds of wall time: fly waits for it."""
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    assert p.peer.armed
+
+
+async def unanswered_named(c: Craft, p: UdpPeer) -> None:
+    """A command never answered fails naming the command."""
+    with pytest.raises(commands.HandshakeTimeout, match=r"COMMAND_ACK for MAV_CMD_NAV_TAKEOFF"):
+        await commands.send_command(c.link, c.expectations, c.dialect.takeoff(HOME[2], 30.0),
+                                    retries=1)
+
+
+async def before_home(c: Craft, p: UdpPeer) -> None:
+    """ArduPilot before home: positions near 0, 0 (not on it) are no start position; fly
+    asks for HOME_POSITION until it has one, then takes a position after it."""
+    assert c.position is not None and abs(c.position.lat) < 0.01  # what fly used to take
+    await await_fix(c, stall_s=10.0)
+    assert c.home is not None and c.position is not None
+    assert distance_m(c.position.lat, c.position.lon, HOME[0], HOME[1]) < 1.0
+    asked = [m for m in p.peer.commands if m.command == M.MAV_CMD_REQUEST_MESSAGE]
+    assert len(asked) >= 2 and all(m.param1 == M.MAVLINK_MSG_ID_HOME_POSITION for m in asked)
+
+
+async def parked(c: Craft, p: UdpPeer) -> None:
+    """At the end an ArduCopter holds in GUIDED (its LOITER follows the pilot's
+    throttle, at minimum in SITL: it would land), an ArduPlane circles in LOITER."""
+    await commands.perform(c.link, c.expectations, c.dialect.loiter())
+    copter = p.peer.b.mav_type == M.MAV_TYPE_QUADROTOR
+    assert p.peer.mode == ("GUIDED" if copter else "LOITER")
+
+
+SENSOR_GPS, SENSOR_RC = M.MAV_SYS_STATUS_SENSOR_GPS, M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+PREARM, TERRAIN = M.MAV_SYS_STATUS_PREARM_CHECK, M.MAV_SYS_STATUS_TERRAIN
 AP_COPTER = {"autopilot": ARDUPILOT, "home_item0": True, "legacy_request": True}
 AP_PLANE = {**AP_COPTER, "mav_type": M.MAV_TYPE_FIXED_WING}
 ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] = [
@@ -247,10 +304,21 @@ ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] =
     (do_item_at_once, {"do_item_at_once": True}),
     (speed_refused, {}),
     (wpnav_capped, AP_COPTER),
+    (absent_rc, {"sys_status": (SENSOR_GPS, SENSOR_GPS | SENSOR_RC, SENSOR_GPS | PREARM)}),
+    (terrain_unhealthy, {**AP_PLANE, "sys_status": (SENSOR_GPS | TERRAIN | PREARM,
+                                                    SENSOR_GPS | TERRAIN | PREARM,
+                                                    SENSOR_GPS | PREARM)}),
+    (slow_acks, {"ack_delay_s": 4.0}),
+    (unanswered_named, {"silent": frozenset({M.MAV_CMD_NAV_TAKEOFF})}),
+    (before_home, {**AP_COPTER, "home_after_s": 20.0}),
+    (parked, AP_COPTER),
+    (parked, AP_PLANE),
 ]
 
 
-@pytest.mark.parametrize(("row", "flags"), ROWS, ids=[r.__name__ for r, _ in ROWS])
+@pytest.mark.parametrize(("row", "flags"), ROWS, ids=[
+    r.__name__ + ("-plane" if f.get("mav_type") == M.MAV_TYPE_FIXED_WING and r is parked else "")
+    for r, f in ROWS])
 def test_behaviour(row: Callable[[Craft, UdpPeer], Awaitable[None]],
                    flags: dict[str, Any]) -> None:
     port = free_port_base(1)
