@@ -57,6 +57,7 @@ class Behaviour:
     ack_delay_s: float = 0.0  # every COMMAND_ACK this many wall seconds late (a loaded SITL)
     silent: frozenset[int] = frozenset()  # commands it never acknowledges
     home_after_s: float | None = None  # ArduPilot: positions near 0, 0 and no home before this
+    camera_heartbeat: bool = False  # a camera component (100) on its system, disarmed, mode 0
 
     @property
     def ardupilot(self) -> bool:
@@ -388,6 +389,8 @@ class UdpPeer:
         self._parser = M.MAVLink(None)
         self._parser.robust_parsing = True
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._camera = M.MAVLink(None, srcSystem=self.peer.sysid, srcComponent=100)
+        self._camera_hb = 0.0
 
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self.speed
@@ -418,3 +421,8 @@ class UdpPeer:
                     self.received.append(msg)
                     self._send(self.peer.handle(msg, self.now()))
             self._send(self.peer.tick(self.now()))
+            if self.peer.b.camera_heartbeat and time.monotonic() - self._camera_hb > 0.1:
+                self._camera_hb = time.monotonic()
+                hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_CAMERA, M.MAV_AUTOPILOT_INVALID,
+                                                 0, 0, M.MAV_STATE_ACTIVE, 3)
+                self.sock.sendto(hb.pack(self._camera), self.dest)

@@ -281,6 +281,19 @@ async def parked(c: Craft, p: UdpPeer) -> None:
     assert p.peer.mode == ("GUIDED" if copter else "LOITER")
 
 
+async def camera_component(c: Craft, p: UdpPeer) -> None:
+    """A camera component's heartbeat on the vehicle's system (our payload on a real
+    vehicle's link) says nothing of the vehicle: armed and mode stay the autopilot's."""
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    await _wait(lambda: c.armed)
+    seen: list[tuple[str, bool]] = []
+    c.link.listeners.append(lambda m: seen.append((c.mode, c.armed))
+                            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 100
+                            else None)
+    await _wait(lambda: len(seen) >= 5)
+    assert set(seen) == {(c.dialect.mode_name(0, p.peer.custom_mode()), True)}
+
+
 SENSOR_GPS, SENSOR_RC = M.MAV_SYS_STATUS_SENSOR_GPS, M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
 PREARM, TERRAIN = M.MAV_SYS_STATUS_PREARM_CHECK, M.MAV_SYS_STATUS_TERRAIN
 AP_COPTER = {"autopilot": ARDUPILOT, "home_item0": True, "legacy_request": True}
@@ -311,6 +324,7 @@ ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] =
     (slow_acks, {"ack_delay_s": 4.0}),
     (unanswered_named, {"silent": frozenset({M.MAV_CMD_NAV_TAKEOFF})}),
     (before_home, {**AP_COPTER, "home_after_s": 20.0}),
+    (camera_component, {**AP_COPTER, "camera_heartbeat": True}),
     (parked, AP_COPTER),
     (parked, AP_PLANE),
 ]
