@@ -42,10 +42,13 @@ def test_ardupilot_quirks() -> None:
     plane, copter = ArduPilot(), ArduPilot(rotorcraft=True)
     assert plane.mode_name(0, 10) == "AUTO" and copter.mode_name(0, 3) == "AUTO"
     assert plane.in_mission(10) and copter.in_mission(3) and not copter.in_mission(4)
-    # MISSION_START also restarts a completed mission; the mode way goes through LOITER.
-    (first,), (loiter, auto) = copter.start_mission()
+    # MISSION_START also restarts a completed mission; the mode way goes through the hold
+    # mode: GUIDED for a copter (its LOITER follows the pilot's throttle), LOITER for a plane.
+    (first,), (hold, auto) = copter.start_mission()
     assert first.command == mavlink.MAV_CMD_MISSION_START
-    assert (loiter.params[1], auto.params[1]) == (5.0, 3.0)
+    assert (hold.params[1], auto.params[1]) == (4.0, 3.0)
+    assert copter.loiter()[0][0].params[1] == 4.0 and plane.loiter()[0][0].params[1] == 12.0
+    assert plane.start_mission()[1][0].params[1] == 12.0
     assert copter.before_arm()[0].params[:2] == (1.0, 4.0)  # GUIDED before arming a copter
     assert plane.first_waypoint_seq() == 1  # item 0 is home
     assert plane.position_zero_until_fix and plane.takeoff_by_mission
