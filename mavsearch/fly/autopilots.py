@@ -120,8 +120,10 @@ class Autopilot:
         return commands.arm()
 
     def takeoff(self, home_amsl_m: float, alt_rel_m: float) -> Command:
-        # Param 7 is AMSL for PX4 and for the spec's NAV_TAKEOFF in a COMMAND_LONG.
-        return commands.takeoff(home_amsl_m + alt_rel_m, yaw=self.yaw_unchanged)
+        # Param 7 is AMSL for PX4 and for the spec's NAV_TAKEOFF in a COMMAND_LONG; lat/lon
+        # NaN: take off here (PX4 flies to 0, 0 given zeros, and never leaves the ground).
+        return commands.takeoff(home_amsl_m + alt_rel_m, yaw=self.yaw_unchanged,
+                                here=self.yaw_unchanged)
 
     def start_mission(self) -> Alternatives:
         """Ways to start the uploaded mission, tried in order until one is ACCEPTED."""
@@ -228,8 +230,8 @@ class ArduPilot(Autopilot):
         return [self._mode("GUIDED")] if self.rotorcraft else []
 
     def takeoff(self, home_amsl_m: float, alt_rel_m: float) -> Command:
-        # ArduCopter reads param7 as metres above home.
-        return commands.takeoff(alt_rel_m, yaw=0.0)
+        # ArduCopter reads param7 as metres above home; no NaN (it kills ArduPilot SITL).
+        return commands.takeoff(alt_rel_m, yaw=0.0, here=0.0)
 
     def start_mission(self) -> Alternatives:
         # MISSION_START also runs a mission that is already loaded in AUTO; DO_SET_MODE AUTO

@@ -71,10 +71,11 @@ def arm(on: bool = True) -> Command:
     return build(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
 
 
-def takeoff(alt_m: float, *, yaw: float = math.nan) -> Command:
-    """NAV_TAKEOFF: param4 yaw (NaN = unchanged), param7 altitude in the frame the
-    autopilot reads (PX4: AMSL; ArduCopter: above home)."""
-    return build(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, yaw, 0.0, 0.0, alt_m)
+def takeoff(alt_m: float, *, yaw: float = math.nan, here: float = math.nan) -> Command:
+    """NAV_TAKEOFF: param4 yaw (NaN = unchanged), param5/6 latitude/longitude (``here``
+    NaN = the current position: PX4 SITL reads 0, 0 as a place and never climbs),
+    param7 altitude in the frame the autopilot reads (PX4: AMSL; ArduCopter: above home)."""
+    return build(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, yaw, here, here, alt_m)
 
 
 def set_mode(custom_main: float, custom_sub: float = 0.0) -> Command:

@@ -32,10 +32,11 @@ def test_px4_modes_and_mission_start() -> None:
     assert px4.loiter()[0][0].params[:3] == (1.0, 4.0, 3.0)
     assert px4.first_waypoint_seq() == 0
     assert px4.is_armed(mavlink.MAV_MODE_FLAG_SAFETY_ARMED | 1) and not px4.is_armed(1)
-    # PX4 reads NAV_TAKEOFF's param7 as AMSL; yaw NaN = unchanged, every other param 0.
+    # PX4 reads NAV_TAKEOFF's param7 as AMSL; yaw NaN = unchanged, lat/lon NaN = here
+    # (PX4 SITL given 0, 0 switches to TAKEOFF and never climbs), every other param 0.
     _, params = px4.takeoff(488.0, 30.0)
-    assert params[6] == 518.0 and math.isnan(params[3])
-    assert [p for i, p in enumerate(params) if i not in (3, 6)] == [0.0] * 5
+    assert params[6] == 518.0 and all(math.isnan(params[i]) for i in (3, 4, 5))
+    assert [p for i, p in enumerate(params) if i not in (3, 4, 5, 6)] == [0.0] * 3
 
 
 def test_ardupilot_quirks() -> None:
