@@ -82,6 +82,10 @@ class Autopilot:
     completed_mission_stays_stopped: bool = False  # ArduPilot: restart after each upload
     stream_params: tuple[str, ...] = ()  # position stream rate (Hz), when asking is refused
     supports_loiter_radius: bool = False  # NAV_LOITER_RAD (PX4's name)
+    # Parameters held for the take-off only (restored after the climb), e.g. PX4's
+    # COM_DISARM_PRFLT: it disarms 10 s of its time after arming without a take-off, 2 s
+    # of wall time at x5, less than a loaded SITL takes to answer the take-off command.
+    takeoff_params: tuple[tuple[str, float], ...] = ()
 
     @property
     def takeoff_by_mission(self) -> bool:
@@ -147,6 +151,7 @@ class Autopilot:
 class Px4(Autopilot):
     name: str = "PX4"
     supports_loiter_radius: bool = True
+    takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         main = (custom_mode >> 16) & 0xFF

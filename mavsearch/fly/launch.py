@@ -280,9 +280,16 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
                  loiter_unlimited(*hold, spec.altitude_m)]
         climb_s = spec.altitude_m / CLIMB_MPS + 30.0
         airborne = pos.rel_alt_m >= 0.5 * spec.altitude_m
+        held: list[tuple[str, float]] = []
         if not airborne:
             for cmd in d.before_arm():
                 await commands.send_command(link, exp, cmd)
+            for name, value in d.takeoff_params:
+                old = await commands.param_get(link, exp, name)
+                if old is not None:
+                    with contextlib.suppress(HandshakeTimeout):
+                        await commands.param_set(link, exp, name, value, retries=2)
+                        held.append((name, old))
             await arm_when_ready(craft, ready, say, READY_LIMIT_S, timeout_s)
             if d.takeoff_by_mission:
                 items = [takeoff_item(pos.lat, pos.lon, spec.altitude_m), *items]
@@ -294,6 +301,9 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
                         and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
                         f"vehicle {craft.number} did not reach its altitude", craft, climb_s,
                         timeout_s)
+            for name, value in held:  # airborne: the vehicle's own setting again
+                with contextlib.suppress(HandshakeTimeout):
+                    await commands.param_set(link, exp, name, value, retries=2)
         if airborne or not d.takeoff_by_mission:
             await fly_mission(craft, items, start=True)
         reach = 0.5 * cell_m + 1.5 * r
