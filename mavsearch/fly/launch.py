@@ -285,11 +285,12 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
             for cmd in d.before_arm():
                 await commands.send_command(link, exp, cmd)
             for name, value in d.takeoff_params:
-                # Only a parameter the vehicle has (PX4 ignores PARAM_SET of unknown names).
+                # Set even when the read went unanswered (a loaded SITL); restored only
+                # when the vehicle's own value is known.
                 old = await commands.param_get(link, exp, name, timeout_s=1.0)
-                if old is not None:
-                    with contextlib.suppress(HandshakeTimeout):
-                        await commands.param_set(link, exp, name, value, retries=2)
+                with contextlib.suppress(HandshakeTimeout):
+                    await commands.param_set(link, exp, name, value, retries=2)
+                    if old is not None:
                         held.append((name, old))
             await arm_when_ready(craft, ready, say, READY_LIMIT_S, timeout_s)
             if d.takeoff_by_mission:
