@@ -82,6 +82,10 @@ class Autopilot:
     completed_mission_stays_stopped: bool = False  # ArduPilot: restart after each upload
     stream_params: tuple[str, ...] = ()  # position stream rate (Hz), when asking is refused
     supports_loiter_radius: bool = False  # NAV_LOITER_RAD (PX4's name)
+    # Parameters held for the take-off only (restored after the climb), e.g. PX4's
+    # COM_DISARM_PRFLT: it disarms 10 s of its time after arming without a take-off, 2 s
+    # of wall time at x5, less than a loaded SITL takes to answer the take-off command.
+    takeoff_params: tuple[tuple[str, float], ...] = ()
 
     @property
     def takeoff_by_mission(self) -> bool:
@@ -120,8 +124,10 @@ class Autopilot:
         return commands.arm()
 
     def takeoff(self, home_amsl_m: float, alt_rel_m: float) -> Command:
-        # Param 7 is AMSL for PX4 and for the spec's NAV_TAKEOFF in a COMMAND_LONG.
-        return commands.takeoff(home_amsl_m + alt_rel_m, yaw=self.yaw_unchanged)
+        # Param 7 is AMSL for PX4 and for the spec's NAV_TAKEOFF in a COMMAND_LONG; lat/lon
+        # NaN: take off here (PX4 flies to 0, 0 given zeros, and never leaves the ground).
+        return commands.takeoff(home_amsl_m + alt_rel_m, yaw=self.yaw_unchanged,
+                                here=self.yaw_unchanged)
 
     def start_mission(self) -> Alternatives:
         """Ways to start the uploaded mission, tried in order until one is ACCEPTED."""
@@ -145,6 +151,7 @@ class Autopilot:
 class Px4(Autopilot):
     name: str = "PX4"
     supports_loiter_radius: bool = True
+    takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         main = (custom_mode >> 16) & 0xFF
@@ -228,16 +235,23 @@ class ArduPilot(Autopilot):
         return [self._mode("GUIDED")] if self.rotorcraft else []
 
     def takeoff(self, home_amsl_m: float, alt_rel_m: float) -> Command:
-        # ArduCopter reads param7 as metres above home.
-        return commands.takeoff(alt_rel_m, yaw=0.0)
+        # ArduCopter reads param7 as metres above home; no NaN (it kills ArduPilot SITL).
+        return commands.takeoff(alt_rel_m, yaw=0.0, here=0.0)
 
     def start_mission(self) -> Alternatives:
         # MISSION_START also runs a mission that is already loaded in AUTO; DO_SET_MODE AUTO
         # while in AUTO returns early, so the mode way goes through LOITER first.
-        return [(commands.mission_start(),), (self._mode("LOITER"), self._mode("AUTO"))]
+        return [(commands.mission_start(),), (self._mode(self.hold_mode), self._mode("AUTO"))]
+
+    @property
+    def hold_mode(self) -> str:
+        """Where a vehicle is parked: ArduCopter's LOITER follows the pilot's throttle
+        (a SITL or an idle transmitter holds it at minimum: the copter lands and
+        disarms), so copters hold in GUIDED, which keeps position and height."""
+        return "GUIDED" if self.rotorcraft else "LOITER"
 
     def loiter(self) -> Alternatives:
-        return [(self._mode("LOITER"),)]
+        return [(self._mode(self.hold_mode),)]
 
     def rtl(self) -> Alternatives:
         return [(self._mode("RTL"),)]
