@@ -1,8 +1,11 @@
 """``mavsearch view DIR``: replay a finished run in the browser, with a time slider.
 
 DIR is a ``simulate``, ``fly`` or ``demo`` output directory; the page is the
-live map's (mavsearch/web), fed every step at once from tracks.csv and
-summary.json.  Serves until Ctrl-C.
+live map's (mavsearch/web), fed every step at once: from a flight, its
+flight.jsonl (positions, headings, plans, detections, exchanges, links, the
+uncertainty and target-probability maps, failures, as the live page showed
+them; a killed flight too); from ``simulate``, tracks.csv and timeline.csv
+(:mod:`mavsearch.web.replay`).  Serves until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -13,7 +16,6 @@ import contextlib
 import sys
 from pathlib import Path
 
-from mavsearch.export.run import load_run
 from mavsearch.fly.cli import add_web
 
 EXAMPLES = """\
@@ -33,12 +35,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 async def _serve(args: argparse.Namespace) -> None:
-    from mavsearch.web.frames import replay_frames, setup_of
+    from mavsearch.web.frames import setup_of
+    from mavsearch.web.replay import replay_of
     from mavsearch.web.server import make_app, parse_address, serving
 
     host, port = parse_address(args.web)
-    run = load_run(args.dir)
-    app = make_app(setup_of(run.scenario, "replay", args.tiles), replay=replay_frames(run))
+    scenario, frames = replay_of(args.dir)
+    app = make_app(setup_of(scenario, "replay", args.tiles), replay=frames)
     async with serving(app, host, port) as url:
         print(f"replay of {args.dir}: {url} (Ctrl-C to stop)", file=sys.stderr, flush=True)
         await asyncio.Event().wait()

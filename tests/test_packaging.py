@@ -28,13 +28,24 @@ SOURCES = ("mavsearch", "sim_autopilot", "missions", "mavsearch_launcher.py", "p
 pytestmark = pytest.mark.xdist_group("wheel-venv")
 
 
+STATIC = REPO / "mavsearch" / "web" / "static"
+
+
+def _data_folders() -> set[str]:
+    """The folders of the map's static files, as the data-only packages they ship as."""
+    return {".".join(d.relative_to(REPO).parts) for d in [STATIC, *STATIC.rglob("*")]
+            if d.is_dir() and any(f.is_file() for f in d.iterdir())}
+
+
 def test_pyproject_lists_every_package_of_the_tree() -> None:
-    """Packages are listed by hand (missions/ is mapped to mavsearch.missions): a new
-    sub-package left off the list would be missing from the wheel."""
+    """Packages are listed by hand (missions/ is mapped to mavsearch.missions, the map's
+    static folders are data-only packages): a sub-package or a folder of static files
+    left off the list would be missing from the wheel."""
     tool = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]
     listed = set(tool["setuptools"]["packages"])
     found = set(find_packages(str(REPO), include=["mavsearch*", "sim_autopilot*"]))
-    assert listed == found | {"mavsearch.missions"}
+    assert _data_folders() >= {"mavsearch.web.static", "mavsearch.web.static.leaflet.images"}
+    assert listed == found | {"mavsearch.missions"} | _data_folders()
     assert tool["setuptools"]["package-dir"] == {"mavsearch.missions": "missions"}
 
 
@@ -57,8 +68,10 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         else:
             shutil.copy2(REPO / name, src / name)
     dist = root / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(dist),
-          str(src)], cwd=root)
+    # Verbose, so the build backend's own warnings are in the output (a quiet pip hides
+    # them): a package setuptools was not told of is a warning, not an error.
+    build = _run([sys.executable, "-m", "pip", "wheel", "-v", "--no-deps", "-w", str(dist),
+                  str(src)], cwd=root)
     wheels = list(dist.glob("mavsearch-*.whl"))
     assert len(wheels) == 1, wheels
     venv = root / "venv"
@@ -67,7 +80,8 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
          cwd=root)
     work = root / "elsewhere"  # not the checkout: nothing of it on the path
     work.mkdir()
-    return {"bin": venv / "bin", "work": work, "wheel": wheels[0]}
+    return {"bin": venv / "bin", "work": work, "wheel": wheels[0],
+            "build_log": build.stdout + build.stderr}
 
 
 @pytest.mark.timeout(900)
@@ -77,9 +91,14 @@ def test_wheel_holds_the_scenarios_and_no_test_dependency(installed: dict[str, A
     names = zipfile.ZipFile(installed["wheel"]).namelist()
     assert "mavsearch/missions/demo.toml" in names
     assert "mavsearch/missions/paper-5.2-moving-targets.toml" in names
-    for static in ("index.html", "app.js", "leaflet/leaflet.js", "leaflet/leaflet.css",
-                   "leaflet/LICENSE", "leaflet/images/marker-icon.png"):
-        assert f"mavsearch/web/static/{static}" in names  # the map works offline
+    # Every static file of the map (it works offline), and a build without warnings.
+    static = {f.relative_to(REPO).as_posix() for f in STATIC.rglob("*") if f.is_file()}
+    assert {"mavsearch/web/static/leaflet/leaflet.js",
+            "mavsearch/web/static/leaflet/images/marker-icon.png"} <= static
+    assert static <= set(names), static - set(names)
+    log = installed["build_log"]
+    assert "Building wheel for mavsearch" in log  # the verbose output is really there
+    assert "BuildBackendWarning" not in log and "absent from the `packages`" not in log, log
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     requires = [line for line in zipfile.ZipFile(installed["wheel"]).read(meta).decode()
                 .splitlines() if line.startswith("Requires-Dist:")]

@@ -39,6 +39,8 @@ class Track:
     lat: np.ndarray
     lon: np.ndarray
     target_class: int = 0  # targets only
+    # UAVs: the planner's heading (degrees counter-clockwise from east, tracks.csv's)
+    heading_deg: np.ndarray | None = None
 
 
 @dataclass
@@ -117,6 +119,7 @@ def _tracks(path: Path) -> tuple[list[Track], list[Track]]:
                 lat=np.array([float(r["lat"]) for r in rs]),
                 lon=np.array([float(r["lon"]) for r in rs]),
                 target_class=int(rs[0]["class"] or 0),
+                heading_deg=np.array([float(r["heading_deg"] or "nan") for r in rs]),
             ))
     except (KeyError, ValueError) as exc:
         raise UsageError(f"{path}: a malformed row ({exc})") from None

@@ -7,17 +7,62 @@ since the search began).  Lines are buffered and flushed once per decision
 step, so a crash loses at most the step in flight; link events and notes,
 rare and what an operator looks for first (also before the search starts),
 are flushed as they come.
+
+For the replay (``mavsearch view DIR``) a ``maps`` record holds the swarm's
+target-probability map (the cell-wise maximum over the searching vehicles'
+p maps, Eq. 12-13, as the live page draws it) every :func:`map_every` steps,
+written and flushed with its step.  It is stored as :func:`encode_map` makes
+it: 8 bits per cell relative to the map's maximum, zlib-compressed, base64; a
+60 x 50 grid costs about a kilobyte.  The uncertainty map needs no record: it
+is rebuilt from the cells the steps observed (Eq. 23).
 """
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import time
+import zlib
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 FLUSHED_AT_ONCE = frozenset({"link", "note"})
+MAPS_PER_FLIGHT = 150  # at most about this many maps records, whatever the steps
+MAP_LEVELS = 255
+
+
+def map_every(steps: int) -> int:
+    """Steps between two ``maps`` records: every step up to 150 steps, then fewer."""
+    return max(1, math.ceil(steps / MAPS_PER_FLIGHT))
+
+
+def encode_map(a: np.ndarray) -> dict[str, Any]:
+    """A (W, H) map of values >= 0 as a compact JSON-ready dict (module docstring):
+    the display needs the shape of the map, not its third digit."""
+    a = np.nan_to_num(np.asarray(a, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    a = np.clip(a, 0.0, None)
+    top = float(a.max()) if a.size else 0.0
+    q = np.zeros(a.shape, dtype=np.uint8) if top <= 0 else \
+        np.rint(a / top * MAP_LEVELS).astype(np.uint8)
+    # Rows of y, x fastest: the order the page reads.
+    data = base64.b64encode(zlib.compress(q.T.tobytes(), 6)).decode("ascii")
+    return {"w": int(a.shape[0]), "h": int(a.shape[1]), "max": top, "u8": data}
+
+
+def decode_map(rec: dict[str, Any]) -> np.ndarray:
+    """:func:`encode_map`'s dict back to a (W, H) float map (to 1/255 of its maximum)."""
+    w, h = int(rec["w"]), int(rec["h"])
+    try:
+        raw = zlib.decompress(base64.b64decode(rec["u8"], validate=True))
+    except zlib.error as exc:  # binascii.Error is a ValueError already
+        raise ValueError(f"not a compressed map ({exc})") from None
+    if len(raw) != w * h:
+        raise ValueError(f"a {w} x {h} map holds {len(raw)} cells")
+    q = np.frombuffer(raw, dtype=np.uint8).reshape(h, w).T
+    return q.astype(np.float64) * (float(rec["max"]) / MAP_LEVELS)
 
 
 def _clean(value: Any) -> Any:

@@ -31,7 +31,7 @@ import numpy as np
 from mavsearch.errors import UsageError
 from mavsearch.fly.report import finish_summary, sim_result_from
 from mavsearch.fly.runner import StepRecord
-from mavsearch.scenario import ScenarioError, parse_scenario
+from mavsearch.scenario import Scenario, ScenarioError, parse_scenario
 from mavsearch.simulate import summary_of, write_outputs
 from sim_autopilot.world import Capture, footprint_cells
 
@@ -69,9 +69,8 @@ def read_log(path: Path) -> list[dict[str, Any]]:
     return records
 
 
-def rebuild(records: list[dict[str, Any]]) -> tuple[Any, dict[str, Any]]:
-    """(SimResult, summary) of the flight in ``records`` (see the module docstring)."""
-    run = next(r for r in records if r["kind"] == "run")
+def scenario_of(run: dict[str, Any]) -> Scenario:
+    """The scenario flown, from the ``run`` record: its TOML text at the origin flown."""
     if not run.get("scenario_toml"):
         raise UsageError("flight.jsonl: the run record holds no scenario text")
     try:
@@ -79,7 +78,22 @@ def rebuild(records: list[dict[str, Any]]) -> tuple[Any, dict[str, Any]]:
     except (tomllib.TOMLDecodeError, ScenarioError) as exc:
         raise UsageError(f"flight.jsonl: its scenario does not load ({exc})") from None
     lat, lon = run["origin"]
-    sc = replace(sc, area=replace(sc.area, origin_lat=lat, origin_lon=lon))
+    return replace(sc, area=replace(sc.area, origin_lat=lat, origin_lon=lon))
+
+
+def flown_steps(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The ``step`` records, without the steps at the end that nobody flew (the runner's
+    rule: they are not part of the search)."""
+    steps = [r for r in records if r["kind"] == "step"]
+    while steps and not any(steps[-1]["alive"]):
+        steps.pop()
+    return steps
+
+
+def rebuild(records: list[dict[str, Any]]) -> tuple[Any, dict[str, Any]]:
+    """(SimResult, summary) of the flight in ``records`` (see the module docstring)."""
+    run = next(r for r in records if r["kind"] == "run")
+    sc = scenario_of(run)
     area = sc.area
     steps = [r for r in records if r["kind"] == "step"]
     end = next((r for r in records if r["kind"] == "end"), None)

@@ -61,7 +61,7 @@ from mavsearch.fly.autopilots import dialect_for
 from mavsearch.fly.clock import SwarmClock
 from mavsearch.fly.craft import DONE, FAILED, LOST, RELAUNCHING, SEARCHING, Craft
 from mavsearch.fly.dispatch import Dispatcher
-from mavsearch.fly.flightlog import FlightLog
+from mavsearch.fly.flightlog import FlightLog, encode_map, map_every
 from mavsearch.fly.handshake import HandshakeTimeout
 from mavsearch.fly.launch import FlyError, area_anchored_at, await_fix, launch, near_null, run_in
 from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
@@ -902,7 +902,15 @@ class Runner:
             speed_factor=round(res.speed_factor, 3), step_wall_s=round(rec.wall_s, 3),
             # How late (mission time) the step was decided: a starved ground station
             # shows here, not as a different search.
-            lag_s=round(self.mission_now() - rec.k * self.scenario.step_s, 3) if fresh else None)
+            lag_s=round(self.mission_now() - rec.k * self.scenario.step_s, 3) if fresh else None,
+            # The camera's reports of the step, for the replay: [vehicle, x, y, false alarm].
+            detections=[[c.number, d.x, d.y, d.target_id < 0] for c in self.crafts
+                        if rec.alive[c.index] and rec.k in c.frames
+                        for d in c.frames[rec.k].detections])
+        searching = [c.agent for c in self.crafts if c.status == SEARCHING]
+        if searching and rec.k % map_every(self.steps) == 0:  # the replay's heat-map
+            self.log.write("maps", step=rec.k,
+                           p=encode_map(np.max([a.p_map() for a in searching], axis=0)))
         self._observed, self._captured_now = [], set()
         self._mismatch_before, self._missed_before = res.cell_mismatch, res.missed_frames
         self.log.flush()

@@ -56,12 +56,12 @@ window.mavsearch = state;
     }
     for (const v of f.vehicles) {
       const colour = setup.uav_colours[v.n - 1], lost = v.status !== "searching";
-      if (v.track.length > 1) L.polyline(v.track.map(([x, y]) => g2ll(x + 0.5, y + 0.5)), { color: colour, weight: 2, opacity: 0.8 }).addTo(dyn);
-      if (v.plan.length > 0) L.polyline([at[v.n], ...v.plan.map(([x, y]) => g2ll(x + 0.5, y + 0.5))], { color: colour, weight: 2, dashArray: "2 6" }).addTo(dyn);
-      if (f.range_m !== null && f.range_m < 1e6 && !lost) L.circle(at[v.n], { radius: f.range_m, color: colour, weight: 1, fill: false, opacity: 0.5 }).addTo(dyn);
+      if (v.track.length > 1) L.polyline(v.track.map(([x, y]) => g2ll(x + 0.5, y + 0.5)), { color: colour, weight: 2, opacity: 0.8, className: "track" }).addTo(dyn);
+      if (v.plan.length > 0) L.polyline([at[v.n], ...v.plan.map(([x, y]) => g2ll(x + 0.5, y + 0.5))], { color: colour, weight: 2, dashArray: "2 6", className: "plan" }).addTo(dyn);
+      if (f.range_m !== null && f.range_m < 1e6 && !lost) L.circle(at[v.n], { radius: f.range_m, color: colour, weight: 1, fill: false, opacity: 0.5, className: "range" }).addTo(dyn);
       if (v.hdg !== null) {  // a short heading stick, compass degrees
         const r = Math.PI * v.hdg / 180, len = 0.8;
-        L.polyline([at[v.n], g2ll(v.x + len * Math.sin(r), v.y + len * Math.cos(r))], { color: colour, weight: 3 }).addTo(dyn);
+        L.polyline([at[v.n], g2ll(v.x + len * Math.sin(r), v.y + len * Math.cos(r))], { color: colour, weight: 3, className: "heading" }).addTo(dyn);
       }
       L.circleMarker(at[v.n], { radius: 7, color: lost ? "#777" : "#fff", weight: 2, fillColor: lost ? "#bbb" : colour,
         fillOpacity: 1, className: "vehicle" + (lost ? " lost" : "") })
@@ -100,13 +100,15 @@ window.mavsearch = state;
     const slider = document.getElementById("slider"), play = document.getElementById("play");
     document.getElementById("replay").hidden = false;
     slider.max = Math.max(frames.length - 1, 0);
-    const at = (i) => {  // a replay frame with its tracks: where each vehicle was, steps 0..i
+    // The target-probability map comes every few steps: a frame shows the latest one.
+    let p = null;
+    for (const f of frames) { if (f.p) p = f.p; else f.p = p; }
+    const at = (i) => {  // a replay frame with its tracks: the cells each vehicle flew, 0..i
       const f = frames[i];
       for (const v of f.vehicles) {
         if (v.track) continue;
         v.track = frames.slice(0, i + 1).flatMap((g) => g.vehicles
-          .filter((u) => u.n === v.n && u.status === "searching")
-          .map((u) => [Math.floor(u.x), Math.floor(u.y)]));
+          .filter((u) => u.n === v.n && u.flew).map((u) => u.cell));
       }
       return f;
     };
@@ -120,6 +122,11 @@ window.mavsearch = state;
         slider.value = +slider.value + 1; draw(at(+slider.value));
       }, 250);
     });
+    if (!p) {  // a headless run (simulate) records no target-probability map
+      const input = document.querySelector("input[name=heat][value=p]");
+      input.disabled = true;
+      input.parentElement.title = "not recorded: a simulate run keeps no target-probability map";
+    }
     if (frames.length) draw(at(0));
   } else {
     const connect = () => {

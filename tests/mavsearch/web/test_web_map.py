@@ -199,6 +199,57 @@ def test_view_replays_a_run_with_a_time_slider(browser: Any, tmp_path: Path) -> 
         assert len(browser.find_elements("css selector", "path.capture")) == len(
             summary["captures"])
         assert all(len(v["track"]) == 30 for v in last["vehicles"])
+        assert len(browser.find_elements("css selector", "path.heading")) == 3
+        assert browser.find_element("id", "fig-exchanges").text == \
+            f"map exchanges {summary['exchanges']}"
+        # simulate keeps no target-probability map: the page says so, not a blank layer.
+        assert not browser.find_element("css selector", "input[value=p]").is_enabled()
         browser.save_screenshot(str(tmp_path / "replay.png"))
     finally:
         assert view.stop() == 0
+
+
+@needs_browser
+@pytest.mark.timeout(400)
+def test_view_replays_a_flight_as_the_live_page_showed_it(browser: Any, tmp_path: Path) -> None:
+    """A flight's replay has what a headless run's lacks: the target-probability map,
+    headings, plans, map exchanges, and the radio links (flight.jsonl keeps them)."""
+    out = tmp_path / "flight"
+    assert cli.main(["demo", "--speed", "40", "--steps", "30", "--out", str(out),
+                     "--json"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    port = _free_tcp_port()
+    view = _Proc("view", str(out), "--web", f"127.0.0.1:{port}", cwd=tmp_path)
+    try:
+        url = view.url()
+        browser.get(url)
+        _wait(browser, STATE)
+        assert browser.find_element("id", "slider").get_attribute("max") == "29"
+        frames = browser.execute_script(
+            "return fetch('/api/replay').then((r) => r.json())")
+        assert len(frames) == 30 and all("p" in f for f in frames)  # the demo: every step
+        # A step with vehicles in radio range (the demo's start within R = 600 m of each
+        # other at some point: they exchanged maps), else the last one.
+        linked = next((f["k"] for f in frames if f["links"]), 29)
+        assert summary["exchanges"] == 0 or frames[linked]["links"]
+        for k in (linked, 29):
+            browser.execute_script(f"const s = document.getElementById('slider'); s.value = {k};"
+                                   "s.dispatchEvent(new Event('input'));")
+            shown = _wait(browser, f"{STATE} && window.mavsearch.last.k === {k} && "
+                                   "window.mavsearch.last")
+            assert len(browser.find_elements("css selector", "path.link")) == \
+                len(shown["links"])
+        assert len(browser.find_elements("css selector", "path.heading")) == 3
+        assert len(browser.find_elements("css selector", "path.plan")) >= 1
+        assert len(browser.find_elements("css selector", "path.track")) == 3
+        assert browser.find_element("id", "fig-exchanges").text == \
+            f"map exchanges {summary['exchanges']}"
+        assert "step 30/30" in browser.find_element("id", "fig-time").text
+        p_choice = browser.find_element("css selector", "input[value=p]")
+        assert p_choice.is_enabled()
+        p_choice.click()
+        _wait(browser, "return document.querySelector('img.heat.p') !== null", timeout=30)
+        browser.save_screenshot(str(tmp_path / "replay-flight.png"))
+    finally:
+        assert view.stop() == 0
+    assert (tmp_path / "replay-flight.png").stat().st_size > 10_000
