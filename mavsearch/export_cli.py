@@ -11,6 +11,7 @@ search can be flown again or inspected in a ground station.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 from pathlib import Path
 
 from mavsearch.errors import UsageError
@@ -24,7 +25,20 @@ examples:
   mavsearch export out/fly --format plan                 # out/fly/uav1.plan, uav2.plan, ...
   mavsearch export out/fly --format wpl -o mission-{vehicle}.waypoints
   mavsearch export out/demo --format geojson -o demo.geojson
+  mavsearch export out/sim --format kml --start 2026-06-01T09:00:00Z   # times for Google Earth
 """
+
+NO_CLOCK = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)  # a simulate run's mission time 0
+
+
+def utc_time(text: str) -> dt.datetime:
+    """``--start``: an ISO 8601 time; without a zone it is UTC."""
+    try:
+        t = dt.datetime.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not an ISO 8601 time (e.g. 2026-06-01T09:00:00Z)") from None
+    return t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC)
 
 
 def add_airframe_flags(parser: argparse.ArgumentParser, default_note: str) -> None:
@@ -44,6 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where to write (default DIR/uavN.plan|.waypoints, DIR/run.kml, "
                              "DIR/run.geojson); {vehicle} in the name is the vehicle number")
     add_airframe_flags(parser, "default: what the flight's vehicles said, else px4 / fixed-wing")
+    parser.add_argument("--start", type=utc_time, metavar="TIME",
+                        help="kml/geojson: the UTC time (ISO 8601) of mission time 0, from which "
+                             "the tracks' and placemarks' times count (default: when the flight "
+                             "began, from its flight.jsonl; a simulate run, which has no clock: "
+                             "2000-01-01T00:00:00Z)")
 
 
 def airframe(run: Run | None, number: int, args: argparse.Namespace) -> Airframe:
@@ -51,6 +70,11 @@ def airframe(run: Run | None, number: int, args: argparse.Namespace) -> Airframe
     base = heard or Airframe()
     return Airframe(AUTOPILOTS[args.autopilot] if args.autopilot else base.autopilot,
                     VEHICLE_TYPES[args.vehicle_type] if args.vehicle_type else base.mav_type)
+
+
+def start_of(run: Run, args: argparse.Namespace) -> dt.datetime:
+    """Mission time 0 in UTC: ``--start``, else the flight's, else :data:`NO_CLOCK`."""
+    return args.start or run.start_utc or NO_CLOCK
 
 
 def route_files(routes: list[Route], fmt: str, out: Path, fence: list[tuple[float, float]],
@@ -80,11 +104,11 @@ def run(args: argparse.Namespace) -> int:
     elif args.format == "kml":
         from mavsearch.export.kml_file import run_kml
 
-        files = {args.output or args.dir / f"run{ext}": run_kml(data)}
+        files = {args.output or args.dir / f"run{ext}": run_kml(data, start_of(data, args))}
     else:
         from mavsearch.export.geojson_file import run_geojson
 
-        files = {args.output or args.dir / f"run{ext}": run_geojson(data)}
+        files = {args.output or args.dir / f"run{ext}": run_geojson(data, start_of(data, args))}
     for path in write_all(files):
         print(path)
     return 0

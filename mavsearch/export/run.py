@@ -3,12 +3,16 @@
 What is read: summary.json (seed, captures), tracks.csv (every UAV's cell and
 every true target per step), scenario.toml (the area and the vehicles), and,
 from a flight, flight.jsonl's ``connected`` records (each vehicle's
-HEARTBEAT autopilot and type).  See :mod:`mavsearch.report.writers`.
+HEARTBEAT autopilot and type) and when the search began in UTC (the ``run``
+record's ``utc``, and the first ``step``: mission time 0 is when that step's
+frames were taken, ``lag_s`` before it was logged).  See
+:mod:`mavsearch.report.writers`.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +74,7 @@ class Run:
     targets: list[Track]
     captures: list[Captured]
     airframes: dict[int, Airframe] = field(default_factory=dict)  # heard in flight.jsonl
+    start_utc: dt.datetime | None = None  # mission time 0, for a flight (flight.jsonl)
 
     @property
     def geo(self) -> GridGeo:
@@ -126,23 +131,36 @@ def _tracks(path: Path) -> tuple[list[Track], list[Track]]:
     return out["uav"], out["target"]
 
 
-def _airframes(path: Path) -> dict[int, Airframe]:
-    """Each vehicle's HEARTBEAT autopilot and type, from flight.jsonl's ``connected`` records."""
+def _from_flight_log(path: Path) -> tuple[dict[int, Airframe], dt.datetime | None]:
+    """Each vehicle's HEARTBEAT autopilot and type (flight.jsonl's ``connected`` records)
+    and the UTC time of mission time 0 (the module docstring), of the log's last flight."""
     found: dict[int, Airframe] = {}
+    start: dt.datetime | None = None
     if not path.is_file():
-        return found
+        return found, start
+    run: dict[str, Any] | None = None
     with path.open(encoding="utf-8", errors="replace") as f:
         for line in f:
-            if '"connected"' not in line:
+            if not any(k in line for k in ('"connected"', '"kind":"run"', '"kind":"step"')):
                 continue
             try:
                 rec = json.loads(line)
-                if rec.get("kind") == "link" and rec.get("event") == "connected":
+                kind = rec.get("kind")
+                if kind == "link" and rec.get("event") == "connected":
                     found[int(rec["vehicle"])] = Airframe(int(rec["mav_autopilot"]),
                                                           int(rec["mav_type"]))
-            except (ValueError, KeyError, TypeError):
+                elif kind == "run":
+                    run, start = rec, None
+                elif kind == "step" and run is not None and start is None and "utc" in run:
+                    # Wall seconds from the run record back to mission time 0: the step
+                    # was logged lag_s (mission seconds) after its time, k * step_s.
+                    speed = max(float(rec.get("speed_factor") or 1.0), 1e-9)
+                    behind = (float(rec.get("lag_s") or 0.0) + float(rec["mission_s"])) / speed
+                    start = dt.datetime.fromisoformat(run["utc"]) + dt.timedelta(
+                        seconds=float(rec["wall_s"]) - float(run["wall_s"]) - behind)
+            except (ValueError, KeyError, TypeError, OverflowError):
                 continue  # an older log without them, or a torn last line
-    return found
+    return found, start
 
 
 def load_run(directory: str | Path) -> Run:
@@ -169,4 +187,5 @@ def load_run(directory: str | Path) -> Run:
             continue  # the target had left the area in the same step (no row to place it)
         captures.append(Captured(t.number, int(c["class"]), int(c["vehicle"]),
                                  float(c["time_s"]), float(t.lat[at[0]]), float(t.lon[at[0]])))
-    return Run(d, scenario, summary, uavs, targets, captures, _airframes(d / "flight.jsonl"))
+    airframes, start = _from_flight_log(d / "flight.jsonl")
+    return Run(d, scenario, summary, uavs, targets, captures, airframes, start)

@@ -15,11 +15,16 @@ written and flushed with its step.  It is stored as :func:`encode_map` makes
 it: 8 bits per cell relative to the map's maximum, zlib-compressed, base64; a
 60 x 50 grid costs about a kilobyte.  The uncertainty map needs no record: it
 is rebuilt from the cells the steps observed (Eq. 23).
+
+The ``begin`` and ``run`` records also carry ``utc``, the UTC time of the
+record (ISO 8601): with the ``wall_s`` of the others it places the flight in
+real time (the times of ``mavsearch export --format kml|geojson``).
 """
 
 from __future__ import annotations
 
 import base64
+import datetime as dt
 import json
 import math
 import time
@@ -30,6 +35,7 @@ from typing import IO, Any
 import numpy as np
 
 FLUSHED_AT_ONCE = frozenset({"link", "note"})
+STAMPED = frozenset({"begin", "run"})  # these records carry the UTC time too
 MAPS_PER_FLIGHT = 150  # at most about this many maps records, whatever the steps
 MAP_LEVELS = 255
 
@@ -77,6 +83,11 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def utc_text(t: dt.datetime) -> str:
+    """ISO 8601 in UTC to the millisecond, ``Z`` for the zone (as KML and GeoJSON use)."""
+    return t.astimezone(dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
 class FlightLog:
     """Append records; ``None`` path = keep nothing (no --out)."""
 
@@ -95,6 +106,8 @@ class FlightLog:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = self.path.open("a", encoding="utf-8")
         rec = {"kind": kind, "wall_s": round(time.monotonic() - self._t0, 4), **fields}
+        if kind in STAMPED:
+            rec["utc"] = utc_text(dt.datetime.now(dt.UTC))
         self._fh.write(json.dumps(_clean(rec), separators=(",", ":")) + "\n")
         if kind in FLUSHED_AT_ONCE:
             self._fh.flush()

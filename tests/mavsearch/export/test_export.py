@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import json
 import sys
 import xml.etree.ElementTree as ET
@@ -19,7 +20,7 @@ from mavsearch.export.run import load_run
 from mavsearch.geo import GridGeo
 from mavsearch.scenario import load_scenario
 
-KML = {"k": "http://www.opengis.net/kml/2.2"}
+KML = {"k": "http://www.opengis.net/kml/2.2", "gx": "http://www.google.com/kml/ext/2.2"}
 PLAN_KEYS = {"fileType", "version", "groundStation", "mission", "geoFence", "rallyPoints"}
 MISSION_KEYS = {"version", "firmwareType", "vehicleType", "plannedHomePosition", "items",
                 "cruiseSpeed", "hoverSpeed"}
@@ -158,8 +159,64 @@ def test_kml_folders_tracks_with_altitude_and_timed_placemarks(run_dir: Path) ->
     assert ring is not None and len((ring.text or "").split()) == 5
     targets = folders["true targets"].findall("k:Placemark", KML)
     assert sum(1 for p in targets if p.find("k:LineString", KML) is not None) == len(sc.targets)
-    datas = {d.get("name") for d in targets[1].iter("{http://www.opengis.net/kml/2.2}Data")}
+    point = next(p for p in targets if p.find("k:Point", KML) is not None)
+    datas = {d.get("name") for d in point.iter("{http://www.opengis.net/kml/2.2}Data")}
     assert "mission_s" in datas
+
+
+def _utc(text: str | None) -> dt.datetime:
+    assert text and text.endswith("Z"), text
+    return dt.datetime.fromisoformat(text)
+
+
+def test_kml_times_play_the_search_on_google_earths_time_slider(run_dir: Path) -> None:
+    """Every placemark has a TimeStamp (mission time 0 at --start), every track a
+    TimeSpan, and each vehicle and target a gx:Track with a time per step."""
+    out = run_dir / "timed.kml"
+    assert _export(run_dir, "--format", "kml", "--start", "2026-06-01T09:00:00+02:00",
+                   "-o", str(out)) == 0
+    start = dt.datetime(2026, 6, 1, 7, 0, tzinfo=dt.UTC)
+    doc = ET.parse(out).getroot().find("k:Document", KML)
+    assert doc is not None
+    sc = load_scenario("demo")
+    step = dt.timedelta(seconds=sc.step_s)
+    points = [p for p in doc.iter(f"{{{KML['k']}}}Placemark") if p.find("k:Point", KML)
+              is not None]
+    assert points
+    for p in points:
+        mission_s = next(float(d.findtext("k:value", namespaces=KML) or "nan")
+                         for d in p.iter(f"{{{KML['k']}}}Data") if d.get("name") == "mission_s")
+        when = _utc(p.findtext("k:TimeStamp/k:when", namespaces=KML))
+        assert when == start + dt.timedelta(seconds=mission_s)
+    lines = [p for p in doc.iter(f"{{{KML['k']}}}Placemark") if p.find("k:LineString", KML)
+             is not None]
+    assert len(lines) == len(sc.vehicles) + len(sc.targets)
+    for p in lines:
+        begin = _utc(p.findtext("k:TimeSpan/k:begin", namespaces=KML))
+        end = _utc(p.findtext("k:TimeSpan/k:end", namespaces=KML))
+        assert begin == start and start < end <= start + 59 * step
+    tracks = list(doc.iter(f"{{{KML['gx']}}}Track"))
+    assert len(tracks) == len(sc.vehicles) + len(sc.targets)
+    for n, trk in enumerate(tracks[:len(sc.vehicles)], start=1):
+        whens = [_utc(w.text) for w in trk.findall("k:when", KML)]
+        coords = [tuple(map(float, (c.text or "").split())) for c in trk.findall("gx:coord", KML)]
+        assert whens == [start + k * step for k in range(60)]  # the demo's UAVs all live
+        assert len(coords) == 60 and all(c[2] == sc.vehicles[n - 1].altitude_m for c in coords)
+        assert trk.findtext("k:altitudeMode", namespaces=KML) == "relativeToGround"
+    # A simulate run has no clock: mission time 0 is 2000-01-01T00:00:00Z unless told.
+    assert _export(run_dir, "--format", "kml") == 0
+    first = ET.parse(run_dir / "run.kml").getroot().find(".//k:TimeStamp/k:when", KML)
+    assert first is not None and first.text == "2000-01-01T00:00:00.000Z"
+
+
+@pytest.mark.parametrize("bad", ["yesterday", "2026-13-01T00:00:00Z", ""])
+def test_a_bad_start_time_is_one_line_and_exit_2(run_dir: Path, bad: str, capsys: Any) -> None:
+    with pytest.raises(SystemExit) as exited:  # argparse's, as for every bad flag
+        _export(run_dir, "--format", "kml", "--start", bad, "-o", str(run_dir / "never.kml"))
+    assert exited.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--start" in err and "ISO 8601" in err
+    assert not (run_dir / "never.kml").exists()
 
 
 def test_geojson_feature_collection_in_rfc7946_order(run_dir: Path) -> None:
@@ -181,10 +238,15 @@ def test_geojson_feature_collection_in_rfc7946_order(run_dir: Path) -> None:
         assert f["geometry"]["type"] == "LineString"
         assert all(len(c) == 3 for c in f["geometry"]["coordinates"])
         assert len(f["properties"]["times_s"]) == len(f["geometry"]["coordinates"])
+        start = _utc(kinds["area"][0]["properties"]["start_utc"])
+        assert [_utc(t) for t in f["properties"]["coordTimes"]] == [
+            start + dt.timedelta(seconds=t) for t in f["properties"]["times_s"]]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert len(kinds["capture"]) == len(summary["captures"])
     assert {f["properties"]["time_s"] for f in kinds["capture"]} == {
         c["time_s"] for c in summary["captures"]}
+    assert all(_utc(f["properties"]["time"]) == start + dt.timedelta(
+        seconds=f["properties"]["time_s"]) for f in kinds["capture"])
 
 
 def test_plan_lawnmower_is_the_baselines_strips(tmp_path: Path, capsys: Any) -> None:

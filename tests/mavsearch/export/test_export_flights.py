@@ -4,6 +4,7 @@ with the airframe its vehicles announced."""
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import math
 from pathlib import Path
@@ -70,8 +71,12 @@ def test_mavproxy_wp_loads_the_survey_and_the_vehicle_holds_it(
 @pytest.mark.timeout(300)
 def test_a_flown_demo_exports_with_the_vehicles_airframe(tmp_path: Path) -> None:
     out = tmp_path / "fly"
+    before = dt.datetime.now(dt.UTC)
     assert cli.main(["demo", "--speed", "50", "--steps", "8", "--json", "--out", str(out)]) == 0
+    after = dt.datetime.now(dt.UTC)
     run = load_run(out)
+    # When the search began, from flight.jsonl: the KML's and GeoJSON's times count from it.
+    assert run.start_utc is not None and before < run.start_utc < after
     # The emulator's vehicles said PX4 fixed-wing in their HEARTBEATs; flight.jsonl kept it.
     assert {n: (a.autopilot, a.mav_type) for n, a in run.airframes.items()} == {
         1: (12, 1), 2: (12, 1), 3: (12, 1)}
@@ -84,4 +89,9 @@ def test_a_flown_demo_exports_with_the_vehicles_airframe(tmp_path: Path) -> None
     assert json.loads((out / "uav2.plan").read_text())["mission"]["vehicleType"] == 2
     for fmt in ("kml", "geojson", "wpl"):
         assert cli.main(["export", str(out), "--format", fmt]) == 0
-    assert json.loads((out / "run.geojson").read_text())["type"] == "FeatureCollection"
+    doc = json.loads((out / "run.geojson").read_text())
+    assert doc["type"] == "FeatureCollection"
+    area = next(f for f in doc["features"] if f["properties"]["kind"] == "area")
+    written = dt.datetime.fromisoformat(area["properties"]["start_utc"])
+    assert abs(written - run.start_utc) < dt.timedelta(milliseconds=1)
+    assert "<when>" in (out / "run.kml").read_text()
