@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tomllib
@@ -144,3 +145,58 @@ def test_installed_commands_run_from_anywhere(installed: dict[str, Any]) -> None
     assert kml.stderr.strip() == ("mavsearch export: error: KML export needs simplekml: "
                                   "pip install 'mavsearch[export]'")
     assert not (work / "demo-out" / "run.kml").exists()
+    # Every optional feature a plain install lacks says which extra it needs, and only that.
+    for argv, extra in [(["export", "demo-out", "--format", "geojson"], "export"),
+                        (["demo", "--web", "0", "--steps", "2"], "web"),
+                        (["view", "demo-out"], "web"),
+                        (["completion", "bash"], "completion"),
+                        (["sweep", "demo", "--vary", "planner.policy=horizon,random",
+                          "--seeds", "1", "--steps", "2", "--dask", "local"], "dask")]:
+        got = subprocess.run([exe, *argv], cwd=work, capture_output=True, text=True,
+                             timeout=120)
+        err = got.stderr.strip()
+        assert got.returncode == 2 and len(err.splitlines()) == 1, (argv, err)
+        assert err.startswith(f"mavsearch {argv[0]}: error: "), err
+        assert err.endswith(f"pip install 'mavsearch[{extra}]'"), err
+    assert not (work / "demo-out" / "run.geojson").exists()
+
+
+@pytest.mark.timeout(900)
+def test_the_installed_map_serves_its_page_offline(installed: dict[str, Any]) -> None:
+    """With the web extra beside it (a --target folder, so the venv stays a plain install
+    for the other tests), the wheel's view serves the page, Leaflet and its images."""
+    import urllib.request
+
+    root = installed["bin"].parent.parent
+    extra = root / "web-extra"
+    if not extra.is_dir():
+        _run([str(installed["bin"] / "python"), "-m", "pip", "install", "--quiet", "--target",
+              str(extra), "aiohttp>=3.9"], cwd=root)
+    work = installed["work"]
+    out = work / "sim-out"
+    _run([str(installed["bin"] / "mavsearch"), "simulate", "demo", "--steps", "5", "--out",
+          str(out)], cwd=work)
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV",)}
+    env["PYTHONPATH"] = str(extra)
+    view = subprocess.Popen([str(installed["bin"] / "mavsearch"), "view", str(out), "--web",
+                             "127.0.0.1:0"], cwd=work, env=env, text=True,
+                            stderr=subprocess.PIPE)
+    try:
+        assert view.stderr is not None
+        line = view.stderr.readline()  # "replay of DIR: http://127.0.0.1:PORT/ (Ctrl-C ...)"
+        assert "http://" in line, line + (view.stderr.read() if view.poll() is not None else "")
+        url = line[line.index("http://"):].split()[0]
+        for path in ("", "static/app.js", "static/app.css", "static/leaflet/leaflet.js",
+                     "static/leaflet/leaflet.css", "static/leaflet/images/layers.png"):
+            with urllib.request.urlopen(url + path, timeout=60) as r:
+                assert r.status == 200 and len(r.read()) > 100, path
+        with urllib.request.urlopen(url + "api/replay", timeout=60) as r:
+            assert len(json.loads(r.read())) == 5
+    finally:
+        view.send_signal(signal.SIGINT)
+        try:
+            code = view.wait(60)
+        except subprocess.TimeoutExpired:
+            view.kill()
+            code = view.wait()
+    assert code == 0

@@ -158,6 +158,9 @@ def test_live_map_shows_the_demo_flying(browser: Any, tmp_path: Path) -> None:
         assert browser.find_elements("css selector", "img.heat.psi")  # the uncertainty map
         figures = browser.find_element("id", "figures").text
         assert "coverage" in figures and "captures per class" in figures
+        key = browser.find_element("id", "key").text  # what the marks mean, for a newcomer
+        assert all(w in key for w in ("vehicle", "heading", "planned", "radio link",
+                                      "R(t)", "detection", "false alarm", "capture"))
         # It changes: later steps, the vehicles elsewhere, the figures redrawn.
         later = _wait(browser, f"{STATE} && window.mavsearch.last.k >= {first['k'] + 3} && "
                                "window.mavsearch.last", timeout=200)
