@@ -23,12 +23,28 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.special import erf
+from threadpoolctl import ThreadpoolController
 
 from mavsearch.scenario import Area, Scenario, TargetSpec
 
 __all__ = ["PriorModel", "gaussian_cell_mass", "prior_model", "ring_headings"]
 
 _SQRT2 = math.sqrt(2.0)
+_BLAS: ThreadpoolController | None = None
+
+
+def _one_blas_thread() -> object:
+    """A context that runs BLAS on one thread (the ring mixture's matrix product).
+
+    The products here are small (W x k x H); on a loaded 2-core machine a
+    multi-threaded BLAS spent 20 times longer waiting for its second thread
+    than computing (docs/performance.md).  The result is the same: BLAS
+    splits the output among threads, not the sum.
+    """
+    global _BLAS
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
@@ -118,8 +134,16 @@ class PriorModel:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        m = np.clip(self.masses(t_s), 0.0, 1.0)
-        p = 1.0 - np.prod(1.0 - m, axis=0) if len(m) else np.zeros(self.shape)
+        if self.targets:
+            # 1 - prod_j (1 - m_j), multiplied in target order (what np.prod over
+            # the stacked masses does) without stacking n full maps.
+            with _one_blas_thread():
+                miss = 1.0 - np.clip(self.target_mass(0, t_s), 0.0, 1.0)
+                for j in range(1, len(self.targets)):
+                    miss *= 1.0 - np.clip(self.target_mass(j, t_s), 0.0, 1.0)
+            p = 1.0 - miss
+        else:
+            p = np.zeros(self.shape)
         p.setflags(write=False)
         if len(self._cache) > 64:  # agents ask for the same few recent times
             self._cache.clear()
