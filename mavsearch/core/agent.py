@@ -16,6 +16,7 @@ paper's differential evolution, seeded), ``greedy`` (exhaustive with q = 1),
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass
@@ -154,6 +155,10 @@ class Agent:
         self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
         # index -> (step, cell): where each neighbour was when last heard.
         self._last_seen: dict[int, tuple[int, tuple[int, int]]] = {}
+        # decide()'s map buffers (see _horizon_maps) and the window they hold.
+        self._p_buf: np.ndarray | None = None
+        self._psi_buf: np.ndarray | None = None
+        self._window: tuple[slice, slice] | None = None
 
     # -- maps -------------------------------------------------------------
 
@@ -217,10 +222,14 @@ class Agent:
         weights = pl.interactive_weights if interactive else pl.autonomous_weights
         needs_maps = self.policy in ("horizon", "de", "greedy")
         w, h = self.maps.shape
+        if needs_maps:
+            p, psi = self._horizon_maps(step)
+        else:
+            p, psi = np.zeros((w, h)), np.ones((w, h))
         problem = HorizonProblem(
             state=self.state,
-            p=self.p_map(step) if needs_maps else np.zeros((w, h)),
-            psi=self.maps.psi() if needs_maps else np.ones((w, h)),
+            p=p,
+            psi=psi,
             eta=pl.eta,
             offsets=self.offsets,
             cell_m=self.scenario.area.cell_m,
@@ -234,7 +243,8 @@ class Agent:
             j4_reach_m=pl.j4_reach_m,
             tie_break=pl.tie_break,
             rng=self.rng,
-            frontier=self._frontier() if needs_maps and pl.tie_break == "unsearched" else None,
+            frontier_at=(self._frontier_at if needs_maps and pl.tie_break == "unsearched"
+                         else None),
         )
         if self.policy == "de":
             sol = solvers.differential_evolution(problem, self.m, self.q, self.rng)
@@ -271,6 +281,101 @@ class Agent:
         """Step 4: fly the decided move."""
         self.state = decision.next_state
         self._heard.clear()
+
+    def _horizon_maps(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """p and psi for the decision at ``step``, computed where the horizon can look.
+
+        A sequence's footprints lie within q + r cells (Chebyshev) of the UAV,
+        so only that window of the (W, H) maps is computed (the same values as
+        :meth:`p_map` and :meth:`psi_map` there); the rest is NaN, so a read
+        outside it cannot pass unnoticed.  The two arrays are this agent's
+        buffers, valid until its next decision.
+        """
+        w, h = self.maps.shape
+        if self._p_buf is None or self._psi_buf is None:
+            self._p_buf = np.full((w, h), np.nan)
+            self._psi_buf = np.full((w, h), np.nan)
+        p, psi = self._p_buf, self._psi_buf
+        if self._window is not None:
+            p[self._window] = np.nan
+            psi[self._window] = np.nan
+        reach = self.q + self.scenario.sensor.footprint_radius
+        x, y = self.state.x, self.state.y
+        win = (slice(max(x - reach, 0), min(x + reach + 1, w)),
+               slice(max(y - reach, 0), min(y + reach + 1, h)))
+        self._window = win
+        t = self.time_of(step)
+        p[win] = self.maps.p_window(self.priors.existence(t), t, *win)
+        psi[win] = self.maps.psi_window(*win)
+        return p, psi
+
+    def _frontier_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray | None:
+        """:meth:`_frontier` at the cells (xs, ys) only, the same values; None when it is None.
+
+        Looks in a square around the cells that grows until each one's nearest
+        cell of the frontier's set is nearer than the square's edge (nothing
+        outside can be nearer); when the square would cover much of the grid
+        (late in a mission, few cells left) the whole map is computed instead.
+        """
+        free = self.maps.counts == 0
+        if not free.any():
+            return None
+        recent = [c for k, c in self._last_seen.values()
+                  if self.step - k <= FRONTIER_MEMORY_STEPS]
+        qx, qy = np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64)
+        w, h = free.shape
+        limit = max(w * h // 16, 256)
+        for own in ((True, False) if recent else (False,)):
+            d = self._nearest(free, recent if own else [], qx, qy, limit)
+            if d is None:
+                full = self._frontier()
+                assert full is not None
+                return full[qx, qy]
+            if len(d):  # empty: no unsearched cell of its own, so all of them (as _frontier)
+                return d
+        raise AssertionError("unreachable: some cell is unsearched")
+
+    def _nearest(self, free: np.ndarray, recent: list[tuple[int, int]], qx: np.ndarray,
+                 qy: np.ndarray, limit: int) -> np.ndarray | None:
+        """Distances from the cells (qx, qy) to the nearest cell of ``free`` that is nearer
+        to this UAV than to every ``recent`` cell (all of ``free`` when none): empty when
+        there is no such cell, None when the square would exceed ``limit`` cells."""
+        w, h = free.shape
+        lx, hx, ly, hy = int(qx.min()), int(qx.max()), int(qy.min()), int(qy.max())
+        r = 1
+        while True:
+            x0, x1 = max(lx - r, 0), min(hx + r + 1, w)
+            y0, y1 = max(ly - r, 0), min(hy + r + 1, h)
+            if (x1 - x0) * (y1 - y0) > limit:
+                return None
+            cand = free[x0:x1, y0:y1]
+            if recent:
+                # _frontier's Voronoi test, with its arithmetic, on the square only.
+                gx = np.arange(x0, x1)[:, None]
+                gy = np.arange(y0, y1)[None, :]
+                mine = np.hypot(gx - self.state.x, gy - self.state.y)
+                other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
+                cand = cand & (mine <= other)
+            whole = x0 == 0 and y0 == 0 and x1 == w and y1 == h
+            cx, cy = np.nonzero(cand)
+            if not len(cx):
+                if whole:
+                    return np.zeros(0)
+                r *= 2
+                continue
+            d2 = ((cx[None, :] + x0 - qx[:, None]) ** 2
+                  + (cy[None, :] + y0 - qy[:, None]) ** 2).min(axis=1)
+            # distance_transform_edt's arithmetic: the square root of the float sum.
+            d = np.sqrt(d2.astype(float))
+            # How far each cell is from the square's edge (a grid border is no edge).
+            inf = np.inf
+            margin = np.minimum.reduce([qx - x0 if x0 > 0 else np.full(len(qx), inf),
+                                        x1 - 1 - qx if x1 < w else np.full(len(qx), inf),
+                                        qy - y0 if y0 > 0 else np.full(len(qx), inf),
+                                        y1 - 1 - qy if y1 < h else np.full(len(qx), inf)])
+            if whole or (d <= margin).all():
+                return d
+            r = max(2 * r, math.ceil(float(d.max())))
 
     def _frontier(self) -> np.ndarray | None:
         """(W, H) distance in cells to the nearest unsearched cell this UAV should take.

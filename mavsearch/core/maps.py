@@ -104,6 +104,12 @@ class BeliefMaps:
         self.counts = np.zeros(self.shape, dtype=np.uint16)
         self.llr = np.zeros(self.shape, dtype=float)
         self.t_s = 0.0
+        self._unclipped = False  # some |L| > LLR_MAX came with a fusion (see observe)
+        # Flat indices of the cells whose L may be nonzero (None: any cell may be).
+        # Decay multiplies only those: 0 * factor is 0, so the map is the same as
+        # multiplying all of it, at the cost of what one UAV has seen.
+        self._nonzero: np.ndarray | None = np.zeros(0, dtype=np.int64)
+        self._marked = np.zeros(width * height, dtype=bool)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario) -> BeliefMaps:
@@ -122,11 +128,31 @@ class BeliefMaps:
             return
         factor = self._decay_factor(dt)
         if factor != 1.0:
-            self.llr *= factor
+            if self._nonzero is None:
+                self.llr *= factor
+            else:
+                llr = self.llr.reshape(-1)
+                llr[self._nonzero] *= factor
         self.t_s = t_s
 
+    def _mark(self, flat: np.ndarray) -> None:
+        """Note cells whose L may now be nonzero (see ``_nonzero``)."""
+        if self._nonzero is None:
+            return
+        new = flat[~self._marked[flat]]
+        if len(new):
+            self._marked[new] = True
+            self._nonzero = np.concatenate([self._nonzero, new])
+            if len(self._nonzero) > self._marked.size // 8:
+                self._nonzero = None  # most of the map: a plain multiply is cheaper
+
     def observe(self, t_s: float, cells: np.ndarray, detected: np.ndarray) -> None:
-        """Bayesian update and Eq. 23 for the cells seen at time t (duplicates count n times)."""
+        """Bayesian update and Eq. 23 for the cells seen at time t (duplicates count n times).
+
+        Touches only the cells seen: every stored L is within +-LLR_MAX (each
+        update clips what it changed, decay only shrinks), except after fusing
+        a neighbour's evidence beyond it, which the next observation clips.
+        """
         self.decay_to(t_s)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
         det = np.asarray(detected, dtype=bool).reshape(-1)
@@ -136,15 +162,32 @@ class BeliefMaps:
         ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
         cells, det = cells[ok], det[ok]
         flat = cells[:, 0] * h + cells[:, 1]
-        n = np.bincount(flat, minlength=w * h).reshape(self.shape)
-        self.counts = np.minimum(self.counts.astype(np.int64) + n, COUNT_MAX).astype(np.uint16)
+        seen, n = np.unique(flat, return_counts=True)
+        self._mark(seen)
+        counts = self.counts.reshape(-1)
+        counts[seen] = np.minimum(counts[seen].astype(np.int64) + n, COUNT_MAX)
         gain = np.where(det, self.log_hit, self.log_miss)
-        np.add.at(self.llr.reshape(-1), flat, gain)
-        np.clip(self.llr, -LLR_MAX, LLR_MAX, out=self.llr)
+        llr = self.llr.reshape(-1)
+        np.add.at(llr, flat, gain)
+        if self._unclipped:
+            np.clip(self.llr, -LLR_MAX, LLR_MAX, out=self.llr)
+            self._unclipped = False
+        else:
+            llr[seen] = np.clip(llr[seen], -LLR_MAX, LLR_MAX)
 
     def psi(self) -> np.ndarray:
         """Uncertainty map of Eq. 22-23: eta ** (observation count)."""
         return np.power(self.eta, self.counts.astype(float))
+
+    def psi_window(self, xs: slice, ys: slice) -> np.ndarray:
+        """``psi()[xs, ys]``, computing only that window (the same values, bit for bit)."""
+        return np.power(self.eta, self.counts[xs, ys].astype(float))
+
+    def p_window(self, prior: np.ndarray, t_s: float, xs: slice, ys: slice) -> np.ndarray:
+        """``p(prior, t_s)[xs, ys]``, computing only that window (the same values)."""
+        factor = self._decay_factor(t_s - self.t_s)
+        llr = self.llr[xs, ys]
+        return posterior(prior[xs, ys], llr if factor == 1.0 else llr * factor)
 
     def p(self, prior: np.ndarray, t_s: float) -> np.ndarray:
         """Target map at time t: the prior for t corrected by the evidence decayed to t.
@@ -157,7 +200,7 @@ class BeliefMaps:
 
     def fuse(self, counts: np.ndarray, llr: np.ndarray | None, t_s: float) -> None:
         """Eq. 25 as SPEC fixes it: min of psi = max of counts; evidence too when given."""
-        self.counts = np.maximum(self.counts, counts.astype(np.uint16))
+        np.maximum(self.counts, counts.astype(np.uint16, copy=False), out=self.counts)
         if llr is not None:
             other = np.asarray(llr, dtype=float)
             # Bring both to the later time before comparing strengths.
@@ -167,3 +210,6 @@ class BeliefMaps:
             if factor != 1.0:
                 other = other * factor
             self.llr = fuse_evidence(self.llr, other)
+            self._nonzero = None
+            if not self._unclipped and np.abs(other).max(initial=0.0) > LLR_MAX:
+                self._unclipped = True

@@ -45,6 +45,7 @@ Everything is vectorised over sequences and cells.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -168,6 +169,9 @@ class HorizonProblem:
     tie_break: str = "order"            # order | random | unsearched (docs/algorithm.md)
     rng: np.random.Generator | None = None
     frontier: np.ndarray | None = None  # (W, H) cells to the nearest unsearched cell
+    # Or the same distances at given cells only, (xs, ys) -> (n,) (None: no unsearched cell),
+    # so a decision without ties never computes the map.
+    frontier_at: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None
 
     def _safety(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(tier, first-step separation, first-step reach distance), each (n,)."""
@@ -289,12 +293,14 @@ class HorizonProblem:
         ties = np.flatnonzero(scores >= scores.max() - TIE_TOLERANCE)
         if self.tie_break == "order" or len(ties) == 1:
             return int(ties[0])
-        if self.tie_break == "unsearched" and self.frontier is not None:
-            w, h = self.frontier.shape
+        if self.tie_break == "unsearched":
+            w, h = self.p.shape
             ex = np.clip(ev.end[ties, 0], 0, w - 1)
             ey = np.clip(ev.end[ties, 1], 0, h - 1)
-            f = self.frontier[ex, ey]
-            ties = ties[f <= f.min() + TIE_TOLERANCE]
+            f = (self.frontier[ex, ey] if self.frontier is not None else
+                 self.frontier_at(ex, ey) if self.frontier_at is not None else None)
+            if f is not None:
+                ties = ties[f <= f.min() + TIE_TOLERANCE]
         if self.rng is None or len(ties) == 1:
             return int(ties[0])
         return int(ties[self.rng.integers(len(ties))])
