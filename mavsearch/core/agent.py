@@ -317,30 +317,27 @@ class Agent:
         outside can be nearer); when the square would cover much of the grid
         (late in a mission, few cells left) the whole map is computed instead.
         """
-        free = self.maps.counts == 0
-        if not free.any():
-            return None
+        counts = self.maps.counts
         recent = [c for k, c in self._last_seen.values()
                   if self.step - k <= FRONTIER_MEMORY_STEPS]
         qx, qy = np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64)
-        w, h = free.shape
+        w, h = counts.shape
         limit = max(w * h // 16, 256)
         for own in ((True, False) if recent else (False,)):
-            d = self._nearest(free, recent if own else [], qx, qy, limit)
+            d = self._nearest(counts, recent if own else [], qx, qy, limit)
             if d is None:
                 full = self._frontier()
-                assert full is not None
-                return full[qx, qy]
+                return None if full is None else full[qx, qy]
             if len(d):  # empty: no unsearched cell of its own, so all of them (as _frontier)
                 return d
-        raise AssertionError("unreachable: some cell is unsearched")
+        return None  # the whole grid searched: no unsearched cell
 
-    def _nearest(self, free: np.ndarray, recent: list[tuple[int, int]], qx: np.ndarray,
+    def _nearest(self, counts: np.ndarray, recent: list[tuple[int, int]], qx: np.ndarray,
                  qy: np.ndarray, limit: int) -> np.ndarray | None:
-        """Distances from the cells (qx, qy) to the nearest cell of ``free`` that is nearer
-        to this UAV than to every ``recent`` cell (all of ``free`` when none): empty when
+        """Distances from the cells (qx, qy) to the nearest unsearched cell (count 0) that
+        is nearer to this UAV than to every ``recent`` cell (any, when none): empty when
         there is no such cell, None when the square would exceed ``limit`` cells."""
-        w, h = free.shape
+        w, h = counts.shape
         lx, hx, ly, hy = int(qx.min()), int(qx.max()), int(qy.min()), int(qy.max())
         r = 1
         while True:
@@ -348,7 +345,7 @@ class Agent:
             y0, y1 = max(ly - r, 0), min(hy + r + 1, h)
             if (x1 - x0) * (y1 - y0) > limit:
                 return None
-            cand = free[x0:x1, y0:y1]
+            cand = counts[x0:x1, y0:y1] == 0
             if recent:
                 # _frontier's Voronoi test, with its arithmetic, on the square only.
                 gx = np.arange(x0, x1)[:, None]
@@ -403,6 +400,8 @@ class Agent:
 
     def _reach(self, step: int, nb: np.ndarray) -> np.ndarray:
         """Cells each neighbour may occupy next: heading-aware if it shared this step."""
+        if not len(nb):
+            return np.zeros((0, 9, 2), dtype=np.int64)
         heard = [self._heard.get((step, (int(x), int(y)))) for x, y in nb]
         headings = np.array([-1 if h is None else h[0] for h in heard], dtype=np.int64)
         turns = np.array([1 if h is None else h[1] for h in heard], dtype=np.int64)

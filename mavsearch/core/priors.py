@@ -30,6 +30,7 @@ from mavsearch.scenario import Area, Scenario, TargetSpec
 __all__ = ["PriorModel", "gaussian_cell_mass", "prior_model", "ring_headings"]
 
 _SQRT2 = math.sqrt(2.0)
+ERF_SATURATED = 6.0  # erf(z) == 1.0 exactly for z >= 5.922 in float64
 _BLAS: ThreadpoolController | None = None
 
 
@@ -49,8 +50,13 @@ def _one_blas_thread() -> object:
 
 def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
     """(k, n) mass of N(mu_k, sigma²) in each of the n intervals between ``edges``."""
-    z = erf((edges[None, :] - mu[:, None]) / (sigma * _SQRT2))
-    return 0.5 * np.diff(z, axis=1)
+    z = (edges[None, :] - mu[:, None]) / (sigma * _SQRT2)
+    # erf is exactly +-1 in float64 beyond ERF_SATURATED (tests check it): evaluate it
+    # only nearer, a few edges per component instead of the whole axis.
+    e = np.sign(z)
+    near = np.abs(z) < ERF_SATURATED
+    e[near] = erf(z[near])
+    return 0.5 * np.diff(e, axis=1)
 
 
 def gaussian_cell_mass(area: Area, centres_m: np.ndarray, sigma_m: float) -> np.ndarray:
