@@ -104,8 +104,14 @@ class _Terms:
 
 
 def _instrument() -> _Terms:
+    import importlib
+
     from mavsearch.core import agent, priors, solvers
-    from sim_autopilot import world
+
+    try:  # the world model's home moved from the emulator to mavsearch
+        world = importlib.import_module("mavsearch.world")
+    except ImportError:
+        world = importlib.import_module("sim_autopilot.world")
 
     terms = _Terms()
     terms.wrap(priors.PriorModel, "existence", "prior")

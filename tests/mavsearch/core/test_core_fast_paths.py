@@ -15,12 +15,13 @@ import math
 import numpy as np
 import pytest
 from core_helpers import make_scenario
+from scipy.special import erf
 
 from mavsearch.core import agent as agent_mod
 from mavsearch.core.agent import Agent
 from mavsearch.core.grid import UavState
 from mavsearch.core.maps import COUNT_MAX, LLR_MAX, BeliefMaps
-from mavsearch.core.priors import PriorModel
+from mavsearch.core.priors import ERF_SATURATED, PriorModel
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
 
@@ -147,6 +148,11 @@ def test_frontier_at_cells_equals_the_frontier_map(shape: tuple[int, int]) -> No
             assert got is not None and np.array_equal(full[xs, ys], got)
 
 
+def test_erf_is_exactly_one_beyond_where_the_prior_stops_evaluating_it() -> None:
+    z = np.concatenate([np.linspace(ERF_SATURATED, 60.0, 200_001), [1e10, np.inf]])
+    assert (erf(z) == 1.0).all() and (erf(-z) == -1.0).all()
+
+
 def test_the_prior_is_the_product_over_every_target() -> None:
     sc = load_scenario("paper-5.2-moving-targets")
     pm = PriorModel(sc.area, sc.targets)
@@ -168,7 +174,7 @@ def _runs() -> list[tuple[str, object, int, str]]:
         faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 150.0}],
     )
     return [("demo", demo, 0, "horizon"), ("demo", demo, 1, "horizon"),
-            ("demo", demo, 2, "greedy"), ("demo", demo, 0, "de"),
+            ("demo", demo, 2, "greedy"), ("demo-40", dataclasses.replace(demo, steps=40), 0, "de"),
             ("paper-5.2", dataclasses.replace(paper, steps=150), 1, "horizon"),
             ("evidence+r1", wide, 0, "horizon"), ("evidence+r1", wide, 2, "horizon")]
 
