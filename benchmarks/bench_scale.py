@@ -37,6 +37,7 @@ import json
 import math
 import os
 import platform
+import re
 import subprocess
 import sys
 import tomllib
@@ -132,6 +133,7 @@ def _instrument() -> _Terms:
 
 def measure(spec: dict[str, Any]) -> dict[str, Any]:
     """One run in this process: {"wall_s", "cpu_s", "rss_mb", "terms", ...}."""
+    import dataclasses
     import resource
     import time
 
@@ -140,6 +142,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
 
     if spec["kind"] == "mission":
         sc = load_scenario(spec["mission"])
+    elif spec["kind"] == "mission-steps":
+        sc = dataclasses.replace(load_scenario(spec["mission"]), steps=spec["steps"])
     else:
         sc = scaled_scenario(spec["n"], spec["w"], spec["h"], spec["steps"], spec.get("q"))
     terms = _instrument() if spec.get("terms") else None
@@ -160,14 +164,56 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def run(spec: dict[str, Any], tree: Path) -> dict[str, Any]:
-    """``measure(spec)`` in a fresh process importing the code of source tree ``tree``."""
+def run(spec: dict[str, Any], tree: Path, instructions: bool = False) -> dict[str, Any]:
+    """``measure(spec)`` in a fresh process importing the code of source tree ``tree``.
+
+    ``instructions``: under valgrind's callgrind, which counts the instructions the
+    whole process executed ("ir", imports included): a figure the machine's load
+    does not change, where wall and even CPU time (a loaded VM's stolen time counts
+    as the guest's) do.
+    """
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--one", json.dumps(spec)]
+    if instructions:
+        cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", *cmd]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise SystemExit(f"measurement {spec} in {tree} failed:\n{done.stderr}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    if instructions:
+        found = re.search(r"Collected\s*:\s*(\d+)", done.stderr)
+        out["ir"] = int(found.group(1)) if found else None
+    return out
+
+
+def instructions(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) -> None:
+    """Instruction counts of short runs, each tree, minus a one-step run (start-up)."""
+    from tables import markdown, rich_table
+
+    specs = [("§5.2, 4 UAVs", {"kind": "mission", "mission": "paper-5.2-moving-targets"}),
+             ("64 UAVs, 256 x 256", {"kind": "scaled", "n": 64, "w": 256, "h": 256})]
+    rows = []
+    for label, spec in specs:
+        base: dict[str, float] = {}
+        for name, tree in trees:
+            counts = []
+            for steps in (1, 1 + args.ir_steps):
+                one = dict(spec, steps=steps)
+                if spec["kind"] == "mission":
+                    one = dict(spec, kind="mission-steps", steps=steps)
+                out.print(f"[dim]instructions: {label}, {steps} steps ({name})[/dim]")
+                counts.append(run(one, tree, instructions=True)["ir"])
+            per_step = (counts[1] - counts[0]) / args.ir_steps
+            base[name] = per_step
+            rows.append((label, name, f"{counts[0] / 1e9:.2f}", f"{counts[1] / 1e9:.2f}",
+                         f"{per_step / 1e6:.1f}",
+                         f"{base[trees[-1][0]] / per_step:.2f}" if name != trees[-1][0]
+                         else "1.00"))
+    cols = ("run", "code", "G instr., 1 step", f"G instr., {1 + args.ir_steps} steps",
+            "M instr. / step", "ref / this")
+    out.print(rich_table("Instructions executed (callgrind)", cols, rows, left=2))
+    if args.markdown:
+        print(markdown(cols, rows, left=2))
 
 
 # ------------------------------------------------------------------ tables
@@ -189,11 +235,19 @@ def headline(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) 
     from tables import markdown, rich_table
 
     big = {"kind": "scaled", "n": 64, "w": 256, "h": 256, "steps": 600}
+    first = dict(big, steps=args.ref_steps)
     paper = {"kind": "mission", "mission": "paper-5.2-moving-targets"}
+    # The whole 64-UAV run with this tree; the older code side by side on its first
+    # --ref-steps steps (the whole run took it minutes on a loaded machine).
+    runs = [("64 UAVs, 256 x 256, 600 steps", big, trees[:1]),
+            (f"64 UAVs, 256 x 256, {args.ref_steps} steps", first, trees),
+            ("§5.2, 4 UAVs, 600 steps", paper, trees)]
+    if len(trees) == 1:
+        runs.pop(1)
     rows = []
-    for label, spec in (("64 UAVs, 256 x 256, 600 steps", big), ("§5.2, 4 UAVs, 600 steps", paper)):
+    for label, spec, these in runs:
         for rep in range(args.repeat):
-            for name, tree in trees:
+            for name, tree in these:
                 out.print(f"[dim]{label} ({name}, run {rep + 1}), load {_load()}[/dim]")
                 r = run(spec, tree)
                 rows.append((label, name, f"{r['wall_s']:.2f}", f"{r['cpu_s']:.2f}",
@@ -314,7 +368,12 @@ def main() -> int:
                     help="another source tree to measure side by side (e.g. an older commit)")
     ap.add_argument("--steps", type=int, default=100, help="steps per sweep point")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each headline figure")
+    ap.add_argument("--ref-steps", type=int, default=100,
+                    help="steps of the 64-UAV run measured side by side with --ref")
     ap.add_argument("--plot", default=None, help="PNG of the sweeps")
+    ap.add_argument("--instructions", action="store_true",
+                    help="instruction counts (valgrind) of short runs, per tree")
+    ap.add_argument("--ir-steps", type=int, default=20, help="steps counted by --instructions")
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
     if args.one:
@@ -323,11 +382,13 @@ def main() -> int:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from rich.console import Console
 
-    out = Console()
+    out = Console(width=None if sys.stdout.isatty() else 220)
     trees = [("this", ROOT)] + ([("ref", args.ref.resolve())] if args.ref else [])
     out.print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
               f"Python {platform.python_version()}; load average at start {_load()}")
-    if args.headline or not args.sweeps:
+    if args.instructions:
+        instructions(args, trees, out)
+    if args.headline or not (args.sweeps or args.instructions):
         headline(args, trees, out)
     if args.sweeps:
         sweeps(args, trees, out)

@@ -282,15 +282,18 @@ class Agent:
         self.state = decision.next_state
         self._heard.clear()
 
-    def _horizon_maps(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+    def _horizon_maps(self, step: int, full: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """p and psi for the decision at ``step``, computed where the horizon can look.
 
         A sequence's footprints lie within q + r cells (Chebyshev) of the UAV,
         so only that window of the (W, H) maps is computed (the same values as
         :meth:`p_map` and :meth:`psi_map` there); the rest is NaN, so a read
         outside it cannot pass unnoticed.  The two arrays are this agent's
-        buffers, valid until its next decision.
+        buffers, valid until its next decision.  ``full``: the whole maps
+        (for whatever reads beyond the horizon), new arrays.
         """
+        if full:
+            return self.p_map(step), self.psi_map()
         w, h = self.maps.shape
         if self._p_buf is None or self._psi_buf is None:
             self._p_buf = np.full((w, h), np.nan)
