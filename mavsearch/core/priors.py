@@ -17,6 +17,7 @@ independent), which is the map p of Eq. 15.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from functools import lru_cache
@@ -31,6 +32,8 @@ __all__ = ["PriorModel", "gaussian_cell_mass", "prior_model", "ring_headings"]
 
 _SQRT2 = math.sqrt(2.0)
 ERF_SATURATED = 6.0  # erf(z) == 1.0 exactly for z >= 5.922 in float64
+_ERF_MASK_MIN = 8192  # below this many edges x components, erf everywhere is cheaper
+_BLAS_LIMIT_MIN = 128 * 128  # cells from which the one-thread limit pays (see below)
 _BLAS: ThreadpoolController | None = None
 
 
@@ -51,6 +54,8 @@ def _one_blas_thread() -> object:
 def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
     """(k, n) mass of N(mu_k, sigma²) in each of the n intervals between ``edges``."""
     z = (edges[None, :] - mu[:, None]) / (sigma * _SQRT2)
+    if z.size < _ERF_MASK_MIN:
+        return 0.5 * np.diff(erf(z), axis=1)
     # erf is exactly +-1 in float64 beyond ERF_SATURATED (tests check it): evaluate it
     # only nearer, a few edges per component instead of the whole axis.
     e = np.sign(z)
@@ -143,7 +148,8 @@ class PriorModel:
         if self.targets:
             # 1 - prod_j (1 - m_j), multiplied in target order (what np.prod over
             # the stacked masses does) without stacking n full maps.
-            with _one_blas_thread():
+            big = self.shape[0] * self.shape[1] >= _BLAS_LIMIT_MIN
+            with _one_blas_thread() if big else contextlib.nullcontext():
                 miss = 1.0 - np.clip(self.target_mass(0, t_s), 0.0, 1.0)
                 for j in range(1, len(self.targets)):
                     miss *= 1.0 - np.clip(self.target_mass(j, t_s), 0.0, 1.0)
