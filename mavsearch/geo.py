@@ -85,3 +85,17 @@ def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
     """Geodesic distance on WGS-84."""
     _, _, dist = WGS84.inv(lon1, lat1, lon2, lat2)
     return float(dist)
+
+
+def footprint_cells(x: int, y: int, radius: int, width: int, height: int) -> np.ndarray:
+    """Cells a sensor at cell (x, y) sees: the (2r+1)² square around it, clipped to the grid.
+
+    Returns an ``(m, 2)`` int array in row-major order (x slowest).  Radius 0
+    is the cell itself (the paper's footprint).  Geometry only: the world's
+    sensor draws over these cells, and a driver turns a camera frame's cell
+    into the cells its agent observed with it.
+    """
+    xs = np.arange(max(0, x - radius), min(width, x + radius + 1), dtype=np.int64)
+    ys = np.arange(max(0, y - radius), min(height, y + radius + 1), dtype=np.int64)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)

@@ -216,6 +216,29 @@ class Scenario:
         ]
         return min(times) if times else None
 
+    def planner_view(self) -> Scenario:
+        """The scenario as the agents are told it: without what only the world knows.
+
+        Gone are the failure schedule (``faults``: an agent learns of a failure
+        only by hearing no more from the vehicle), a class-1 target's motion
+        (nothing is known of it, Eq. 16), a class-2 target's speed and heading
+        (only its start and spread are, Eq. 17-18) and a class-3 target's true
+        heading (start and speed only, Eq. 19-20).  Everything the priors,
+        the evidence decay and the objective read is kept as it is, so the
+        agents decide exactly as before; tests/test_layering.py holds the
+        drivers to building their agents from this view.
+        """
+        def told(t: TargetSpec) -> TargetSpec:
+            if t.target_class == 1:
+                return replace(t, speed_mps=0.0, heading_deg=None)
+            if t.target_class == 2:
+                return replace(t, speed_mps=0.0, heading_deg=None)
+            if t.target_class == 3:
+                return replace(t, heading_deg=None)
+            return t
+
+        return replace(self, targets=tuple(told(t) for t in self.targets), faults=())
+
     def with_range(self, range_m: float) -> Scenario:
         """The same scenario with a constant R (one point of a range sweep)."""
         return replace(self, range_schedule=(RangeStep(0.0, float(range_m)),))

@@ -33,10 +33,11 @@ import numpy as np
 
 from mavsearch.core.agent import POLICIES, Agent
 from mavsearch.core.comm import comm_matrix, distances_m
-from mavsearch.geo import GridGeo
+from mavsearch.geo import GridGeo, footprint_cells
 from mavsearch.report import MapData, TimelineData, TrackData, build_summary, write_report
+from mavsearch.report.result import Capture
 from mavsearch.scenario import Scenario
-from sim_autopilot.world import Capture, World, footprint_cells
+from mavsearch.world import World
 
 __all__ = ["POLICIES", "SimResult", "simulate", "summary_of", "write_outputs"]
 
@@ -94,11 +95,6 @@ class SimResult:
         return np.power(self.scenario.planner.eta, self.observations.astype(np.float64))
 
 
-def _alive(scenario: Scenario, t_s: float) -> np.ndarray:
-    times = [scenario.failure_time(i + 1) for i in range(len(scenario.vehicles))]
-    return np.array([ft is None or ft > t_s + 1e-9 for ft in times], dtype=bool)
-
-
 def simulate(
     scenario: Scenario,
     seed: int = 0,
@@ -117,7 +113,8 @@ def simulate(
     world = World(scenario, seed)
     area = scenario.area
     n = len(scenario.vehicles)
-    agents = [Agent(i, scenario, policy=policy, seed=seed) for i in range(n)]
+    view = scenario.planner_view()  # the agents are not told the truth
+    agents = [Agent(i, view, policy=policy, seed=seed) for i in range(n)]
 
     tracks = np.zeros((k_total, n, 3), dtype=np.int64)
     alive = np.zeros((k_total, n), dtype=bool)
@@ -132,11 +129,12 @@ def simulate(
     prev_links = np.zeros((n, n), dtype=bool)
     safe_m = scenario.planner.min_safe_distance_m
     modes: dict[str, int] = {}
+    found: dict[int, Capture] = {}  # first true detection per target
     radius = scenario.sensor.footprint_radius
 
     for k in range(k_total):
         t_s = k * scenario.step_s
-        live = _alive(scenario, t_s)
+        live = world.vehicles_alive(t_s)
         alive[k] = live
         states = [a.state for a in agents]
         tracks[k] = [(s.x, s.y, s.heading) for s in states]
@@ -149,6 +147,10 @@ def simulate(
             fp = footprint_cells(x, y, radius, area.width, area.height)
             obs = world.observe(int(i) + 1, k, fp)
             agents[i].observe(k, fp, obs.detected)
+            for t in obs.target_ids.tolist():  # steps, then vehicles, in order: first is first
+                if t not in found:
+                    x, y = world.tracks[k, t]
+                    found[t] = Capture(t, int(world.classes[t]), k, int(i) + 1, float(x), float(y))
             counts[fp[:, 0], fp[:, 1]] += 1  # footprint cells are distinct
         coverage[k] = np.count_nonzero(counts) / n_cells
 
@@ -204,7 +206,7 @@ def simulate(
         exchanges=exchanges,
         range_m=ranges,
         observations=counts,
-        captures=world.captures,
+        captures=[found[t] for t in sorted(found)],
         min_separation_m=None if not np.isfinite(min_sep) else min_sep,
         min_separation_in_range_m=None if not np.isfinite(min_sep_linked) else min_sep_linked,
         close_out_of_range=close_unlinked,
@@ -266,15 +268,21 @@ def timeline_of(result: SimResult) -> TimelineData:
 
 
 def map_of(result: SimResult) -> MapData:
-    world = result.world if result.world is not None else World(result.scenario, result.seed)
+    """The map's data; the true targets only where the run had a world (a flight has none)."""
+    world = result.world
     k = result.steps
+    if world is not None:
+        tracks, alive, classes = world.tracks[:k], world.alive[:k], world.classes
+    else:
+        tracks, alive = np.zeros((k, 0, 2)), np.zeros((k, 0), dtype=bool)
+        classes = np.zeros(0, dtype=np.int64)
     return MapData(
         width=result.scenario.area.width,
         height=result.scenario.area.height,
         uav_tracks=[result.tracks[result.alive[:, i], i, :2] for i in range(result.n_uavs)],
-        target_tracks=world.tracks[:k],
-        target_alive=world.alive[:k],
-        target_classes=world.classes,
+        target_tracks=tracks,
+        target_alive=alive,
+        target_classes=classes,
         captures=[(c.x, c.y, c.target_class) for c in result.captures],
         uncertainty=result.uncertainty(),
     )

@@ -45,10 +45,10 @@ from mavsearch.errors import UsageError
 from mavsearch.geo import GridGeo
 from mavsearch.protocol import RADIO_TX
 from mavsearch.scenario import Scenario
+from mavsearch.world import World
 from sim_autopilot.camera import MAV_CMD_IMAGE_START_CAPTURE, MAV_CMD_IMAGE_STOP_CAPTURE, Camera
 from sim_autopilot.mission_clock import MissionClock
 from sim_autopilot.radio import Radio
-from sim_autopilot.world import World
 
 CAMERA_COMPID = mavlink2.MAV_COMP_ID_CAMERA  # 100
 AUTOPILOT_COMPID = 1

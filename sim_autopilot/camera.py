@@ -26,12 +26,11 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavsearch.geo import GridGeo
+from mavsearch.geo import GridGeo, footprint_cells
 from mavsearch.protocol import CAMERA_FRAME, MAX_DETECTIONS, CameraFrame, Detection
 from sim_autopilot.mission_clock import MissionClock
 from sim_autopilot.telemetry import clamp_i16
 from sim_autopilot.tunnel import Emit, tunnel
-from sim_autopilot.world import footprint_cells
 
 MAV_CMD_IMAGE_START_CAPTURE = mavlink2.MAV_CMD_IMAGE_START_CAPTURE  # 2000
 MAV_CMD_IMAGE_STOP_CAPTURE = mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE  # 2001

@@ -107,7 +107,7 @@ class Extensions:
         self.clock = MissionClock()
         self._fleet_kill = kill
         if world is None and scenario is not None:
-            from sim_autopilot.world import World
+            from mavsearch.world import World
 
             world = World(scenario, seed)
         self.world = world

@@ -8,10 +8,18 @@ from pathlib import Path
 
 import pytest
 
+from mavsearch.scenario import load_scenario
+
 REPO = Path(__file__).resolve().parents[1]
-LEAVES = {"mavsearch.scenario", "mavsearch.geo", "mavsearch.protocol", "mavsearch.errors",
-          "mavsearch.argtypes", "mavsearch.signing"}
+# Leaf modules import nothing of ours but other leaves; the world is a leaf package.
+LEAF_MODULES = {"mavsearch.scenario", "mavsearch.geo", "mavsearch.protocol", "mavsearch.errors",
+                "mavsearch.argtypes", "mavsearch.signing"}
+LEAF_PACKAGES = {"mavsearch.world"}
 STDLIB = set(sys.stdlib_module_names)
+# What only the world knows; the planner core never names it (agents are built
+# from Scenario.planner_view(), which holds none of it).
+WORLD_ONLY_NAMES = {"faults", "failure_time", "vehicles_alive", "alive_at", "World",
+                    "TargetTruth"}
 
 
 def imports(path: Path) -> set[str]:
@@ -29,6 +37,11 @@ def files(package: str) -> list[Path]:
     return sorted((REPO / package).rglob("*.py"))
 
 
+def is_leaf(module: str) -> bool:
+    return module in LEAF_MODULES or any(module == p or module.startswith(p + ".")
+                                         for p in LEAF_PACKAGES)
+
+
 @pytest.mark.parametrize("path", files("mavsearch/core"), ids=lambda p: p.name)
 def test_planner_core_knows_no_mavlink_and_no_world(path: Path) -> None:
     for module in imports(path):
@@ -38,15 +51,65 @@ def test_planner_core_knows_no_mavlink_and_no_world(path: Path) -> None:
         assert ok, f"{path.relative_to(REPO)} imports {module}"
 
 
+@pytest.mark.parametrize("path", files("mavsearch/core"), ids=lambda p: p.name)
+def test_planner_core_reads_nothing_only_the_world_knows(path: Path) -> None:
+    """No failure schedule, no world object: the names are not even spelt in the core."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    named = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+    named |= {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    read = named & WORLD_ONLY_NAMES
+    assert not read, f"{path.relative_to(REPO)} reads {sorted(read)}"
+
+
+@pytest.mark.parametrize("path", files("mavsearch"), ids=lambda p: str(p.relative_to(REPO)))
+def test_mavsearch_never_imports_the_emulator(path: Path) -> None:
+    bad = {m for m in imports(path) if m.split(".")[0] == "sim_autopilot"}
+    assert not bad, f"{path.relative_to(REPO)} imports {sorted(bad)}"
+
+
+@pytest.mark.parametrize("path", files("mavsearch/fly"), ids=lambda p: p.name)
+def test_fly_imports_no_world_model(path: Path) -> None:
+    """fly gets camera frames over MAVLink only; the truth is the emulator's (or attach's)."""
+    bad = {m for m in imports(path) if m.startswith("mavsearch.world")}
+    assert not bad, f"{path.relative_to(REPO)} imports {sorted(bad)}"
+
+
 @pytest.mark.parametrize("path", files("sim_autopilot"), ids=lambda p: p.name)
 def test_emulator_uses_only_the_leaf_modules_of_mavsearch(path: Path) -> None:
     for module in imports(path):
         if module.split(".")[0] == "mavsearch":
-            assert module in LEAVES, f"{path.relative_to(REPO)} imports {module}"
+            assert is_leaf(module), f"{path.relative_to(REPO)} imports {module}"
 
 
-@pytest.mark.parametrize("leaf", sorted(LEAVES))
-def test_leaf_modules_import_nothing_of_ours(leaf: str) -> None:
-    path = REPO / (leaf.replace(".", "/") + ".py")
+def _leaf_files() -> list[tuple[str, Path]]:
+    out = [(m, REPO / (m.replace(".", "/") + ".py")) for m in sorted(LEAF_MODULES)]
+    for p in sorted(LEAF_PACKAGES):
+        out += [(p, f) for f in files(p.replace(".", "/"))]
+    return out
+
+
+@pytest.mark.parametrize(("leaf", "path"), _leaf_files(),
+                         ids=lambda v: v if isinstance(v, str) else v.name)
+def test_leaf_modules_import_nothing_of_ours(leaf: str, path: Path) -> None:
     ours = {m for m in imports(path) if m.split(".")[0] in {"mavsearch", "sim_autopilot"}}
-    assert ours <= LEAVES - {leaf}, f"{leaf} imports {sorted(ours)}"
+    others = {m for m in ours if not (m == leaf or m.startswith(leaf + "."))}
+    assert all(is_leaf(m) for m in others), f"{path.relative_to(REPO)} imports {sorted(others)}"
+
+
+def test_the_planner_view_holds_none_of_the_truth() -> None:
+    """What the agents are told: no failure schedule, no class-1 motion, no class-2 motion,
+    no class-3 heading; class 4's heading and class 3's speed are the prior's."""
+    for name in ("paper-5.2-moving-targets", "paper-5.4-member-failure"):
+        sc = load_scenario(REPO / "missions" / f"{name}.toml")
+        view = sc.planner_view()
+        assert view.faults == () and all(view.failure_time(i + 1) is None
+                                         for i in range(len(view.vehicles)))
+        for told, true in zip(view.targets, sc.targets, strict=True):
+            if told.target_class in (1, 2):
+                assert told.speed_mps == 0.0 and told.heading_deg is None
+            if told.target_class == 3:
+                assert told.heading_deg is None and told.speed_mps == true.speed_mps
+            if told.target_class == 4:
+                assert told == true
+    assert any(f.kind == "vehicle_failure" for f in
+               load_scenario(REPO / "missions" / "paper-5.4-member-failure.toml").faults)

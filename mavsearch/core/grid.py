@@ -46,7 +46,7 @@ def in_area(x: np.ndarray | int, y: np.ndarray | int, width: int, height: int) -
 def footprint_offsets(radius: int) -> np.ndarray:
     """(f, 2) offsets of the sensor footprint: the (2r+1)² square around the cell.
 
-    Matches ``sim_autopilot.world.footprint_cells`` (square, x slowest); radius 0
+    Matches ``mavsearch.geo.footprint_cells`` (square, x slowest); radius 0
     is the cell itself, the paper's footprint.
     """
     r = np.arange(-radius, radius + 1, dtype=np.int64)

@@ -73,7 +73,7 @@ class Craft:
     camera_since_s: float | None = None
     mission_t0_s: float | None = None
     stale_frames: int = 0
-    simulated_camera: bool = False
+    no_frames_noted: bool = False  # said once: camera started, no frame came
     camera_frames: int = 0  # frames its own camera sent, ever (not only those kept)
     on_radio: Callable[[int, Message], None] | None = None
     on_frame: Callable[[Craft, CameraFrame], None] | None = None

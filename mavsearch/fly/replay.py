@@ -31,9 +31,10 @@ import numpy as np
 from mavsearch.errors import UsageError
 from mavsearch.fly.report import finish_summary, sim_result_from
 from mavsearch.fly.runner import StepRecord
+from mavsearch.geo import footprint_cells
+from mavsearch.report.result import Capture
 from mavsearch.scenario import Scenario, ScenarioError, parse_scenario
 from mavsearch.simulate import summary_of, write_outputs
-from sim_autopilot.world import Capture, footprint_cells
 
 KILLED = "log ends without an end record (fly was killed)"
 EXAMPLES = """\

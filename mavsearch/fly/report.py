@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from mavsearch.fly.runner import FlyResult, Runner, StepRecord, vehicle_facts
+from mavsearch.report.result import Capture
 from mavsearch.scenario import Scenario
 from mavsearch.simulate import SimResult, summary_of, write_outputs
-from sim_autopilot.world import Capture
 
 
 def sim_result_of(runner: Runner) -> SimResult:

@@ -66,14 +66,14 @@ from mavsearch.fly.handshake import HandshakeTimeout
 from mavsearch.fly.launch import FlyError, area_anchored_at, await_fix, launch, near_null, run_in
 from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
 from mavsearch.fly.radio import MeshRadio
-from mavsearch.geo import GridGeo, distance_m
-from mavsearch.protocol import CameraFrame, Detection
+from mavsearch.geo import GridGeo, distance_m, footprint_cells
+from mavsearch.protocol import CameraFrame
+from mavsearch.report.result import Capture
 from mavsearch.scenario import Scenario
-from sim_autopilot.world import Capture, World, footprint_cells
 
 EXIT_WAIT_S = 30.0  # wall seconds for each way of loitering/returning at the end (loaded SITL)
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
-NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: simulate the camera
+NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: say so
 BEHIND_LOST_STEPS = 3  # frames missed in a row by a vehicle whose clock is behind: lost
 LINK_FLOOR_WALL_S = 1.0  # a link is never lost after less wall time than this
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
@@ -162,7 +162,6 @@ class Runner:
         self.swarm = SwarmClock.of(len(sc.vehicles))  # one clock for the whole swarm
         self._missed_behind: dict[int, int] = {}  # craft index -> frames missed in a row
         self._clock_start: list[float] = [0.0] * len(sc.vehicles)  # offsets at camera start
-        self.world: World | None = None  # the simulated camera, only without a real one
         self._wall0 = time.monotonic()
         self._tasks: list[asyncio.Task[None]] = []
         self.internal_error: str | None = None  # a background task failed (_background)
@@ -326,10 +325,11 @@ class Runner:
     async def _connect(self) -> None:
         sc = self.scenario
         hub = LinkHub(self.opt.signing_key)  # entries on one connection share its socket
+        view = sc.planner_view()  # the agents are not told the truth
         for i, ep in enumerate(self.opt.endpoints):
             link = VehicleLink(ep, signing_key=self.opt.signing_key,
                                require_signed=self.opt.require_signed)
-            craft = Craft(i, link, Agent(i, sc, policy=self.opt.policy, seed=self.opt.seed),
+            craft = Craft(i, link, Agent(i, view, policy=self.opt.policy, seed=self.opt.seed),
                           step_s=sc.step_s)
             if self.radio is not None:
                 craft.on_radio = self.radio.on_tunnel
@@ -473,46 +473,19 @@ class Runner:
                                     commands.image_start_capture(step_s), check=False)
               for c in self.crafts),
             return_exceptions=True)
-        self.camera_start_s = [self.vehicle_now(c) for c in self.crafts]
         self._clock_start = [self.swarm.to_vehicle(c.index, 0.0, time.monotonic())
                              for c in self.crafts]
-        for c, res in zip(self.crafts, results, strict=True):
+        # fly takes frames only over MAVLink: a vehicle without our camera (a
+        # third-party autopilot) gets it as a payload (sim-autopilot --attach).
+        refused = [c for c, res in zip(self.crafts, results, strict=True)
+                   if isinstance(res, BaseException) or res != mavlink.MAV_RESULT_ACCEPTED]
+        if refused:
+            raise FlyError(
+                f"no camera on {', '.join(f'vehicle {c.number} ({c.link.url})' for c in refused)}: "
+                "MAV_CMD_IMAGE_START_CAPTURE refused or unanswered; fly needs camera frames "
+                "over MAVLink (attach our camera: sim-autopilot SCENARIO --attach URL)")
+        for c in self.crafts:
             c.status = SEARCHING
-            if isinstance(res, BaseException) or res != mavlink.MAV_RESULT_ACCEPTED:
-                self._simulate_camera(c, "camera start refused or unanswered")
-
-    # ------------------------------------------------------------------ simulated camera
-
-    def _simulate_camera(self, craft: Craft, why: str) -> None:
-        if craft.simulated_camera:
-            return
-        craft.simulated_camera = True
-        if self.world is None:
-            self.world = World(self.scenario, self.opt.seed)
-        self.note(f"vehicle {craft.number}: {why}; simulating its camera from its reported "
-                  "positions and the world model")
-        if self.radio is not None:
-            # The emulated radio comes with the emulated camera: a vehicle without one
-            # (a third-party autopilot) would never carry a snapshot, so gate sharing
-            # inside the planner for the whole swarm, as --radio local does.
-            self.radio = None
-            self.note("no emulated radio either: map sharing gated by the vehicles' "
-                      "reported positions and R(t) (as --radio local)")
-
-    def _synthesise_frames(self) -> None:
-        """Frames for crafts without a camera, from reported positions at the step times."""
-        sc = self.scenario
-        for idx, c in enumerate(self.crafts):
-            if not c.simulated_camera or c.position is None or self.world is None:
-                continue
-            n = int((c.position.time_s - self.camera_start_s[idx]) // sc.step_s + 1e-9)
-            if n < 0 or n in c.frames or n >= self.steps:
-                continue
-            x, y = self.geo.latlon_to_cell(c.position.lat, c.position.lon)
-            fp = footprint_cells(x, y, sc.sensor.footprint_radius, sc.area.width, sc.area.height)
-            obs = self.world.observe(c.number, n, fp)
-            dets = tuple(Detection(*d) for d in obs.detections())
-            c.add_frame(CameraFrame(n, int(c.position.time_s * 1000), x, y, dets))
 
     # ------------------------------------------------------------------ the search
 
@@ -664,7 +637,6 @@ class Runner:
             return t0 is not None and c.link.vehicle_time_s - t0 > (k + 0.5) * step_s
 
         while True:
-            self._synthesise_frames()
             searching = [c for c in self.crafts if c.status == SEARCHING]
             waiting = [c for c in searching if k not in c.frames
                        and max(c.frames, default=-1) < k and not past_k(c)]
@@ -678,8 +650,10 @@ class Runner:
                 break
             if k >= NO_CAMERA_STEPS and self.mission_t0 is not None:
                 for c in waiting:
-                    if not c.camera_frames and not c.simulated_camera:
-                        self._simulate_camera(c, f"no camera frame after {k} steps")
+                    if not c.camera_frames and not c.no_frames_noted:
+                        c.no_frames_noted = True  # its frames are missed steps, counted
+                        self.note(f"vehicle {c.number} ({c.link.url}): its camera accepted the "
+                                  f"start but sent no frame in {k} steps")
             ev = [asyncio.create_task(c.new_frame.wait()) for c in waiting]
             await asyncio.wait(ev, timeout=min(0.05, step_wall / 4))
             for t in ev:
@@ -849,8 +823,6 @@ class Runner:
 
     def rejoin(self, c: Craft, first_step: int) -> None:
         """A relaunched craft searches again from the step of its first frame."""
-        if c.simulated_camera:
-            self.camera_start_s[c.index] = c.mission_t0_s or 0.0
         self._resync(c, event=False)
         self.resume_dispatch(c)
 
@@ -1000,7 +972,6 @@ def vehicle_facts(c: Craft) -> dict[str, object]:
         "lost": c.lost_count, "rejoined": c.rejoined_count, "relaunched": c.relaunches,
         "reboots": c.boots, "garbage": c.link.counters.garbage, "dropped": c.dropped,
         "skipped_unused": c.link.counters.skipped, "stale_frames": c.stale_frames,
-        "simulated_camera": c.simulated_camera,
         "last_heard_vehicle_s": c.last_heard_vehicle_s,
         "last_heard_mission_s": None if c.last_heard_vehicle_s is None or c.mission_t0_s is None
         else round(max(c.last_heard_vehicle_s - c.mission_t0_s, 0.0), 1),

@@ -34,7 +34,7 @@ from mavsearch.export.run import load_run
 from mavsearch.fly.craft import LOST, SEARCHING
 from mavsearch.fly.flightlog import decode_map
 from mavsearch.fly.replay import flown_steps, read_log, scenario_of
-from mavsearch.geo import GridGeo
+from mavsearch.geo import GridGeo, footprint_cells
 from mavsearch.report.summary import per_class
 from mavsearch.scenario import Scenario
 from mavsearch.web.frames import (
@@ -44,7 +44,6 @@ from mavsearch.web.frames import (
     range_or_none,
     rounded,
 )
-from sim_autopilot.world import footprint_cells
 
 
 def replay_of(directory: Path) -> tuple[Scenario, list[dict[str, Any]]]:

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavsearch.geo import GridGeo
+from mavsearch.geo import GridGeo, footprint_cells
 from mavsearch.protocol import CAMERA_FRAME, CameraFrame
 from mavsearch.scenario import load_scenario
+from mavsearch.world import World
 from sim_autopilot.camera import Camera
 from sim_autopilot.links import Link
 from sim_autopilot.mission_clock import MissionClock
-from sim_autopilot.world import World, footprint_cells
 
 DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo.toml"
 

@@ -8,9 +8,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as M
 
+from mavsearch.geo import footprint_cells
 from mavsearch.protocol import CAMERA_FRAME, CameraFrame
 from mavsearch.scenario import load_scenario
-from sim_autopilot.world import World, footprint_cells
+from mavsearch.world import World
 
 DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo.toml"
 

@@ -209,7 +209,7 @@ def test_link_cut_vehicle_is_lost_then_rejoins(emulator_factory: Any, tmp_path: 
     assert any((k, 2) in dec for k in range(back_at, 60))  # it searches again
     v2 = summary["fly"]["vehicles"][1]
     assert v2["lost"] == 1 and v2["rejoined"] == 1
-    # Back, it is the same vehicle: its own camera, and the swarm still on the mesh.
-    assert not v2["simulated_camera"] and summary["fly"]["radio"] == "mesh"
+    # Back, it is the same vehicle, and the swarm still on the mesh.
+    assert summary["fly"]["radio"] == "mesh"
     modes = {r["mode"] for r in records if r["kind"] == "exchange"}
     assert modes == {"mesh"}

@@ -11,9 +11,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from emulator_harness import control
 
 from mavsearch.fly.cli import EXIT_INTERRUPTED
+from mavsearch.fly.flightlog import FlightLog
 
 REPO = Path(__file__).resolve().parents[3]
 DEMO = REPO / "missions" / "demo.toml"
@@ -185,12 +187,12 @@ def test_ctrl_c_at_the_terminal_stops_demo_cleanly(tmp_path: Path) -> None:
     assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"] for r in notes)
 
 
-def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path) -> None:
-    """A third-party autopilot has no emulated camera: fly takes frames from its world model.
-
-    The emulator runs with ``--no-camera``, so it answers the camera command
-    UNSUPPORTED, as a PX4 SITL without our camera would.
-    """
+def test_without_a_camera_fly_stops_naming_the_vehicle(emulator_factory: Any,
+                                                      tmp_path: Path) -> None:
+    """fly takes camera frames over MAVLink only (it holds no world model): a vehicle
+    that refuses the camera command (``--no-camera``, as a PX4 SITL without our camera)
+    stops the flight before the search, naming it and the way to attach a camera, and
+    the vehicles it launched are told to loiter."""
     import asyncio
 
     from mavsearch.fly import runner as runner_mod
@@ -198,40 +200,14 @@ def test_without_a_camera_fly_simulates_it(emulator_factory: Any, tmp_path: Path
     from mavsearch.scenario import load_scenario
 
     scen = _short(tmp_path, 10)
-    emu = emulator_factory("--radio-range", "0", "--no-camera", vehicles=3, speed=40.0,
-                           scenario=scen)
-    opts = runner_mod.FlyOptions(
-        scenario=load_scenario(scen),
-        endpoints=[parse_url(f"udpin:127.0.0.1:{p}") for p in emu.gcs_ports],
-        radio="local")
-    runner = runner_mod.Runner(opts)
-    result = asyncio.run(runner.run())
-    assert all(c.simulated_camera for c in runner.crafts)
-    assert any("simulating its camera" in n for n in result.notes)
-    assert len(result.records) == 10
-    assert sum(r.alive.sum() for r in result.records) >= 27  # frames came for (nearly) all
-    assert result.coverage[-1] > result.coverage[0]
-
-
-def test_without_camera_or_radio_mesh_falls_back_to_local_sharing(emulator_factory: Any,
-                                                                   tmp_path: Path) -> None:
-    """A third-party autopilot has neither our camera nor our radio: with the default
-    --radio mesh, fly says so and gates map sharing by the reported positions."""
-    import asyncio
-
-    from mavsearch.fly import runner as runner_mod
-    from mavsearch.fly.link import parse_url
-    from mavsearch.scenario import load_scenario
-
-    scen = _short(tmp_path, 12)
     emu = emulator_factory("--no-camera", vehicles=3, speed=40.0, scenario=scen)
+    log = tmp_path / "flight.jsonl"
     opts = runner_mod.FlyOptions(
         scenario=load_scenario(scen),
         endpoints=[parse_url(f"udpin:127.0.0.1:{p}") for p in emu.gcs_ports])
-    assert opts.radio == "mesh"
-    runner = runner_mod.Runner(opts)
-    result = asyncio.run(runner.run())
-    assert runner.radio is None
-    assert any("gated by the vehicles' reported positions" in n for n in result.notes)
-    # The demo's vehicles start within R = 600 m of each other: they share at once.
-    assert sum(r.exchanges for r in result.records) > 0
+    runner = runner_mod.Runner(opts, log=FlightLog(log))
+    with pytest.raises(runner_mod.FlyError, match=r"no camera on vehicle 1 .*--attach"):
+        asyncio.run(runner.run())
+    assert runner.result.records == []  # no step flown on made-up frames
+    notes = [json.loads(x) for x in log.read_text().splitlines()]
+    assert any(r["kind"] == "note" and "3 vehicle(s) told to loiter" in r["text"] for r in notes)

@@ -5,9 +5,10 @@ Three vehicles of one kind per test, started as a user starts them
 mission they can fly (missions/sitl-copter.toml, missions/sitl-plane.toml):
 connect, wait until ready, arm, take off, run in, every step decided,
 coverage within 0.1 of ``simulate`` on the same mission and seed, and the
-vehicles end airborne in loiter; no SITL process dies.  Each is flown twice:
+vehicles end airborne in loiter; no SITL process dies.  Each is flown
 through our payload (``sim-autopilot --attach``: our camera and radio on the
-vehicle's own link) and by fly alone.  Marked ``sitl``: they
+vehicle's own link); fly holds no world model, so it flies no vehicle without
+a camera (tests/mavsearch/fly/test_fly_options.py).  Marked ``sitl``: they
 run with ``make test-sitl SITL_DIR=...`` and skip, naming what is missing,
 without ``MAVSEARCH_SITL_DIR``.  Each test leaves evidence.json (fly's exit,
 its last messages, CPU per SITL process) and the SITL logs in its tmp dir.
@@ -37,9 +38,8 @@ MISSIONS = REPO / "missions"
 FLY_TIMEOUT_S = 1200.0  # wall: boot, readiness, take-off, run-in and 40 steps at x5, loaded
 COVERAGE_TOLERANCE = 0.1
 
-# payload: through sim-autopilot --attach (our camera and radio on the vehicle's link, the
-# way the issue means SITL to be flown); direct: fly alone (it then simulates the camera).
-CASES = [(a, k, how) for how in ("payload", "direct") for a, k in
+# payload: through sim-autopilot --attach (our camera and radio on the vehicle's link).
+CASES = [(a, k, how) for how in ("payload",) for a, k in
          (("px4", "copter"), ("px4", "plane"), ("ardupilot", "copter"), ("ardupilot", "plane"))]
 
 

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from mavsearch.geo import footprint_cells
 from mavsearch.scenario import Scenario, parse_scenario
-from sim_autopilot.world import World, footprint_cells
+from mavsearch.world import World
 
 CELL = 100.0
 STEP = 10.0
@@ -151,18 +152,6 @@ def test_detections_name_targets_and_false_alarms() -> None:
     assert all(t == -1 for x, y, t in dets if (x, y) != (5, 5))
     assert len(dets) == 1 + int(obs.false_alarm.sum())
     assert not obs.false_alarm[obs.target_cells].any()
-
-
-def test_captures_keep_the_earliest_detection_whatever_the_call_order() -> None:
-    sc = make([{"class": 1, "start": [5.5, 5.5]}], pd=1.0, pf=0.0)
-    w = World(sc, 1)
-    w.observe(2, 9, np.array([[5, 5]]))
-    w.observe(3, 4, np.array([[5, 5]]))
-    w.observe(1, 4, np.array([[5, 5]]))
-    w.observe(1, 2, np.array([[6, 5]]))  # empty cell: no capture
-    (cap,) = w.captures
-    assert (cap.target, cap.target_class, cap.step, cap.vehicle) == (0, 1, 4, 1)
-    assert (cap.x, cap.y) == (5.5, 5.5)
 
 
 def test_footprint_is_clipped_to_the_grid() -> None:
