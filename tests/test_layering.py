@@ -67,11 +67,58 @@ def test_mavsearch_never_imports_the_emulator(path: Path) -> None:
     assert not bad, f"{path.relative_to(REPO)} imports {sorted(bad)}"
 
 
+def module_file(module: str) -> Path | None:
+    base = REPO / module.replace(".", "/")
+    for p in (base.with_suffix(".py"), base / "__init__.py"):
+        if p.is_file():
+            return p
+    return None
+
+
+def reachable(path: Path) -> set[str]:
+    """Every module of ours a file imports, directly or through other modules of ours
+    (a package's __init__ counts for its submodules, as Python runs it)."""
+    seen: set[str] = set()
+    todo = [path]
+    while todo:
+        for m in imports(todo.pop()):
+            parts = m.split(".")
+            if parts[0] not in {"mavsearch", "sim_autopilot"}:
+                continue
+            for n in range(1, len(parts) + 1):
+                name = ".".join(parts[:n])
+                if name not in seen and (f := module_file(name)) is not None:
+                    seen.add(name)
+                    todo.append(f)
+    return seen
+
+
 @pytest.mark.parametrize("path", files("mavsearch/fly"), ids=lambda p: p.name)
 def test_fly_imports_no_world_model(path: Path) -> None:
-    """fly gets camera frames over MAVLink only; the truth is the emulator's (or attach's)."""
-    bad = {m for m in imports(path) if m.startswith("mavsearch.world")}
-    assert not bad, f"{path.relative_to(REPO)} imports {sorted(bad)}"
+    """fly gets camera frames over MAVLink only; the truth is the emulator's (or attach's).
+    Not directly, nor through simulate or anything else of ours."""
+    bad = {m for m in reachable(path) if m.startswith("mavsearch.world")}
+    assert not bad, f"{path.relative_to(REPO)} reaches {sorted(bad)}"
+
+
+@pytest.mark.parametrize("path", files("mavsearch/swarm"), ids=lambda p: p.name)
+def test_the_engine_knows_no_mavlink_no_world_and_no_driver(path: Path) -> None:
+    for module in imports(path):
+        top = module.split(".")[0]
+        ok = (top in STDLIB or top in {"numpy", "__future__"}
+              or module.startswith(("mavsearch.core", "mavsearch.swarm"))
+              or module in {"mavsearch.scenario", "mavsearch.report.result"})
+        assert ok, f"{path.relative_to(REPO)} imports {module}"
+
+
+def test_agents_are_made_in_one_place() -> None:
+    """Only the engine's make_agents builds agents, and it tells them the planner view."""
+    makers = []
+    for path in files("mavsearch"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Agent":
+                makers.append(str(path.relative_to(REPO)))
+    assert makers == ["mavsearch/swarm/engine.py"], makers
 
 
 @pytest.mark.parametrize("path", files("sim_autopilot"), ids=lambda p: p.name)

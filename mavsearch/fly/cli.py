@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from mavsearch import argtypes
+from mavsearch.core.agent import POLICIES
 from mavsearch.errors import UsageError
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.link import parse_vehicles
@@ -37,7 +38,6 @@ from mavsearch.resources import check_memory
 from mavsearch.scenario import Scenario, load_scenario
 from mavsearch.signing import load_key as load_signing_key
 
-POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
 EXIT_COMPLETED, EXIT_SETUP_FAILED, EXIT_BAD_INPUT, EXIT_VEHICLES_LOST, EXIT_INTERRUPTED = range(5)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 

@@ -13,14 +13,25 @@ decode) is dropped and counted.
 
 ``local`` (autopilots without an emulated radio): who hears whom is decided
 inside the planner from the vehicles' reported cells and the scenario's
-R(k·step_s), exactly as ``simulate`` does (Eq. 26-27, :mod:`mavsearch.core.comm`).
+R(k·step_s), exactly as ``simulate`` does (Eq. 26-27,
+:class:`mavsearch.swarm.exchange.LocalExchange`).
+
+Both are exchange strategies of the swarm engine (:mod:`mavsearch.swarm.exchange`),
+registered by name; ``--radio`` offers every registered one.
 """
 
 from __future__ import annotations
 
+import asyncio
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from mavsearch.core.agent import SharedState, SharedStateError
+from mavsearch.core.comm import comm_matrix
 from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink
 from mavsearch.protocol import (
     RADIO_RX,
@@ -31,8 +42,7 @@ from mavsearch.protocol import (
     chunk_message,
     decode_radio_rx,
 )
-
-MODES = ("mesh", "local")
+from mavsearch.swarm.exchange import EXCHANGES, Delivery, register_exchange
 
 
 def tunnel_message(link: VehicleLink, payload_type: int, payload: bytes) -> Message:
@@ -135,3 +145,71 @@ class MeshRadio:
     @property
     def dropped(self) -> int:
         return self.counters.garbage + sum(r.dropped for r in self._reassemblers.values())
+
+
+@register_exchange("mesh")
+class MeshExchange:
+    """The swarm engine's exchange through the vehicles' radios (module docstring).
+
+    ``post`` broadcasts each live agent's snapshot through its own vehicle;
+    ``settle`` waits until every live receiver holds the step-k snapshots of
+    the UAVs expected in range (from the reported cells and R), a quarter of a
+    step of vehicle time at most (within 20 ms .. 1 s of wall time); ``collect``
+    takes what came: late snapshots are fused, not counted.
+    """
+
+    name = "mesh"
+
+    def __init__(self, cell_m: float, n: int, shape: tuple[int, int], step_s: float,
+                 speed: Callable[[], float], **_context: Any) -> None:
+        self.radio = MeshRadio(n, shape)
+        self.cell_m, self.step_s, self.speed = cell_m, step_s, speed
+        self.links: dict[int, VehicleLink] = {}
+        self._expect = np.zeros((n, n), dtype=bool)
+        self._alive = np.zeros(n, dtype=bool)
+        self.sent_now = 0  # bytes sent this step
+
+    def join(self, index: int, link: VehicleLink) -> Callable[[int, Message], None]:
+        """Vehicle ``index`` carries its agent's snapshots; returns its TUNNEL listener."""
+        self.links[index] = link
+        return self.radio.on_tunnel
+
+    def post(self, k: int, snaps: dict[int, SharedState], cells: np.ndarray,
+             alive: np.ndarray, range_m: float) -> None:
+        self.sent_now = sum(self.radio.broadcast(self.links[i], s) for i, s in snaps.items())
+        # Who we expect to hear, from the cells and R: a bounded wait, never more.
+        self._expect = comm_matrix(cells, range_m, self.cell_m, alive)
+        self._alive = np.asarray(alive, dtype=bool)
+
+    async def settle(self, k: int) -> None:
+        budget = min(max(0.25 * self.step_s / self.speed(), 0.02), 1.0)
+        deadline = time.monotonic() + budget
+        live = np.flatnonzero(self._alive)
+        while time.monotonic() < deadline:
+            if all(set(np.flatnonzero(self._expect[i]).tolist())
+                   <= self.radio.senders_of(int(i), k) for i in live):
+                break
+            await asyncio.sleep(0.002)
+
+    def collect(self, k: int, alive: np.ndarray) -> Delivery:
+        n = len(alive)
+        now: list[list[SharedState]] = [[] for _ in range(n)]
+        late: list[list[SharedState]] = [[] for _ in range(n)]
+        for i in range(n):
+            got, old = self.radio.take(i, k)  # a dead receiver's inbox is emptied too
+            if alive[i]:
+                now[i], late[i] = got, old
+        return Delivery(now, late)
+
+    def step_log(self, snaps: dict[int, SharedState], fused: int) -> dict[str, Any]:
+        """The exchange's line in flight.jsonl for one step."""
+        return {"bytes_sent": self.sent_now,
+                "bytes_per_message": round(self.radio.counters.bytes_per_message, 1)}
+
+    def totals(self) -> dict[str, Any]:
+        """The exchange's counters for the report."""
+        return {"radio_bytes_per_message": round(self.radio.counters.bytes_per_message, 1),
+                "radio_late": self.radio.counters.late, "radio_garbage": self.radio.dropped}
+
+
+MODES = tuple(EXCHANGES)  # every registered exchange, local and mesh

@@ -29,12 +29,12 @@ from typing import Any
 import numpy as np
 
 from mavsearch.errors import UsageError
-from mavsearch.fly.report import finish_summary, sim_result_from
-from mavsearch.fly.runner import StepRecord
+from mavsearch.fly.report import finish_summary
 from mavsearch.geo import footprint_cells
-from mavsearch.report.result import Capture
+from mavsearch.report.result import Capture, RunRecord, RunResult
+from mavsearch.report.run import summary_of, write_outputs
 from mavsearch.scenario import Scenario, ScenarioError, parse_scenario
-from mavsearch.simulate import summary_of, write_outputs
+from mavsearch.swarm.engine import fold_separation
 
 KILLED = "log ends without an end record (fly was killed)"
 EXAMPLES = """\
@@ -91,8 +91,8 @@ def flown_steps(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return steps
 
 
-def rebuild(records: list[dict[str, Any]]) -> tuple[Any, dict[str, Any]]:
-    """(SimResult, summary) of the flight in ``records`` (see the module docstring)."""
+def rebuild(records: list[dict[str, Any]]) -> tuple[RunResult, dict[str, Any]]:
+    """(RunResult, summary) of the flight in ``records`` (see the module docstring)."""
     run = next(r for r in records if r["kind"] == "run")
     sc = scenario_of(run)
     area = sc.area
@@ -100,31 +100,40 @@ def rebuild(records: list[dict[str, Any]]) -> tuple[Any, dict[str, Any]]:
     end = next((r for r in records if r["kind"] == "end"), None)
     n = len(sc.vehicles)
 
-    recs, coverage = [], []
-    obs = np.zeros((area.width, area.height), dtype=np.int64)
-    captures: dict[int, Capture] = {}
-    for r in steps:
+    flown = flown_steps(records)
+    rec = RunRecord.empty(area.width, area.height, n)
+    decisions = [r for r in records if r["kind"] == "decision" and r["step"] < len(flown)]
+    heard: dict[int, list[tuple[int, list[int]]]] = {}
+    for d in decisions:
+        heard.setdefault(int(d["step"]), []).append((int(d["vehicle"]) - 1,
+                                                     d.get("neighbours", [])))
+        rec.modes[d["mode"]] = rec.modes.get(d["mode"], 0) + 1
+        for extra in ("fallback", "evasive"):  # the engine's counters (older logs lack them)
+            if d.get(extra):
+                rec.modes[extra] = rec.modes.get(extra, 0) + 1
+    prev = np.zeros((n, n), dtype=bool)
+    for r in flown:
+        cells = np.array(r["cells"], dtype=np.int64).reshape(n, 2)
+        alive = np.array(r["alive"], dtype=bool)
+        rec.add_step(cells, np.array(r["headings"], dtype=np.int64), alive, float(r["coverage"]))
         rng = r["range_m"]
-        recs.append(StepRecord(int(r["step"]), np.array(r["alive"], dtype=bool),
-                               np.array(r["cells"], dtype=np.int64).reshape(n, 2),
-                               np.array(r["headings"], dtype=np.int64), int(r["exchanges"]),
-                               math.inf if rng is None else float(rng),
-                               float(r["step_wall_s"])))
-        coverage.append(float(r["coverage"]))
+        rec.exchanges.append(int(r["exchanges"]))
+        rec.range_m.append(math.inf if rng is None else float(rng))
         for _vehicle, x, y in r["observed"]:
             fp = footprint_cells(x, y, sc.sensor.footprint_radius, area.width, area.height)
-            obs[fp[:, 0], fp[:, 1]] += 1
+            rec.observations[fp[:, 0], fp[:, 1]] += 1
         for target, cls, vehicle, x, y in r["captures"]:
-            captures.setdefault(int(target), Capture(int(target), int(cls), int(r["step"]),
-                                                     int(vehicle), float(x), float(y)))
-    while recs and not recs[-1].alive.any():  # the runner's rule: unflown steps at the end
-        recs.pop()
-        coverage.pop()
-    modes = Counter(r["mode"] for r in records
-                    if r["kind"] == "decision" and r["step"] < len(recs))
-    wall_s = float(end["wall_s"]) if end else (recs[-1].wall_s if recs else 0.0)
-    sim = sim_result_from(sc, int(run["seed"]), run["policy"], recs, coverage, obs,
-                          [captures[t] for t in sorted(captures)], dict(modes), wall_s)
+            rec.captures.setdefault(int(target), Capture(int(target), int(cls), int(r["step"]),
+                                                         int(vehicle), float(x), float(y)))
+        # Who heard whom at this step: the decisions' neighbours (the engine's links).
+        links = np.zeros((n, n), dtype=bool)
+        for i, nbs in heard.get(int(r["step"]), []):
+            links[i, [int(j) for j in nbs]] = True
+        fold_separation(rec, prev, alive, cells, area.cell_m, sc.planner.min_safe_distance_m)
+        prev = links
+    last_wall = float(flown[-1]["step_wall_s"]) if flown else 0.0
+    wall_s = float(end["wall_s"]) if end else last_wall
+    sim = RunResult.of(rec, sc, int(run["seed"]), run["policy"], wall_s=wall_s)
 
     events = [{k: v for k, v in r.items() if k not in _NOT_THE_EVENT} for r in records
               if r["kind"] == "link" and r.get("report")]

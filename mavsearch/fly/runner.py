@@ -52,8 +52,6 @@ from typing import Any
 
 import numpy as np
 
-from mavsearch.core.agent import Agent, SharedState
-from mavsearch.core.comm import comm_matrix
 from mavsearch.core.grid import UavState
 from mavsearch.errors import UsageError
 from mavsearch.fly import commands, recovery
@@ -65,11 +63,13 @@ from mavsearch.fly.flightlog import FlightLog, encode_map, map_every
 from mavsearch.fly.handshake import HandshakeTimeout
 from mavsearch.fly.launch import FlyError, area_anchored_at, await_fix, launch, near_null, run_in
 from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
-from mavsearch.fly.radio import MeshRadio
+from mavsearch.fly.radio import EXCHANGES  # registers the mesh exchange
 from mavsearch.geo import GridGeo, distance_m, footprint_cells
 from mavsearch.protocol import CameraFrame
-from mavsearch.report.result import Capture
+from mavsearch.report.result import Capture, RunRecord, RunResult
 from mavsearch.scenario import Scenario
+from mavsearch.swarm.engine import Reading, SwarmEngine, make_agents
+from mavsearch.swarm.exchange import Exchange
 
 EXIT_WAIT_S = 30.0  # wall seconds for each way of loitering/returning at the end (loaded SITL)
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
@@ -117,13 +117,13 @@ class StepRecord:
 
 @dataclass
 class FlyResult:
+    """A flight: the swarm engine's record (the same as simulate's), the flight's own steps
+    and counters; :meth:`run_result` is the report's form of it."""
+
     scenario: Scenario
     options: FlyOptions
     records: list[StepRecord] = field(default_factory=list)
-    observations: np.ndarray | None = None
-    captures: dict[int, Capture] = field(default_factory=dict)
-    coverage: list[float] = field(default_factory=list)
-    modes: dict[str, int] = field(default_factory=dict)
+    record: RunRecord | None = None  # the engine's, from the search's start
     decisions: list[tuple[int, int, int]] = field(default_factory=list)  # (k, vehicle, u)
     cell_mismatch: int = 0  # frames whose cell was not the agent's planned cell
     missed_frames: int = 0
@@ -134,6 +134,30 @@ class FlyResult:
     interrupted: bool = False
     end_reason: str = ""  # COMPLETED, INTERRUPTED, ALL_LOST ("" before the search ends)
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def observations(self) -> np.ndarray | None:
+        return None if self.record is None else self.record.observations
+
+    @property
+    def captures(self) -> dict[int, Capture]:
+        return {} if self.record is None else self.record.captures
+
+    @property
+    def coverage(self) -> list[float]:
+        return [] if self.record is None else self.record.coverage
+
+    @property
+    def modes(self) -> dict[str, int]:
+        return {} if self.record is None else self.record.modes
+
+    def run_result(self, scenario: Scenario) -> RunResult:
+        """The flight as the report's RunResult (no true targets: fly knows none)."""
+        sc = scenario
+        record = self.record or RunRecord.empty(sc.area.width, sc.area.height,
+                                                len(sc.vehicles))
+        return RunResult.of(record, sc, self.options.seed, self.options.policy,
+                            wall_s=self.wall_s)
 
 
 class Runner:
@@ -153,8 +177,11 @@ class Runner:
         self.on_update = on_update
         self.say = say or (lambda _m: None)
         self.steps = sc.steps if options.steps is None else int(options.steps)
-        self.radio = (MeshRadio(len(sc.vehicles), (sc.area.width, sc.area.height))
-                      if options.radio == "mesh" else None)
+        # Map sharing: the exchange strategy registered under --radio's name.
+        self.exchange: Exchange = EXCHANGES[options.radio](
+            cell_m=sc.area.cell_m, n=len(sc.vehicles), shape=(sc.area.width, sc.area.height),
+            step_s=sc.step_s, speed=lambda: self.speed_factor)
+        self.engine: SwarmEngine | None = None  # made when the search starts
         self.crafts: list[Craft] = []
         self.result = FlyResult(sc, options)
         self.k = -1
@@ -193,7 +220,7 @@ class Runner:
     @property
     def radio_mode(self) -> str:
         """What map sharing is flown: "mesh" (the vehicles' radios) or "local"."""
-        return "local" if self.radio is None else "mesh"
+        return self.exchange.name
 
     @property
     def speed_factor(self) -> float:
@@ -325,14 +352,12 @@ class Runner:
     async def _connect(self) -> None:
         sc = self.scenario
         hub = LinkHub(self.opt.signing_key)  # entries on one connection share its socket
-        view = sc.planner_view()  # the agents are not told the truth
+        agents = make_agents(sc, self.opt.policy, self.opt.seed)
         for i, ep in enumerate(self.opt.endpoints):
             link = VehicleLink(ep, signing_key=self.opt.signing_key,
                                require_signed=self.opt.require_signed)
-            craft = Craft(i, link, Agent(i, view, policy=self.opt.policy, seed=self.opt.seed),
-                          step_s=sc.step_s)
-            if self.radio is not None:
-                craft.on_radio = self.radio.on_tunnel
+            craft = Craft(i, link, agents[i], step_s=sc.step_s)
+            craft.on_radio = self.exchange.join(i, link)
             craft.attach()
             link.listeners.append(self._telemetry_logger(craft))
             link.listeners.append(self._clock_listener(craft))
@@ -491,10 +516,10 @@ class Runner:
 
     async def _search(self) -> None:
         sc = self.scenario
-        area = sc.area
-        self.result.observations = np.zeros((area.width, area.height), dtype=np.int64)
+        self.engine = SwarmEngine(sc, [c.agent for c in self.crafts], self.exchange)
+        self.result.record = self.engine.record
         self._log_run()
-        if self.radio is None:
+        if self.exchange.name == "local":
             self.note("radio local: map sharing is gated inside the planner by the vehicles' "
                       "reported cells and the scenario's R(t), not by a real radio")
         dispatcher = Dispatcher(sc, self.geo, self.log, self.opt.dispatch, self.opt.lookahead)
@@ -530,43 +555,32 @@ class Runner:
             # behind the vehicles' clock) still flew the steps whose frames are in.
             alive = np.array([c.status in (SEARCHING, LOST) and c.index in frames
                               for c in self.crafts])
-            cells = np.array([[c.agent.state.x, c.agent.state.y] for c in self.crafts])
-            headings = np.array([c.agent.state.heading for c in self.crafts])
-
-            # 1. Observe.
-            self._observed, self._captured_now = [], set()
-            for c in self.crafts:
-                if alive[c.index]:
-                    self._observe(c, frames[c.index], k)
-            counts = self.result.observations
-            self.result.coverage.append(float(np.count_nonzero(counts)) / counts.size)
-
-            # 2. Share, fuse.
-            r = sc.range_at(t_s)
-            # The cells the vehicles reported for step k (their frames), else the plan.
-            reported = cells.copy()
+            engine = self.engine
+            # 1. Observe: each live craft's frame k (its footprint, its detections).
+            self._observed = []
+            readings = {}
+            reported = engine.cells()  # the cells the vehicles reported (frames), else the plan
             for i, f in frames.items():
                 reported[i] = (f.x, f.y)
-            neighbours, exchanges = await self._share(k, alive, cells, reported, r)
-
-            # 3. Decide, 4. move (dispatch runs in the background).  Each craft
-            # sees the plans of the neighbours it heard that decided before it
-            # (the conflict resolution of docs/algorithm.md).
-            plans: dict[int, tuple[tuple[int, int], ...]] = {}
-            for c in self.crafts:
-                if not alive[c.index]:
-                    continue
-                heard = neighbours[c.index]
-                nb = np.array([cell for _, cell in heard], dtype=np.int64).reshape(-1, 2)
-                dec = c.agent.decide(k, nb, [plans.get(j) for j, _ in heard])
-                plans[c.index] = dec.cells
-                c.agent.advance(dec)
+                if alive[i] and (got := self._reading(self.crafts[i], f, k)) is not None:
+                    readings[i] = got
+            engine.observe(k, alive, readings)
+            # 2. Share, fuse: through the exchange (the mesh waits, bounded, for snapshots).
+            engine.share(k, reported)
+            await self.exchange.settle(k)
+            # 3. Decide, 4. move (dispatch runs in the background).
+            out = engine.conclude(k)
+            self._captured_now = {cap.target for cap in out.captures}
+            self.log.write("exchange", step=k, mode=self.exchange.name, fusions=out.exchanges,
+                           **self.exchange.step_log(engine.snaps, out.exchanges))
+            for i, dec in out.decisions.items():
+                c, heard = self.crafts[i], out.heard[i]
                 c.last_decision = dec
                 c.neighbours = len(heard)
-                self.result.modes[dec.mode] = self.result.modes.get(dec.mode, 0) + 1
                 self.result.decisions.append((k, c.number, dec.u))
                 self.log.write("decision", vehicle=c.number, step=k, mission_s=t_s, u=dec.u,
                                cell=[dec.next_state.x, dec.next_state.y], mode=dec.mode,
+                               fallback=dec.fallback, evasive=dec.evasive,
                                neighbours=[j for j, _ in heard], sequence=list(dec.sequence))
                 # The mission's start on this craft's own clock: measured from its frames,
                 # else the swarm's start read through its clock.
@@ -574,6 +588,8 @@ class Runner:
                 if t0 is None and self.mission_t0 is not None:
                     t0 = self.to_craft_time(c, self.mission_t0)
                 dispatcher.plan(c, k, dec, t0)
+            row = engine.record.tracks[-1]
+            cells, headings, exchanges, r = row[:, :2], row[:, 2], out.exchanges, out.range_m
             self.result.records.append(StepRecord(k, alive, cells, headings, exchanges, r,
                                                   time.monotonic() - self._wall0))
             self.result.mission_s = t_s
@@ -586,7 +602,7 @@ class Runner:
         # Steps at the end that nobody flew (all lost) are not part of the search.
         while self.result.records and not self.result.records[-1].alive.any():
             self.result.records.pop()
-            self.result.coverage.pop()
+            self.engine.record.drop_last()
             if not self.result.interrupted and not any(c.status == SEARCHING
                                                        for c in self.crafts):
                 self.result.end_reason = ALL_LOST
@@ -671,7 +687,9 @@ class Runner:
                 self.result.missed_frames += 1
         return got
 
-    def _observe(self, c: Craft, frame: CameraFrame, k: int) -> None:
+    def _reading(self, c: Craft, frame: CameraFrame, k: int) -> Reading | None:
+        """Frame k as its agent's reading: the footprint at the frame's cell, detections
+        positive, the rest negative; None for a frame outside the grid (nothing to learn)."""
         sc = self.scenario
         area = sc.area
         planned = (c.agent.state.x, c.agent.state.y)
@@ -683,73 +701,13 @@ class Runner:
             self.log.write("mismatch", vehicle=c.number, step=k, planned=list(planned),
                            seen=[x, y])
         if not (0 <= x < area.width and 0 <= y < area.height):
-            return  # outside the grid: nothing to learn
+            return None
         fp = footprint_cells(x, y, sc.sensor.footprint_radius, area.width, area.height)
         hits = {(d.x, d.y) for d in frame.detections}
         detected = np.array([(int(a), int(b)) in hits for a, b in fp], dtype=bool)
-        c.agent.observe(k, fp, detected)
         self._observed.append([c.number, x, y])
-        counts = self.result.observations
-        assert counts is not None
-        counts[fp[:, 0], fp[:, 1]] += 1
-        for d in frame.detections:
-            if d.target_id < 0 or d.target_id >= len(sc.targets):
-                continue
-            old = self.result.captures.get(d.target_id)
-            if old is None or (k, c.number) < (old.step, old.vehicle):
-                cls = sc.targets[d.target_id].target_class
-                self.result.captures[d.target_id] = Capture(d.target_id, cls, k, c.number,
-                                                            d.x + 0.5, d.y + 0.5)
-                self._captured_now.add(d.target_id)
-
-    async def _share(self, k: int, alive: np.ndarray, cells: np.ndarray, reported: np.ndarray,
-                     r: float) -> tuple[list[list[tuple[int, tuple[int, int]]]], int]:
-        """Step 2; returns, per agent, who it heard at step k (0-based index, step-k cell)
-        and the number of fusions."""
-        sc = self.scenario
-        n = len(self.crafts)
-        snaps: dict[int, SharedState] = {c.index: c.agent.share() for c in self.crafts
-                                         if alive[c.index]}
-        heard: list[list[tuple[int, tuple[int, int]]]] = [[] for _ in range(n)]
-        fused = 0
-        if self.radio is None:
-            # --radio local: the planner decides who hears whom from the reported cells
-            # (Eq. 26-27), as simulate does from its cells.
-            links = comm_matrix(reported, r, sc.area.cell_m, alive)
-            for i in np.flatnonzero(alive):
-                for j in np.flatnonzero(links[i]):
-                    self.crafts[i].agent.fuse(snaps[int(j)])
-                    heard[i].append((int(j), snaps[int(j)].cell))
-                    fused += 1
-            self.log.write("exchange", step=k, mode="local", fusions=fused,
-                           bytes=sum(len(s.to_bytes()) for s in snaps.values()) if fused else 0)
-            return heard, fused
-        sent = {i: self.radio.broadcast(self.crafts[i].link, s) for i, s in snaps.items()}
-        # Who we expect to hear, from the cells and R: a bounded wait, never more.
-        expect = comm_matrix(cells, r, sc.area.cell_m, alive)
-        budget = min(max(0.25 * sc.step_s / self.speed_factor, 0.02), 1.0)
-        deadline = time.monotonic() + budget
-        while time.monotonic() < deadline:
-            if all(set(np.flatnonzero(expect[i]).tolist()) <= self.radio.senders_of(int(i), k)
-                   for i in np.flatnonzero(alive)):
-                break
-            await asyncio.sleep(0.002)
-        for c in self.crafts:
-            now, late = self.radio.take(c.index, k)
-            if not alive[c.index]:
-                continue
-            for s in late:
-                # Fused now (fusion commutes), counted under radio_late, not as a step-k
-                # exchange: simulate's exchanges are the fusions of step-k snapshots.
-                c.agent.fuse(s)
-            for s in now:
-                c.agent.fuse(s)
-                heard[c.index].append((s.index, s.cell))  # its step-k cell, from its message
-                fused += 1
-        self.log.write("exchange", step=k, mode="mesh", fusions=fused,
-                       bytes_sent=sum(sent.values()),
-                       bytes_per_message=round(self.radio.counters.bytes_per_message, 1))
-        return heard, fused
+        return Reading(fp, detected, tuple((d.target_id, d.x, d.y) for d in frame.detections
+                                           if d.target_id >= 0))
 
     # ------------------------------------------------------------------ links
 
@@ -947,10 +905,7 @@ class Runner:
                        cell_mismatch=res.cell_mismatch, missed_frames=res.missed_frames,
                        speed_factor=round(res.speed_factor, 3),
                        vehicles=[vehicle_facts(c) for c in self.crafts],
-                       radio_bytes_per_message=round(self.radio.counters.bytes_per_message, 1)
-                       if self.radio else None,
-                       radio_late=self.radio.counters.late if self.radio else 0,
-                       radio_garbage=self.radio.dropped if self.radio else 0)
+                       **self.exchange.totals())
 
     async def _exit_action(self, c: Craft) -> bool:
         options = c.dialect.rtl() if self.opt.on_exit == "rtl" else c.dialect.loiter()

@@ -45,10 +45,8 @@ def swarm_lines(runner: Runner) -> str:
         targets[str(tg.target_class)] += 1
     cap_text = " ".join(f"c{k}:{caps[k]}/{targets[k]}" for k in CLASSES if targets[k])
     ex = sum(r.exchanges for r in res.records)
-    if runner.radio is not None:
-        radio = "radio mesh"
-    else:
-        radio = "radio local (sharing gated by reported positions in the planner)"
+    radio = {"local": "radio local (sharing gated by reported positions in the planner)"}.get(
+        runner.radio_mode, f"radio {runner.radio_mode}")
     return (f"mission {res.mission_s:7.1f} s   speed x{res.speed_factor:5.1f}   coverage "
             f"{100 * cov:5.1f} %   captures {cap_text or '-'}   exchanges {ex}   {radio}")
 

@@ -1,0 +1,1 @@
+"""The swarm step both drivers run: the engine and its exchange strategies."""

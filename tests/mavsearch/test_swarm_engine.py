@@ -1,0 +1,72 @@
+"""The one swarm step (mavsearch.swarm.engine) as both drivers run it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mavsearch.geo import footprint_cells
+from mavsearch.scenario import load_scenario
+from mavsearch.swarm.engine import Reading, SwarmEngine, make_agents
+from mavsearch.swarm.exchange import EXCHANGES, LocalExchange
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO = REPO / "missions" / "demo.toml"
+
+
+def _engine() -> SwarmEngine:
+    sc = load_scenario(DEMO)
+    return SwarmEngine(sc, make_agents(sc, "horizon", 0), LocalExchange(sc.area.cell_m))
+
+
+def _reading(engine: SwarmEngine, i: int, targets: tuple[tuple[int, int, int], ...] = ()
+             ) -> Reading:
+    x, y = engine.cells()[i]
+    a = engine.scenario.area
+    fp = footprint_cells(int(x), int(y), engine.scenario.sensor.footprint_radius,
+                         a.width, a.height)
+    detected = np.array([any((cx, cy) == (tx, ty) for _, tx, ty in targets) for cx, cy in fp])
+    return Reading(fp, detected, targets)
+
+
+def test_agents_are_told_the_scenario_without_the_truth() -> None:
+    sc = load_scenario(REPO / "missions" / "paper-5.4-member-failure.toml")
+    agents = make_agents(sc, "horizon", 0)
+    assert sc.faults and all(a.scenario.faults == () for a in agents)
+    assert all(a.scenario == sc.planner_view() for a in agents)
+
+
+def test_a_capture_is_the_first_detection_at_the_cell_it_was_seen_in() -> None:
+    eng = _engine()
+    n = eng.n
+    alive = np.ones(n, dtype=bool)
+    x, y = (int(v) for v in eng.cells()[1])
+    first = eng.step(0, alive, {i: _reading(eng, i, ((0, x, y), (99, x, y)) if i == 1 else ())
+                                for i in range(n)})
+    assert [(c.target, c.step, c.vehicle, c.x, c.y) for c in first.captures] == \
+        [(0, 0, 2, x + 0.5, y + 0.5)]  # id 99 names no target: dropped
+    x0, y0 = (int(v) for v in eng.cells()[0])
+    later = eng.step(1, alive, {i: _reading(eng, i, ((0, x0, y0),) if i == 0 else ())
+                                for i in range(n)})
+    assert later.captures == []  # seen again later by vehicle 1: still vehicle 2's at step 0
+    (cap,) = eng.record.captures.values()
+    assert (cap.step, cap.vehicle, cap.target_class) == (0, 2, eng.scenario.targets[0].target_class)
+
+
+def test_the_step_decides_every_live_agent_and_records_the_row() -> None:
+    eng = _engine()
+    alive = np.array([True, False, True])
+    out = eng.step(0, alive, {i: _reading(eng, i) for i in (0, 2)})
+    assert sorted(out.decisions) == [0, 2]
+    rec = eng.record
+    assert rec.steps == 1 and rec.alive[0].tolist() == alive.tolist()
+    assert sum(rec.modes.get(m, 0) for m in ("autonomous", "interactive")) == 2
+    assert rec.exchanges == [out.exchanges] and rec.coverage[0] > 0
+    # Dead vehicle 2 neither shared nor was heard.
+    assert all(j != 1 for heard in out.heard.values() for j, _ in heard)
+    assert 1 not in eng.snaps
+
+
+def test_exchanges_are_registered_by_name() -> None:
+    assert EXCHANGES["local"] is LocalExchange
