@@ -185,11 +185,11 @@ def test_whole_runs_equal_the_whole_map_paths(monkeypatch: pytest.MonkeyPatch, n
                                               scenario: object, seed: int,
                                               policy: str) -> None:
     fast = simulate(scenario, seed, policy)  # type: ignore[arg-type]
-    import mavsearch.simulate as sim
+    import mavsearch.swarm.engine as engine_mod
 
-    monkeypatch.setattr(sim, "Agent", ReferenceAgent)
+    monkeypatch.setattr(engine_mod, "Agent", ReferenceAgent)  # make_agents builds them
     monkeypatch.setattr(agent_mod, "Agent", ReferenceAgent)
-    slow = sim.simulate(scenario, seed, policy)  # type: ignore[arg-type]
+    slow = simulate(scenario, seed, policy)  # type: ignore[arg-type]
     for field in ("tracks", "alive", "coverage_curve", "exchanges", "range_m", "observations"):
         assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
     assert fast.captures == slow.captures
