@@ -192,6 +192,8 @@ def instructions(args: argparse.Namespace, trees: list[tuple[str, Path]], out: A
 
     specs = [("§5.2, 4 UAVs", {"kind": "mission", "mission": "paper-5.2-moving-targets"}),
              ("64 UAVs, 256 x 256", {"kind": "scaled", "n": 64, "w": 256, "h": 256})]
+    if args.ir_paper_only:
+        specs = specs[:1]
     rows = []
     for label, spec in specs:
         base: dict[str, float] = {}
@@ -283,7 +285,9 @@ def sweeps(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) ->
             x = {"UAVs": spec["n"], "cells": spec["w"] * spec["h"], "q": spec.get("q", 3)}[axis]
             for name, tree in trees:
                 out.print(f"[dim]{axis} = {x} ({name}), load {_load()}[/dim]")
-                r = run(dict(spec, terms=True), tree)
+                # The least CPU time of --repeat runs: load only ever adds to it.
+                r = min((run(dict(spec, terms=True), tree) for _ in range(args.repeat)),
+                        key=lambda r: r["cpu_s"])
                 if name == trees[0][0]:
                     results.setdefault(axis, []).append((x, r))
                 t = r["terms"]
@@ -341,18 +345,19 @@ def plot(results: dict[str, list[tuple[float, dict[str, Any]]]], path: Path, ste
         xs = [x for x, _ in pts]
         total = [1000 * r["cpu_s"] / r["steps"] for _, r in pts]
         ax.plot(xs, total, "k-o", label="whole step (CPU)")
-        for term in TERMS:
+        for i, term in enumerate(TERMS):
             # Each term's share of the wall time, applied to the CPU time.
             ys = [1000 * r["cpu_s"] / r["steps"] * r["terms"][term]
                   / max(sum(r["terms"].values()), 1e-12) for _, r in pts]
             if max(ys) > 0.02 * max(total):
-                ax.plot(xs, ys, "--", marker=".", label=term)
+                ax.plot(xs, ys, "--", marker=".", color=f"C{i}", label=term)
         ax.set_xscale("linear" if axis == "q" else "log")
         ax.set_yscale("log")
         ax.set_xlabel(names[axis])
         ax.set_ylabel("ms per step")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
+    for ax in axes:
+        ax.legend(fontsize=7)
     fig.suptitle(f"Headless step cost, scaled §5.2 mission, {steps} steps per point")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -367,13 +372,15 @@ def main() -> int:
     ap.add_argument("--ref", type=Path, default=None,
                     help="another source tree to measure side by side (e.g. an older commit)")
     ap.add_argument("--steps", type=int, default=100, help="steps per sweep point")
-    ap.add_argument("--repeat", type=int, default=1, help="runs of each headline figure")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each headline figure; sweeps keep the least CPU time")
     ap.add_argument("--ref-steps", type=int, default=100,
                     help="steps of the 64-UAV run measured side by side with --ref")
     ap.add_argument("--plot", default=None, help="PNG of the sweeps")
     ap.add_argument("--instructions", action="store_true",
                     help="instruction counts (valgrind) of short runs, per tree")
     ap.add_argument("--ir-steps", type=int, default=20, help="steps counted by --instructions")
+    ap.add_argument("--ir-paper-only", action="store_true", help="--instructions on §5.2 only")
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
     if args.one:

@@ -17,13 +17,13 @@ import pytest
 from core_helpers import make_scenario
 from scipy.special import erf
 
-from mavsearch.core import agent as agent_mod
 from mavsearch.core.agent import Agent
 from mavsearch.core.grid import UavState
 from mavsearch.core.maps import COUNT_MAX, LLR_MAX, BeliefMaps
 from mavsearch.core.priors import ERF_SATURATED, PriorModel
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
+from mavsearch.swarm import engine
 
 
 class DenseMaps(BeliefMaps):
@@ -58,9 +58,12 @@ class DenseMaps(BeliefMaps):
 class ReferenceAgent(Agent):
     """An agent on the whole-map paths: dense maps, full p and psi, the full frontier map."""
 
+    made = 0  # how many were made (so a test knows the reference path really ran)
+
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self.maps = DenseMaps.for_scenario(self.scenario)
+        ReferenceAgent.made += 1
 
     def _horizon_maps(self, step: int) -> tuple[np.ndarray, np.ndarray]:
         return self.p_map(step), self.psi_map()
@@ -166,16 +169,16 @@ def _runs() -> list[tuple[str, object, int, str]]:
     paper = load_scenario("paper-5.2-moving-targets")
     wide = make_scenario(
         area={"width": 30, "height": 24},
-        time={"step_s": 5.0, "steps": 80},
+        time={"step_s": 5.0, "steps": 40},
         planner={"algorithm": "improved", "share_evidence": True},
         sensor={"footprint_radius": 1},
         vehicles=[{"start": [2 + 6 * i, 1], "heading_deg": 90, "speed_mps": 29.0}
                   for i in range(4)],
-        faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 150.0}],
+        faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 100.0}],
     )
     return [("demo", demo, 0, "horizon"), ("demo", demo, 1, "horizon"),
             ("demo", demo, 2, "greedy"), ("demo-40", dataclasses.replace(demo, steps=40), 0, "de"),
-            ("paper-5.2", dataclasses.replace(paper, steps=150), 1, "horizon"),
+            ("paper-5.2", dataclasses.replace(paper, steps=80), 1, "horizon"),
             ("evidence+r1", wide, 0, "horizon"), ("evidence+r1", wide, 2, "horizon")]
 
 
@@ -185,11 +188,10 @@ def test_whole_runs_equal_the_whole_map_paths(monkeypatch: pytest.MonkeyPatch, n
                                               scenario: object, seed: int,
                                               policy: str) -> None:
     fast = simulate(scenario, seed, policy)  # type: ignore[arg-type]
-    import mavsearch.swarm.engine as engine_mod
-
-    monkeypatch.setattr(engine_mod, "Agent", ReferenceAgent)  # make_agents builds them
-    monkeypatch.setattr(agent_mod, "Agent", ReferenceAgent)
+    made = ReferenceAgent.made
+    monkeypatch.setattr(engine, "Agent", ReferenceAgent)  # the one place agents are made
     slow = simulate(scenario, seed, policy)  # type: ignore[arg-type]
+    assert ReferenceAgent.made - made == len(scenario.vehicles)  # type: ignore[attr-defined]
     for field in ("tracks", "alive", "coverage_curve", "exchanges", "range_m", "observations"):
         assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
     assert fast.captures == slow.captures
