@@ -9,6 +9,10 @@ MAVLink spec, which is what these are.  Full description: ``docs/protocol.md``.
   the vehicle was in, and what it detected in its footprint.  A detection
   carries the world's target id (-1 for a false alarm) so that reports can
   score captures; the planner uses only the cell.
+- ``CAMERA_ACK`` (ground -> vehicle): "frame n arrived".  A camera whose
+  ground side acknowledges repeats each frame until it is acknowledged (or
+  half an interval has passed), so a lossy link still delivers it within its
+  step; :data:`ACK_HELLO` says "I acknowledge" before any frame has come.
 - ``RADIO_TX`` (ground -> vehicle): "broadcast this over the inter-vehicle
   radio".  Opaque to the vehicle.
 - ``RADIO_RX`` (vehicle -> ground): a broadcast another vehicle's radio
@@ -29,11 +33,14 @@ TUNNEL_PAYLOAD_MAX = 128
 CAMERA_FRAME = 0x8D01
 RADIO_TX = 0x8D02
 RADIO_RX = 0x8D03
+CAMERA_ACK = 0x8D04
+ACK_HELLO = 0xFFFFFFFF  # CAMERA_ACK of no frame: "this ground side acknowledges frames"
 
 _FRAME_HEAD = struct.Struct("<IIhhB")  # frame, time_boot_ms, cell x, cell y, n detections
 _DETECTION = struct.Struct("<hhh")  # cell x, cell y, target id (-1 = false alarm)
 MAX_DETECTIONS = (TUNNEL_PAYLOAD_MAX - _FRAME_HEAD.size) // _DETECTION.size
 
+_ACK = struct.Struct("<I")  # the frame number, as the camera numbered it
 _CHUNK_HEAD = struct.Struct("<HBB")  # message id, chunk index, chunk count
 RADIO_TX_MAX = TUNNEL_PAYLOAD_MAX - 1  # RADIO_RX prepends the sender's system id
 CHUNK_DATA_MAX = RADIO_TX_MAX - _CHUNK_HEAD.size
@@ -77,6 +84,16 @@ class CameraFrame:
             for i in range(n)
         )
         return cls(frame, t_ms, x, y, dets)
+
+
+def encode_camera_ack(frame: int) -> bytes:
+    return _ACK.pack(frame & 0xFFFFFFFF)
+
+
+def decode_camera_ack(data: bytes) -> int:
+    if len(data) != _ACK.size:
+        raise PayloadError(f"camera ack of {len(data)} bytes (expected {_ACK.size})")
+    return int(_ACK.unpack(data)[0])
 
 
 def encode_radio_rx(sender_sysid: int, tx_payload: bytes) -> bytes:

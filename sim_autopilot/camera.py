@@ -12,6 +12,15 @@ decision step n) and sends a ``CameraFrame`` (``mavsearch/protocol.py``) to
 the ground side through the vehicle's link.  The first camera to start starts
 the mission clock (R(t) and the fault schedule count from it).
 
+Frames that survive a lossy link: a ground side that sends ``CAMERA_ACK``
+(any frame, or ``ACK_HELLO`` before the first) gets each frame sent again
+every ``RESEND_FRACTION`` of the interval until it acknowledges that frame or
+half an interval has passed (the ground decides a step by then), all in
+vehicle time.  A ground side that never acknowledges gets each frame once.
+A start repeated while capturing with the same interval (COMMAND_LONG
+``confirmation`` > 0: the ground did not hear our ACK) is acknowledged again
+and keeps the capture running on its schedule, rather than restarting it.
+
 An interval that is missing (NaN, as MAVSDK sends unused params) or not
 positive means the scenario's decision step ``step_s``; one below 10 ms or
 infinite is denied.
@@ -27,7 +36,16 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavsearch.geo import GridGeo, footprint_cells
-from mavsearch.protocol import CAMERA_FRAME, MAX_DETECTIONS, CameraFrame, Detection
+from mavsearch.protocol import (
+    ACK_HELLO,
+    CAMERA_ACK,
+    CAMERA_FRAME,
+    MAX_DETECTIONS,
+    CameraFrame,
+    Detection,
+    PayloadError,
+    decode_camera_ack,
+)
 from sim_autopilot.mission_clock import MissionClock
 from sim_autopilot.telemetry import clamp_i16
 from sim_autopilot.tunnel import Emit, tunnel
@@ -35,7 +53,8 @@ from sim_autopilot.tunnel import Emit, tunnel
 MAV_CMD_IMAGE_START_CAPTURE = mavlink2.MAV_CMD_IMAGE_START_CAPTURE  # 2000
 MAV_CMD_IMAGE_STOP_CAPTURE = mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE  # 2001
 MIN_INTERVAL_S = 0.01  # vehicle time; a faster "camera" would only burn the tick loop
-
+RESEND_FRACTION = 0.05  # of the interval: an unacknowledged frame goes again this often
+KEEP_FRACTION = 0.5  # of the interval: and for this long after it was due
 
 
 class VehicleFacts(Protocol):
@@ -52,7 +71,11 @@ class WorldLike(Protocol):
 @dataclass
 class CameraCounters:
     frames: int = 0  # frames taken
-    frames_lost: int = 0  # of those, dropped by the link's faults
+    frames_lost: int = 0  # of those, dropped by the link's faults (first copy)
+    resent: int = 0  # copies sent again, unacknowledged
+    acked: int = 0  # frames the ground side acknowledged
+    never_acked: int = 0  # given up on after KEEP_FRACTION of the interval, unacknowledged
+    bad_acks: int = 0  # CAMERA_ACK payloads that do not decode
     detections: int = 0
     detections_truncated: int = 0  # more than fit one TUNNEL
 
@@ -93,10 +116,35 @@ class Camera:
         self.first_frame = 0
         self.next_frame = 0
         self.others_capturing: Callable[[], bool] = lambda: False  # set by the fleet's extension
+        self.ground_acks = False  # the ground side acknowledges frames: repeat until it does
+        self._unacked: dict[int, tuple[Any, float, float]] = {}  # n -> (TUNNEL, due, last sent)
 
     def install(self) -> None:
         self.vehicle.command_hooks[MAV_CMD_IMAGE_START_CAPTURE] = self.start_command
         self.vehicle.command_hooks[MAV_CMD_IMAGE_STOP_CAPTURE] = self.stop_command
+
+    def take_acks(self, vehicle: Any) -> None:
+        """Route CAMERA_ACK TUNNELs from the ground to us, the rest to the hook before
+        (the radio's): install after the radio."""
+        inner = vehicle.tunnel_hook
+
+        def hook(msg: Any, now: float) -> None:
+            if msg.payload_type == CAMERA_ACK:
+                self.on_ack(bytes(msg.payload[: msg.payload_length]))
+            elif inner is not None:
+                inner(msg, now)
+
+        vehicle.tunnel_hook = hook
+
+    def on_ack(self, payload: bytes) -> None:
+        try:
+            n = decode_camera_ack(payload)
+        except PayloadError:
+            self.counters.bad_acks += 1
+            return
+        self.ground_acks = True
+        if n != ACK_HELLO and self._unacked.pop(n, None) is not None:
+            self.counters.acked += 1
 
     # ---------------------------------------------------------------- commands
 
@@ -110,12 +158,19 @@ class Camera:
             interval = self.default_interval_s
         if not MIN_INTERVAL_S <= interval < math.inf:
             return mavlink2.MAV_RESULT_DENIED  # no camera shoots faster (nor every ~0 s)
+        if getattr(msg, "confirmation", 0) > 0 and self.running and \
+                (interval, int(count)) == (self.interval_s, self.count):
+            return mavlink2.MAV_RESULT_ACCEPTED  # a retry of the start we run: keep its schedule
         self.start(now, interval, int(count), self.others_capturing())
         return mavlink2.MAV_RESULT_ACCEPTED
 
     def stop_command(self, msg: Any, now: float) -> int:
-        self.running = False
+        self.stop()
         return mavlink2.MAV_RESULT_ACCEPTED
+
+    def stop(self) -> None:
+        self.running = False
+        self._unacked.clear()
 
     def start(self, now: float, interval_s: float, count: int = 0,
               others_capturing: bool = False) -> None:
@@ -128,6 +183,7 @@ class Camera:
         # mission runs (a rebooted vehicle) sends the step it shoots, not 0.
         self.first_frame = round(self.clock.mission_time(now) / interval_s)
         self.next_frame = 0
+        self._unacked.clear()
         # Frame 0 is due now and goes out on the fleet's next tick (it asks
         # for one at next_due()), so the COMMAND_ACK reaches the ground first.
 
@@ -135,9 +191,16 @@ class Camera:
 
     def next_due(self) -> float | None:
         """Vehicle time of the next frame, None when not capturing (or dead: never again)."""
-        if not (self.running and self.vehicle.alive):
+        if not self.vehicle.alive:
             return None
-        return self.start_s + self.next_frame * self.interval_s
+        due = [t + self.resend_s for _, _, t in self._unacked.values()]
+        if self.running:
+            due.append(self.start_s + self.next_frame * self.interval_s)
+        return min(due) if due else None
+
+    @property
+    def resend_s(self) -> float:
+        return RESEND_FRACTION * self.interval_s
 
     def on_tick(self, now: float) -> None:
         # A late tick (high --speed) takes every frame that fell due, in order.
@@ -149,6 +212,22 @@ class Camera:
             self.next_frame += 1
             if self.count and self.next_frame >= self.count:
                 self.running = False
+        self._resend(now)
+
+    def _resend(self, now: float) -> None:
+        """Unacknowledged frames again, until acknowledged or KEEP_FRACTION of the
+        interval after they were due."""
+        if not self.vehicle.alive:
+            self._unacked.clear()
+            return
+        for n, (msg, due, last) in list(self._unacked.items()):
+            if now - due > KEEP_FRACTION * self.interval_s:
+                del self._unacked[n]
+                self.counters.never_acked += 1
+            elif now - last >= self.resend_s - 1e-9:
+                self.emit(self.sysid, msg, now)
+                self.counters.resent += 1
+                self._unacked[n] = (msg, due, now)
 
     def frame(self, n: int, at_s: float) -> CameraFrame:
         """Frame n as seen from where the vehicle is now, stamped with its due time."""
@@ -175,5 +254,8 @@ class Camera:
     def shoot(self, n: int, at_s: float) -> None:
         frame = self.frame(n, at_s)
         self.counters.frames += 1
-        if not self.emit(self.sysid, tunnel(CAMERA_FRAME, frame.encode()), at_s):
+        msg = tunnel(CAMERA_FRAME, frame.encode())
+        if not self.emit(self.sysid, msg, at_s):
             self.counters.frames_lost += 1
+        if self.ground_acks:
+            self._unacked[n] = (msg, at_s, at_s)

@@ -161,12 +161,14 @@ class Extensions:
         """A power cycle (``Vehicle.reboot``); its camera stops with it."""
         self.vehicles[sysid].reboot(now)
         if sysid in self.cameras:
-            self.cameras[sysid].running = False
+            self.cameras[sysid].stop()
 
     def install(self) -> None:
         for camera in self.cameras.values():
             camera.install()
         self.radio.install()
+        for sysid, camera in self.cameras.items():
+            camera.take_acks(self.vehicles[sysid])  # CAMERA_ACK to the camera, the rest on
         self.schedule.install()
 
     def on_tick(self, now: float) -> None:
@@ -224,6 +226,9 @@ class FleetControl:
 
     def set_corruption(self, vehicle: int, rate: float, direction: str = "both") -> None:
         self._set(vehicle, direction, corrupt=self._rate(rate))
+
+    def set_duplication(self, vehicle: int, rate: float, direction: str = "both") -> None:
+        self._set(vehicle, direction, duplicate=self._rate(rate))
 
     def set_latency(
         self, vehicle: int, latency_s: float, jitter_s: float = 0.0, direction: str = "both"
@@ -312,6 +317,7 @@ class FleetControl:
         known = {
             "loss": {"cmd", "vehicle", "rate", "direction"},
             "corrupt": {"cmd", "vehicle", "rate", "direction"},
+            "duplicate": {"cmd", "vehicle", "rate", "direction"},
             "latency": {"cmd", "vehicle", "ms", "jitter_ms", "direction"},
             "cut": {"cmd", "vehicle", "seconds", "direction"},
             "restore": {"cmd", "vehicle"},
@@ -330,6 +336,8 @@ class FleetControl:
             self.set_loss(vehicle, rate, direction)
         elif cmd == "corrupt":
             self.set_corruption(vehicle, rate, direction)
+        elif cmd == "duplicate":
+            self.set_duplication(vehicle, rate, direction)
         elif cmd == "latency":
             ms = self._seconds(req.get("ms", 0.0), "ms")
             jitter = self._seconds(req.get("jitter_ms", 0.0), "jitter_ms")

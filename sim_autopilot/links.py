@@ -10,6 +10,8 @@ ground -> vehicle):
   jitter_s)`` (never negative) of vehicle time later, so jitter reorders;
 - corruption: one byte of the frame's payload/CRC is flipped, so the CRC fails
   on the receiving side (garbage there, never a crash);
+- duplication: a datagram is delivered twice with probability ``duplicate``
+  (the copy with its own latency draw, so with jitter it may come first);
 - cut windows ``[start, end)`` of vehicle time drop everything.
 
 Faults come from a base setting (runtime control) plus time windows
@@ -89,6 +91,7 @@ class Window:
     jitter_s: float = 0.0
     corrupt: float = 0.0
     cut: bool = False
+    duplicate: float = 0.0
     tag: str = ""  # who installed it ("schedule", "control"), so it can be removed
 
     def active(self, now: float) -> bool:
@@ -104,6 +107,7 @@ class Effective:
     latency_s: float
     jitter_s: float
     corrupt: float
+    duplicate: float = 0.0
 
 
 @dataclass
@@ -114,23 +118,27 @@ class DirectionFaults:
     latency_s: float = 0.0
     jitter_s: float = 0.0
     corrupt: float = 0.0
+    duplicate: float = 0.0
     windows: list[Window] = field(default_factory=list)
 
     def at(self, now: float) -> Effective:
         # Independent drop causes combine as 1 - prod(1 - p); latencies add.
         keep_loss, keep_corrupt = 1.0 - self.loss, 1.0 - self.corrupt
+        single = 1.0 - self.duplicate
         latency, jitter, cut = self.latency_s, self.jitter_s, False
         for w in self.windows:
             if w.active(now):
                 cut = cut or w.cut
                 keep_loss *= 1.0 - w.loss
                 keep_corrupt *= 1.0 - w.corrupt
+                single *= 1.0 - w.duplicate
                 latency += w.latency_s
                 jitter += w.jitter_s
-        return Effective(cut, 1.0 - keep_loss, latency, jitter, 1.0 - keep_corrupt)
+        return Effective(cut, 1.0 - keep_loss, latency, jitter, 1.0 - keep_corrupt,
+                         1.0 - single)
 
     def reset(self) -> None:
-        self.loss = self.latency_s = self.jitter_s = self.corrupt = 0.0
+        self.loss = self.latency_s = self.jitter_s = self.corrupt = self.duplicate = 0.0
         self.windows.clear()
 
 
@@ -150,11 +158,11 @@ class LinkFaults:
         raise ValueError(f"direction must be up, down or both, got {direction!r}")
 
     def set(self, direction: str = "both", **values: float) -> None:
-        """Set base values (``loss``, ``latency_s``, ``jitter_s``, ``corrupt``)."""
+        """Set base values (``loss``, ``latency_s``, ``jitter_s``, ``corrupt``, ``duplicate``)."""
         for key, value in values.items():
-            if key not in ("loss", "latency_s", "jitter_s", "corrupt"):
+            if key not in ("loss", "latency_s", "jitter_s", "corrupt", "duplicate"):
                 raise ValueError(f"unknown fault setting {key!r}")
-            if value < 0 or (key in ("loss", "corrupt") and value > 1):
+            if value < 0 or (key in ("loss", "corrupt", "duplicate") and value > 1):
                 raise ValueError(f"{key} out of range: {value!r}")
             for d in self.directions(direction):
                 setattr(d, key, float(value))
@@ -192,6 +200,8 @@ class LinkCounters:
     corrupted_down: int = 0  # then counted again below as garbage
     delayed_up: int = 0
     delayed_down: int = 0
+    duplicated_up: int = 0  # delivered twice
+    duplicated_down: int = 0
     garbage: int = 0  # bytes that do not parse: bad CRC, bad prefix, truncated
     unsigned: int = 0  # a protected message without signature
     bad_signature: int = 0  # signed, but not with our key
@@ -284,6 +294,10 @@ class Link:
         if passed is None:
             return []
         data = passed
+        copy = self._duplicate("down", now)
+        if copy is not None:  # a second delivery, due after its own latency draw
+            heapq.heappush(self._inbound, (now + copy, self._inbound_seq, bytes(data), source))
+            self._inbound_seq += 1
         if delay > 0:
             heapq.heappush(self._inbound, (now + delay, self._inbound_seq, bytes(data), source))
             self._inbound_seq += 1
@@ -389,7 +403,20 @@ class Link:
         if passed is None:
             return []
         self.counters.tx_datagrams += 1
-        return [(now + delay, passed)]
+        out = [(now + delay, passed)]
+        copy = self._duplicate("up", now)
+        if copy is not None:
+            out.append((now + copy, passed))
+        return out
+
+    def _duplicate(self, direction: str, now: float) -> float | None:
+        """The delay of a second copy of a datagram that passed, or None (no copy)."""
+        eff = getattr(self.faults, direction).at(now)
+        rng = self._rng[direction]
+        if eff.duplicate <= 0 or rng.random() >= eff.duplicate:
+            return None
+        _bump(self.counters, f"duplicated_{direction}")
+        return _delay(eff, rng)
 
     def _through_faults(self, direction: str, data: bytes,
                         now: float) -> tuple[bytes | None, float]:

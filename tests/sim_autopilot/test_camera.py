@@ -17,10 +17,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavsearch.geo import GridGeo, footprint_cells
-from mavsearch.protocol import CAMERA_FRAME, CameraFrame
+from mavsearch.protocol import ACK_HELLO, CAMERA_FRAME, CameraFrame, encode_camera_ack
 from mavsearch.scenario import load_scenario
 from mavsearch.world import World
-from sim_autopilot.camera import Camera
+from sim_autopilot.camera import KEEP_FRACTION, RESEND_FRACTION, Camera
 from sim_autopilot.links import Link
 from sim_autopilot.mission_clock import MissionClock
 
@@ -195,3 +195,64 @@ def test_a_vehicle_far_off_the_grid_still_gets_frames() -> None:
     [frame] = rig.frames
     assert frame.detections == ()
     assert not (0 <= frame.x < 16 and 0 <= frame.y < 12)
+
+
+def _ack(rig: Rig, n: int) -> None:
+    rig.camera.on_ack(encode_camera_ack(n))
+
+
+def test_a_ground_that_acknowledges_gets_each_frame_until_it_acknowledges_it() -> None:
+    rig = Rig()
+    _ack(rig, ACK_HELLO)  # "I acknowledge frames": from now on they are repeated
+    rig.hook(2000, 0.0, p2=2.0)
+    gap = RESEND_FRACTION * 2.0
+    rig.camera.on_tick(0.0)
+    assert rig.camera.next_due() == pytest.approx(gap)  # the repeat wakes the fleet
+    rig.run(2 * gap + 1e-6, dt=gap / 2)
+    assert [f.frame for f in rig.frames] == [0, 0, 0]  # sent, then again every gap
+    _ack(rig, 0)
+    rig.run(1.9, dt=gap / 2, t=2 * gap + 0.01)
+    assert [f.frame for f in rig.frames] == [0, 0, 0]  # acknowledged: no more copies
+    assert rig.camera.counters.acked == 1 and rig.camera.counters.resent == 2
+
+
+def test_an_unacknowledged_frame_is_given_up_after_half_an_interval() -> None:
+    rig = Rig()
+    _ack(rig, ACK_HELLO)
+    rig.link.faults.set("up", loss=1.0)  # nothing arrives, so nothing is acknowledged
+    rig.hook(2000, 0.0, p2=2.0)
+    rig.run(1.99, dt=0.01)
+    c = rig.camera.counters
+    assert c.frames == 1 and c.never_acked == 1
+    # Every gap within the half interval (the tick's rounding may take the last one).
+    assert round(KEEP_FRACTION / RESEND_FRACTION) - 1 <= c.resent <= round(
+        KEEP_FRACTION / RESEND_FRACTION)
+    assert rig.camera.next_due() == pytest.approx(2.0)  # only the next frame now
+
+
+def test_a_ground_that_never_acknowledges_gets_each_frame_once() -> None:
+    rig = Rig()
+    rig.hook(2000, 0.0, p2=1.0)
+    rig.run(3.0, dt=0.01)
+    assert [f.frame for f in rig.frames] == [0, 1, 2, 3]
+    assert rig.camera.counters.resent == 0
+
+
+def test_a_repeated_start_keeps_the_capture_on_its_schedule() -> None:
+    rig = Rig()
+    rig.hook(2000, 0.0, p2=2.0)
+    rig.run(3.0)  # frames 0 and 1 at 0 s and 2 s
+    retry = mavlink2.MAVLink_command_long_message(1, 1, 2000, 1, 0, 2.0, 0, 0, 0, 0, 0)
+    assert rig.vehicle.command_hooks[2000](retry, 3.0) == mavlink2.MAV_RESULT_ACCEPTED
+    rig.run(4.5, t=3.1)
+    assert [f.time_boot_ms for f in rig.frames] == [0, 2000, 4000]  # not restarted at 3 s
+    # A fresh start (confirmation 0) is a new capture, as before.
+    rig.hook(2000, 5.0, p2=2.0)
+    rig.camera.on_tick(5.0)
+    assert rig.frames[-1].time_boot_ms == 5000
+
+
+def test_a_malformed_ack_is_counted() -> None:
+    rig = Rig()
+    rig.camera.on_ack(b"\x01\x02")
+    assert rig.camera.counters.bad_acks == 1 and not rig.camera.ground_acks
