@@ -10,7 +10,9 @@ Sending: each try waits :data:`COMMAND_WALL_S` of wall time and
 :data:`COMMAND_VEHICLE_S` of the vehicle's; a retry bumps ``confirmation``;
 COMMAND_ACK IN_PROGRESS extends the wait instead of re-sending; replies
 addressed to another ground station are not ours.  Every failure names the
-command (its MAV_CMD name).
+command (its MAV_CMD name).  During the search (``vehicle_s``) each try waits
+that much of the vehicle's own time instead, so a lost reply costs the same
+share of a step whatever the speed-up.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 from mavsearch.fly.handshake import Expectations, HandshakeTimeout, addressed_to, request
-from mavsearch.fly.link import AUTOPILOT_COMPID, VehicleLink, mavlink
+from mavsearch.fly.link import AUTOPILOT_COMPID, REPEAT_FLOOR_S, VehicleLink, mavlink
 
 IN_PROGRESS_LIMIT = 60  # IN_PROGRESS acks that may extend one command's wait
 # Patience per try: this much wall time, and this much of the vehicle's own time (a
@@ -140,10 +142,13 @@ def send_once(link: VehicleLink, cmd: Command) -> None:
 
 async def _acked(link: VehicleLink, expectations: Expectations, command: int,
                  send: Callable[[int], None], timeout_s: float | None, retries: int,
-                 check: bool) -> int:
+                 check: bool, vehicle_s: float | None = None) -> int:
     """Send (retrying) until the final COMMAND_ACK for ``command``; IN_PROGRESS waits on.
-    ``timeout_s`` None: the patient default (wall floor and vehicle time per try)."""
+    ``timeout_s`` None: the patient default (wall floor and vehicle time per try);
+    ``vehicle_s``: each try waits that much of the vehicle's time (``link.wall_for``)."""
     mine = ours(link)
+    if vehicle_s is not None:  # a command of the search: a repeat does no harm
+        timeout_s = link.wall_for(vehicle_s, REPEAT_FLOOR_S)
     patient = timeout_s is None
     ack = await request(expectations, send, "COMMAND_ACK", {"command": command},
                         lambda m: mine(m) and m.result != mavlink.MAV_RESULT_IN_PROGRESS,
@@ -166,10 +171,12 @@ async def send_command(
     timeout_s: float | None = None,
     retries: int = 4,
     check: bool = True,
+    vehicle_s: float | None = None,
 ) -> int:
     """:func:`command_long` for a built :class:`Command`."""
     return await command_long(link, expectations, cmd.command, cmd.params,
-                              timeout_s=timeout_s, retries=retries, check=check)
+                              timeout_s=timeout_s, retries=retries, check=check,
+                              vehicle_s=vehicle_s)
 
 
 async def command_long(
@@ -181,6 +188,7 @@ async def command_long(
     timeout_s: float | None = None,
     retries: int = 4,
     check: bool = True,
+    vehicle_s: float | None = None,
 ) -> int:
     """Send COMMAND_LONG and await its COMMAND_ACK; returns the MAV_RESULT.
 
@@ -195,7 +203,8 @@ async def command_long(
             link.mav.command_long_encode(target, AUTOPILOT_COMPID, command, min(attempt, 255), *p)
         )
 
-    return await _acked(link, expectations, command, send, timeout_s, retries, check)
+    return await _acked(link, expectations, command, send, timeout_s, retries, check,
+                        vehicle_s)
 
 
 async def command_int(
@@ -210,6 +219,7 @@ async def command_int(
     timeout_s: float | None = None,
     retries: int = 4,
     check: bool = True,
+    vehicle_s: float | None = None,
 ) -> int:
     """COMMAND_INT (lat/lon as 1e-7 degrees, no float32 rounding) and its COMMAND_ACK."""
     p = cmd.params[:4]
@@ -220,7 +230,8 @@ async def command_int(
         link.send(link.mav.command_int_encode(target, AUTOPILOT_COMPID, frame, cmd.command, 0, 0,
                                               *p, x, y, alt))
 
-    return await _acked(link, expectations, cmd.command, send, timeout_s, retries, check)
+    return await _acked(link, expectations, cmd.command, send, timeout_s, retries, check,
+                        vehicle_s)
 
 
 # ---------------------------------------------------------------------- parameters
@@ -305,6 +316,7 @@ async def perform(
     patience_s: float = 0.0,
     pause_s: float = 0.2,
     retries: int = 4,
+    vehicle_s: float | None = None,
 ) -> None:
     """Do one of ``alternatives`` (each a sequence of commands), tried in order.
 
@@ -319,7 +331,8 @@ async def perform(
         for steps in alternatives:
             try:
                 for cmd in steps:
-                    await send_command(link, expectations, cmd, retries=retries)
+                    await send_command(link, expectations, cmd, retries=retries,
+                                       vehicle_s=vehicle_s)
                 return
             except CommandFailed as exc:
                 last = exc

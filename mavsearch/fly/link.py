@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from mavsearch.errors import UsageError
+from mavsearch.protocol import TUNNEL_PAYLOAD_MAX
 from mavsearch.signing import ENV_VAR, is_signed, signature_matches
 
 # MAVLink 2 must be chosen before pymavlink loads its dialect module.
@@ -73,6 +74,9 @@ RECONNECT_BACKOFF_S = (0.1, 2.0)  # first and longest wait between TCP attempts
 HELLO_PERIOD_S = 1.0  # udpout: GCS heartbeat until the vehicle answers
 MAX_PENDING_BYTES = 1 << 20  # TCP write backlog beyond which messages are dropped
 UDP_RCVBUF_BYTES = 1 << 20
+RATE_SPAN_S = 1.0  # wall seconds between two samples of a link's clock rate
+WALL_FLOOR_S = 0.05  # a wait in vehicle time is never shorter (scheduling noise) ...
+REPEAT_FLOOR_S = 0.005  # ... unless what it repeats is harmless twice (a nudge, a query)
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink signing epoch
 # Telemetry the planner never reads.  On UDP a datagram that is exactly one of
 # these (PX4 and the emulator send most messages alone) is dropped before
@@ -348,6 +352,10 @@ class VehicleLink:
     vehicle_time_s: float = 0.0
     peer: Address | None = None  # where this vehicle sends from (UDP): we answer there
     twins: tuple[Address, Address] | None = None  # two senders of this system id (UDP)
+    # Vehicle seconds per wall second, measured on this link's own time_boot_ms
+    # (1 until measured): protocol patience is vehicle time (wall_for).
+    rate: float = 1.0
+    _rate_ref: tuple[float, float] | None = None
     _last_peer: Address | None = None
     _vehicle_time_wall: float = 0.0
     _conn: Connection | None = None
@@ -433,10 +441,28 @@ class VehicleLink:
         if isinstance(boot_ms, int) and mtype != "TUNNEL":
             t = boot_ms / 1000.0
             if t >= self.vehicle_time_s or t < self.vehicle_time_s - 10.0:  # a reboot resets it
+                self._measure_rate(now, t)
                 self.vehicle_time_s = t
                 self._vehicle_time_wall = now
         for listener in list(self.listeners):
             listener(msg)
+
+    def _measure_rate(self, wall: float, t: float) -> None:
+        ref = self._rate_ref
+        if ref is None or t < ref[1]:  # the first sample, or a reboot
+            self._rate_ref = (wall, t)
+        elif wall - ref[0] >= RATE_SPAN_S:
+            if t > ref[1]:
+                self.rate = (t - ref[1]) / (wall - ref[0])
+            self._rate_ref = (wall, t)
+
+    def vehicle_now(self) -> float:
+        """The vehicle's clock now: its last time_boot_ms run on at the measured rate."""
+        return self.vehicle_time_s + (time.monotonic() - self._vehicle_time_wall) * self.rate
+
+    def wall_for(self, vehicle_s: float, floor_s: float = WALL_FLOOR_S) -> float:
+        """Wall seconds standing for ``vehicle_s`` of this vehicle's time, at least ``floor_s``."""
+        return max(vehicle_s / max(self.rate, 1e-6), floor_s)
 
     async def wait_heartbeat(self, timeout_s: float) -> bool:
         with contextlib.suppress(TimeoutError):
@@ -478,6 +504,13 @@ class VehicleLink:
             return
         conn, self._conn = self._conn, None
         conn.detach(self)
+
+
+def tunnel_message(link: VehicleLink, payload_type: int, payload: bytes) -> Message:
+    """A TUNNEL of ours (``mavsearch/protocol.py`` payloads) to ``link``'s vehicle."""
+    data = list(payload[:TUNNEL_PAYLOAD_MAX]) + [0] * (TUNNEL_PAYLOAD_MAX - len(payload))
+    return link.mav.tunnel_encode(link.sysid or 0, AUTOPILOT_COMPID, payload_type,
+                                  min(len(payload), TUNNEL_PAYLOAD_MAX), data)
 
 
 class LinkHub:

@@ -14,7 +14,12 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
 - only requests and ACKs addressed to us (target system and component) for
   the mission list count: another ground station's transfer is never answered;
 - the vehicle drives the transfer and re-requests by itself, so after a
-  silence of ``timeout_s`` we re-send MISSION_COUNT, never an item;
+  silence of ``timeout_s`` we re-send MISSION_COUNT; in vehicle time
+  (``vehicle_s``, the search's uploads) shorter silences are nudged first:
+  MISSION_COUNT again while nothing was asked yet, else the item asked for last
+  and the one after it (a vehicle that got the first ignores the copy and takes
+  the next, which it expects; after the last item it repeats its lost
+  MISSION_ACK, as PX4 and our emulator do);
 - MISSION_ACK: ACCEPTED ends it once every item went out (an earlier one is
   a stale ACK of a previous upload); INVALID_SEQUENCE (an item it did not ask
   for) means keep waiting; OPERATION_CANCELLED restarts the upload; any other
@@ -24,11 +29,12 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from mavsearch.fly.handshake import Expectations, HandshakeTimeout, addressed_to, request
-from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink, mavlink
+from mavsearch.fly.link import AUTOPILOT_COMPID, REPEAT_FLOOR_S, Message, VehicleLink, mavlink
 
 MISSION_TYPE = mavlink.MAV_MISSION_TYPE_MISSION
 FRAME_REL_ALT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
@@ -123,6 +129,22 @@ class Upload:
     outcome: str | None = None  # ACCEPTED, RESTART or REJECTED
     why: str = ""  # the MAV_MISSION_RESULT name of a rejection
     heard: int = 0  # messages that were part of this transfer (progress)
+    last_seq: int | None = None  # the item asked for last
+    pushed: set[int] = field(default_factory=set)  # items sent unasked by a nudge
+
+    def nudge(self) -> list[Message]:
+        """What to send again after a short silence (see the module docstring): the
+        count while nothing was asked, else the item asked for last and the one after
+        it (a vehicle whose request for it was lost takes it: PX4 and our emulator
+        accept the item they expect next, asked or not)."""
+        if self.last_seq is None:
+            return [self.count()]
+        out = [self.item_message(self.last_seq)]
+        nxt = self.last_seq + 1
+        if nxt < len(self.items):
+            self.pushed.add(nxt)
+            out.append(self.item_message(nxt))
+        return out
 
     def count(self) -> Message:
         return mavlink.MAVLink_mission_count_message(*self.target, len(self.items), MISSION_TYPE)
@@ -147,11 +169,12 @@ class Upload:
         if seq in self.served:
             self.repeated += 1
         self.served.add(seq)
+        self.last_seq = seq
         return [self.item_message(seq)]
 
     def _ack(self, result: int) -> list[Message]:
         if result == mavlink.MAV_MISSION_ACCEPTED:
-            if len(self.served) == len(self.items):
+            if len(self.served | self.pushed) == len(self.items):
                 self.outcome = ACCEPTED
             # else: the late ACK of a previous upload, not ours
         elif result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
@@ -188,6 +211,8 @@ async def upload_mission(
     timeout_s: float = 1.5,
     retries: int = 4,
     upload_retries: int = 8,
+    vehicle_s: float | None = None,
+    nudge_s: float = 0.1,
 ) -> UploadResult:
     """Upload ``items`` (seq 0 first, as given); returns once ACCEPTED.
 
@@ -197,6 +222,11 @@ async def upload_mission(
     driving; ``retries`` such silences in a row, or ``upload_retries``
     cancellations (a vehicle starved of CPU at a high speed-up times out on
     its own clock: each restart is cheap), fail it with :class:`HandshakeTimeout`.
+    With ``vehicle_s`` the silence is that much of the vehicle's time instead
+    (``link.wall_for``: a wall floor against scheduling noise), and every
+    ``nudge_s`` of its time in silence the transfer is nudged (:meth:`Upload.nudge`):
+    on a lossy link a lost item or final ACK costs a tenth of a second, not a
+    whole restart.
     """
     target = (link.sysid or 0, AUTOPILOT_COMPID)
     me = (link.mav.srcSystem, link.mav.srcComponent)
@@ -216,14 +246,25 @@ async def upload_mission(
         for attempt in range(1, upload_retries + 2):
             up = Upload(items, target, me)
             link.send(up.count())
-            silences = 0
+            silences, quiet = 0, 0.0
             while up.outcome is None:
+                patience = timeout_s if vehicle_s is None else link.wall_for(vehicle_s)
+                short = patience if vehicle_s is None else \
+                    min(link.wall_for(nudge_s, REPEAT_FLOOR_S), patience)
                 wake.clear()
                 heard = up.heard
-                await _wait(wake, timeout_s)
+                began = time.monotonic()
+                await _wait(wake, short)
                 if up.outcome is not None or up.heard != heard:
-                    silences = 0
+                    silences, quiet = 0, 0.0
                     continue
+                quiet += time.monotonic() - began
+                if quiet < patience:
+                    for msg in up.nudge():
+                        resent += 1
+                        link.send(msg)
+                    continue
+                quiet = 0.0
                 silences += 1
                 if silences > retries:
                     raise HandshakeTimeout(
@@ -250,9 +291,12 @@ async def set_current(
     upto: int | None = None,
     timeout_s: float = 0.4,
     retries: int = 4,
+    vehicle_s: float | None = None,
 ) -> Message:
     """MISSION_SET_CURRENT, confirmed by a MISSION_CURRENT naming ``seq`` (or any item up
-    to ``upto``: PX4 runs DO items at once and reports the next one); returns it."""
+    to ``upto``: PX4 runs DO items at once and reports the next one); returns it.
+    With ``vehicle_s`` each try waits that much of the vehicle's time (and at least
+    the link's wall floor) instead of ``timeout_s`` wall seconds."""
     target = link.sysid or 0
     last = seq if upto is None else max(seq, upto)
     return await request(
@@ -260,7 +304,7 @@ async def set_current(
         lambda _n: link.send(link.mav.mission_set_current_encode(target, AUTOPILOT_COMPID, seq)),
         "MISSION_CURRENT",
         predicate=lambda m: seq <= m.seq <= last,
-        timeout_s=timeout_s,
+        timeout_s=timeout_s if vehicle_s is None else link.wall_for(vehicle_s, REPEAT_FLOOR_S),
         retries=retries,
     )
 

@@ -158,3 +158,43 @@ def test_unused_telemetry_is_recognised_from_the_raw_datagram() -> None:
     mav.signing.sign_outgoing = True
     signed = mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)
     assert len(signed) == len(attitude) + 13 and unused_telemetry(signed)
+
+
+def test_a_nudge_repeats_the_asked_item_and_pushes_the_next() -> None:
+    up = mission_protocol.Upload(_plan(2), (1, 1), (255, 190))
+    assert [m.get_type() for m in up.nudge()] == ["MISSION_COUNT"]  # nothing asked yet
+    req = mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0)
+    up.handle(req)
+    assert [m.seq for m in up.nudge()] == [0, 1]  # item 0 again, and item 1 unasked
+    for seq in (2, 3):
+        r = mavlink.MAVLink_mission_request_int_message(255, 190, seq, 0)
+        up.handle(r)
+    assert [m.seq for m in up.nudge()] == [3]  # the last: its MISSION_ACK was lost
+    up.handle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED, 0))
+    assert up.outcome == mission_protocol.ACCEPTED  # item 1 went out pushed, not asked
+
+
+def test_uploads_in_vehicle_time_through_thirty_percent_loss_each_way(
+        emulator_factory: Any, control: Any) -> None:
+    """The search's uploads (vehicle-time patience, nudges): each confirmed, and what the
+    vehicle holds is the last mission sent."""
+    emu = emulator_factory("--control-port", "0", vehicles=1, speed=20.0)
+    assert control(emu, cmd="loss", vehicle=1, rate=0.3)["ok"]
+
+    async def main() -> None:
+        link, exp = await _connect(emu.gcs_ports[0])
+        try:
+            resent = 0
+            for n in (3, 4, 5, 6):
+                res = await mission_protocol.upload_mission(link, _plan(n), vehicle_s=3.0,
+                                                            nudge_s=0.1)
+                assert res.items == 2 * n
+                resent += res.resent
+            assert resent > 0  # the loss was paid for in nudges, not restarts
+            assert control(emu, cmd="restore", vehicle=1)["ok"]
+            back = await _download(link, exp)
+            assert len(back) == 12 and back[-1].x == round(_plan(6)[-1].lat * 1e7)
+        finally:
+            link.close()
+
+    asyncio.run(main())
