@@ -83,6 +83,10 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lookahead", default="straight", choices=("straight", "plan"),
                         help="waypoints uploaded after the decided cell: straight on (default) "
                              "or the rest of the planned sequence")
+    parser.add_argument("--area-margin", type=argtypes.number(0.0, 100_000.0, unit="metres"),
+                        default=200.0, metavar="M",
+                        help="no waypoint is ever sent farther than M metres outside the search "
+                             "area (default 200)")
     parser.add_argument("--link-timeout", type=argtypes.number(0.0, 3600.0, lo_open=True,
                                                                unit="seconds"),
                         default=3.0, metavar="S",
@@ -156,6 +160,7 @@ def options_from(args: argparse.Namespace, scenario: Any, endpoints: list[Any],
                       link_timeout_s=args.link_timeout, lost_wait_s=args.lost_wait,
                       connect_timeout_s=args.connect_timeout,
                       steps=args.steps, on_exit=args.on_exit, lookahead=args.lookahead,
+                      area_margin_m=args.area_margin,
                       require_signed=getattr(args, "require_signing", False))
 
 

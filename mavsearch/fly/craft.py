@@ -15,8 +15,14 @@ from dataclasses import dataclass, field, replace
 from mavsearch.core.agent import Agent, Decision
 from mavsearch.fly.autopilots import Autopilot
 from mavsearch.fly.handshake import Expectations
-from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink
-from mavsearch.protocol import CAMERA_FRAME, CameraFrame, PayloadError
+from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink, tunnel_message
+from mavsearch.protocol import (
+    CAMERA_ACK,
+    CAMERA_FRAME,
+    CameraFrame,
+    PayloadError,
+    encode_camera_ack,
+)
 
 # Link states shown to the operator.
 CONNECTING, READY, SEARCHING, LOST, DONE = "connecting", "ready", "searching", "lost", "done"
@@ -56,6 +62,9 @@ class Craft:
     uploads: int = 0
     upload_retries: int = 0
     upload_failures: int = 0
+    uploads_skipped: int = 0  # plans its confirmed mission already flew (dispatch.py)
+    plans_superseded: int = 0  # plans replaced by a newer one before they were sent
+    refused_outside: int = 0  # missions not sent: a waypoint outside the area's margin
     lost_count: int = 0
     rejoined_count: int = 0
     lost_since_step: int | None = None
@@ -75,6 +84,7 @@ class Craft:
     stale_frames: int = 0
     no_frames_noted: bool = False  # said once: camera started, no frame came
     camera_frames: int = 0  # frames its own camera sent, ever (not only those kept)
+    duplicate_frames: int = 0  # copies of a frame already in (a repeat for a lost ack)
     on_radio: Callable[[int, Message], None] | None = None
     on_frame: Callable[[Craft, CameraFrame], None] | None = None
     got_position: asyncio.Event = field(default_factory=asyncio.Event)
@@ -124,6 +134,9 @@ class Craft:
                 except PayloadError:
                     self.frame_garbage += 1
                     return
+                # Every copy is acknowledged (our last ack may have been lost); the
+                # camera repeats a frame until it is (docs/protocol.md).
+                self.ack_frame(frame.frame)
                 self.camera_frames += 1
                 on_clock = self.on_swarm_clock(frame)
                 if on_clock is None:
@@ -132,6 +145,10 @@ class Craft:
                 self.add_frame(on_clock)
             elif self.on_radio is not None:
                 self.on_radio(self.index, msg)
+
+    def ack_frame(self, n: int) -> None:
+        """CAMERA_ACK for frame ``n`` as its camera numbered it (ACK_HELLO: none yet)."""
+        self.link.send(tunnel_message(self.link, CAMERA_ACK, encode_camera_ack(n)))
 
     def on_swarm_clock(self, frame: CameraFrame) -> CameraFrame | None:
         """The frame numbered by decision step, None if from before our camera start."""
@@ -145,7 +162,9 @@ class Craft:
         return frame if n == frame.frame else replace(frame, frame=n)
 
     def add_frame(self, frame: CameraFrame) -> None:
-        if frame.frame not in self.frames:
+        if frame.frame in self.frames:
+            self.duplicate_frames += 1
+        else:
             self.frames[frame.frame] = frame
             if self.on_frame is not None:
                 self.on_frame(self, frame)

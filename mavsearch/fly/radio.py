@@ -11,6 +11,14 @@ taken at; one that arrives after its step was decided is fused the next step
 and counted as late.  Garbage (chunks that do not fit, states that do not
 decode) is dropped and counted.
 
+On a lossy link one broadcast reaches a neighbour only if both its own
+downlink and the neighbour's uplink carry it.  fly is the ground side of
+every vehicle, so it sees which snapshots each receiver got: within the
+step's budget (:meth:`MeshRadio.exchange`) a snapshot that an expected
+receiver (in range by the planned cells and R) has not got is broadcast
+again, ``REBROADCASTS`` times a budget at most (``rebroadcasts``); copies that
+arrive twice are counted (``duplicates``) and kept once.
+
 ``local`` (autopilots without an emulated radio): who hears whom is decided
 inside the planner from the vehicles' reported cells and the scenario's
 R(k·step_s), exactly as ``simulate`` does (Eq. 26-27,
@@ -32,11 +40,10 @@ import numpy as np
 
 from mavsearch.core.agent import SharedState, SharedStateError
 from mavsearch.core.comm import comm_matrix
-from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink
+from mavsearch.fly.link import Message, VehicleLink, tunnel_message
 from mavsearch.protocol import (
     RADIO_RX,
     RADIO_TX,
-    TUNNEL_PAYLOAD_MAX,
     PayloadError,
     Reassembler,
     chunk_message,
@@ -44,11 +51,7 @@ from mavsearch.protocol import (
 )
 from mavsearch.swarm.exchange import EXCHANGES, Delivery, register_exchange
 
-
-def tunnel_message(link: VehicleLink, payload_type: int, payload: bytes) -> Message:
-    data = list(payload[:TUNNEL_PAYLOAD_MAX]) + [0] * (TUNNEL_PAYLOAD_MAX - len(payload))
-    return link.mav.tunnel_encode(link.sysid or 0, AUTOPILOT_COMPID, payload_type,
-                                  min(len(payload), TUNNEL_PAYLOAD_MAX), data)
+REBROADCASTS = 6  # rounds of rebroadcasting within one step's budget, at most
 
 
 @dataclass
@@ -59,6 +62,9 @@ class RadioCounters:
     bytes_received: int = 0
     late: int = 0  # arrived after their step was decided: fused one step late
     garbage: int = 0  # chunks or snapshots that did not decode
+    rebroadcasts: int = 0  # snapshots sent again for a receiver that had not got them
+    duplicates: int = 0  # a snapshot a receiver already had (a rebroadcast's copy)
+    missing: int = 0  # expected (receiver, sender) pairs still missing at the budget's end
 
     @property
     def bytes_per_message(self) -> float:
@@ -82,14 +88,17 @@ class MeshRadio:
 
     mode = "mesh"
 
-    def broadcast(self, link: VehicleLink, state: SharedState) -> int:
+    def broadcast(self, link: VehicleLink, state: SharedState, again: bool = False) -> int:
         """Send ``state`` out through its own vehicle's radio; returns bytes sent."""
         data = state.to_bytes()
         sent = 0
         for chunk in chunk_message(state.step, data):
             link.send(tunnel_message(link, RADIO_TX, chunk))
             sent += len(chunk)
-        self.counters.messages_sent += 1
+        if again:
+            self.counters.rebroadcasts += 1
+        else:
+            self.counters.messages_sent += 1
         self.counters.bytes_sent += sent
         return sent
 
@@ -113,9 +122,13 @@ class MeshRadio:
                 or not (0 <= state.cell[0] < self.shape[0] and 0 <= state.cell[1] < self.shape[1])):
             self.counters.garbage += 1
             return
+        box = self._inbox.setdefault(receiver, [])
+        if any(s.index == state.index and s.step == state.step for s in box):
+            self.counters.duplicates += 1
+            return
         self.counters.messages_received += 1
         self.counters.bytes_received += len(whole)
-        self._inbox.setdefault(receiver, []).append(state)
+        box.append(state)
 
     def senders_of(self, receiver: int, step: int) -> set[int]:
         return {s.index for s in self._inbox.get(receiver, []) if s.step == step}
@@ -167,6 +180,7 @@ class MeshExchange:
         self.links: dict[int, VehicleLink] = {}
         self._expect = np.zeros((n, n), dtype=bool)
         self._alive = np.zeros(n, dtype=bool)
+        self._snaps: dict[int, SharedState] = {}
         self.sent_now = 0  # bytes sent this step
 
     def join(self, index: int, link: VehicleLink) -> Callable[[int, Message], None]:
@@ -176,20 +190,41 @@ class MeshExchange:
 
     def post(self, k: int, snaps: dict[int, SharedState], cells: np.ndarray,
              alive: np.ndarray, range_m: float) -> None:
+        self._snaps = dict(snaps)
         self.sent_now = sum(self.radio.broadcast(self.links[i], s) for i, s in snaps.items())
         # Who we expect to hear, from the cells and R: a bounded wait, never more.
         self._expect = comm_matrix(cells, range_m, self.cell_m, alive)
         self._alive = np.asarray(alive, dtype=bool)
 
+    def _lacking(self, k: int) -> set[int]:
+        """Senders whose step-k snapshot some live expected receiver has not got."""
+        return {int(j) for i in np.flatnonzero(self._alive)
+                for j in np.flatnonzero(self._expect[i]).tolist()
+                if j in self._snaps and j not in self.radio.senders_of(int(i), k)}
+
     async def settle(self, k: int) -> None:
+        """Wait (a quarter of a step of vehicle time, 20 ms .. 1 s of wall) until every
+        live receiver has the step-k snapshot of each sender expected in range; every
+        ``budget / REBROADCASTS`` what some expected receiver still lacks goes out again."""
         budget = min(max(0.25 * self.step_s / self.speed(), 0.02), 1.0)
         deadline = time.monotonic() + budget
-        live = np.flatnonzero(self._alive)
-        while time.monotonic() < deadline:
-            if all(set(np.flatnonzero(self._expect[i]).tolist())
-                   <= self.radio.senders_of(int(i), k) for i in live):
-                break
-            await asyncio.sleep(0.002)
+        gap = budget / REBROADCASTS
+        next_round = time.monotonic() + gap
+        while True:
+            lacking = self._lacking(k)
+            now = time.monotonic()
+            if not lacking or now >= deadline:
+                self.radio.counters.missing += sum(
+                    1 for i in np.flatnonzero(self._alive)
+                    for j in np.flatnonzero(self._expect[i]).tolist()
+                    if j in self._snaps and j not in self.radio.senders_of(int(i), k))
+                return
+            if now >= next_round:
+                for j in sorted(lacking):
+                    self.sent_now += self.radio.broadcast(self.links[j], self._snaps[j],
+                                                          again=True)
+                next_round = now + gap
+            await asyncio.sleep(min(0.002, gap / 4))
 
     def collect(self, k: int, alive: np.ndarray) -> Delivery:
         n = len(alive)
@@ -208,8 +243,12 @@ class MeshExchange:
 
     def totals(self) -> dict[str, Any]:
         """The exchange's counters for the report."""
-        return {"radio_bytes_per_message": round(self.radio.counters.bytes_per_message, 1),
-                "radio_late": self.radio.counters.late, "radio_garbage": self.radio.dropped}
+        c = self.radio.counters
+        return {"radio_bytes_per_message": round(c.bytes_per_message, 1),
+                "radio_late": c.late, "radio_garbage": self.radio.dropped,
+                # What a lossy link cost the map exchange (module docstring).
+                "radio_rebroadcasts": c.rebroadcasts, "radio_duplicates": c.duplicates,
+                "radio_missing": c.missing}
 
 
 MODES = tuple(EXCHANGES)  # every registered exchange, local and mesh

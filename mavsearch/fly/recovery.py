@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -28,6 +29,7 @@ from mavsearch.fly.handshake import HandshakeTimeout, request
 from mavsearch.fly.launch import FlyError, launch
 from mavsearch.fly.link import mavlink
 from mavsearch.fly.mission_protocol import MissionRejected
+from mavsearch.protocol import ACK_HELLO
 
 if TYPE_CHECKING:
     from mavsearch.fly.runner import Runner
@@ -35,6 +37,9 @@ if TYPE_CHECKING:
 MAV_CMD_IMAGE_START_CAPTURE = 2000
 MAV_CMD_IMAGE_STOP_CAPTURE = 2001
 CAMERA_LEAD = 0.02  # of a step: the camera command is sent this much before the step time
+CAMERA_START_TRIES = 12  # IMAGE_START_CAPTURE tries before a vehicle counts as camera-less
+CAMERA_TRY_STEPS = 0.1  # of a step (vehicle time): how long each try waits for its answer
+CAMERA_TRY_FLOOR_S = 0.2  # and at least this much wall time (a starved ground station)
 
 
 async def stop_camera(craft: Craft) -> int | None:
@@ -75,6 +80,47 @@ async def establish(craft: Craft) -> None:
     craft.frames.clear()
     craft.camera_since_s = None  # frames from a capture not ours are dropped
     craft.mission_t0_s = None
+
+
+async def start_camera(craft: Craft, step_s: float, *, tries: int = CAMERA_START_TRIES,
+                       try_s: float | None = None) -> int | None:
+    """IMAGE_START_CAPTURE (interval ``step_s``) until it is answered: the MAV_RESULT, or
+    None if nothing came back after ``tries``.
+
+    One lost reply concludes nothing: each try waits ``try_s`` of the vehicle's time
+    (default a tenth of a step) for its COMMAND_ACK, and a camera frame stamped after
+    the first try counts as ACCEPTED (the camera runs, its ACK was lost).  Retries
+    carry ``confirmation`` > 0, which our camera answers without restarting the
+    capture.  First a CAMERA_ACK hello, so the camera repeats frames until we
+    acknowledge them.
+    """
+    link, exp = craft.link, craft.expectations
+    wait_s = CAMERA_TRY_STEPS * step_s if try_s is None else try_s
+    since = len(craft.frames)  # frames of this capture (on our clock: camera_since_s)
+    for _ in range(3):  # three copies: one is enough (a lossy link loses some)
+        craft.ack_frame(ACK_HELLO)
+    for attempt in range(tries):
+        fut = exp.expect("COMMAND_ACK", {"command": MAV_CMD_IMAGE_START_CAPTURE},
+                         commands.ours(link))
+        link.send(link.mav.command_long_encode(
+            link.sysid or 0, 1, MAV_CMD_IMAGE_START_CAPTURE, min(attempt, 255),
+            *commands.image_start_capture(step_s).params))
+        end, floor = link.vehicle_now() + wait_s, time.monotonic() + CAMERA_TRY_FLOOR_S
+        try:
+            while not fut.done() and len(craft.frames) == since:
+                if link.vehicle_now() >= end and time.monotonic() >= floor:
+                    break
+                await asyncio.sleep(min(link.wall_for(wait_s) / 10, 0.05))
+        finally:
+            if not fut.done():
+                fut.cancel()
+        if not fut.cancelled() and fut.done():
+            ack = fut.result()
+            if ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
+                return int(ack.result)
+        if len(craft.frames) != since:
+            return mavlink.MAV_RESULT_ACCEPTED  # its frames say so: our ACK was lost
+    return None
 
 
 async def start_camera_at_step(craft: Craft, vehicle_now: Callable[[Craft], float],

@@ -152,6 +152,9 @@ def rebuild(records: list[dict[str, Any]]) -> tuple[RunResult, dict[str, Any]]:
         "radio_bytes_per_message": end["radio_bytes_per_message"] if end else None,
         "radio_late": end["radio_late"] if end else 0,
         "radio_garbage": end["radio_garbage"] if end else 0,
+        "radio_rebroadcasts": end.get("radio_rebroadcasts", 0) if end else 0,
+        "radio_duplicates": end.get("radio_duplicates", 0) if end else 0,
+        "radio_missing": end.get("radio_missing", 0) if end else 0,
         "link_events": events,
         "vehicles": end["vehicles"] if end else _vehicles_from(records, run, last),
     }
@@ -175,7 +178,7 @@ def _vehicles_from(records: list[dict[str, Any]], run: dict[str, Any],
         events = Counter(r["event"] for r in records if r["kind"] == "link" and r.get("report")
                          and r.get("vehicle") == v["vehicle"])
         out.append({**v, "status": last["status"][i] if last else "connecting",
-                    "uploads": sum("failed" not in u for u in ups),
+                    "uploads": sum("items" in u or "reposition" in u for u in ups),
                     "upload_failures": sum("failed" in u for u in ups),
                     "lost": events["lost"], "rejoined": events["rejoined"],
                     "relaunched": events["relaunched"], "last_heard_mission_s": None})

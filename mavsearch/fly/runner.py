@@ -102,6 +102,7 @@ class FlyOptions:
     steps: int | None = None
     on_exit: str = "loiter"
     lookahead: str = "straight"  # waypoints after the decided cell: "straight" or "plan"
+    area_margin_m: float = 200.0  # no waypoint sent farther than this outside the area
 
 
 @dataclass
@@ -493,11 +494,9 @@ class Runner:
         for c in self.crafts:  # frames stamped before this are not of our search
             c.camera_since_s = c.link.vehicle_time_s  # its clock when last heard: <= now
             c.mission_t0_s = None
-        results = await asyncio.gather(
-            *(commands.send_command(c.link, c.expectations,
-                                    commands.image_start_capture(step_s), check=False)
-              for c in self.crafts),
-            return_exceptions=True)
+        # Retried in vehicle time; a lost ACK followed by frames is a started camera.
+        results = await asyncio.gather(*(recovery.start_camera(c, step_s) for c in self.crafts),
+                                       return_exceptions=True)
         self._clock_start = [self.swarm.to_vehicle(c.index, 0.0, time.monotonic())
                              for c in self.crafts]
         # fly takes frames only over MAVLink: a vehicle without our camera (a
@@ -522,7 +521,8 @@ class Runner:
         if self.exchange.name == "local":
             self.note("radio local: map sharing is gated inside the planner by the vehicles' "
                       "reported cells and the scenario's R(t), not by a real radio")
-        dispatcher = Dispatcher(sc, self.geo, self.log, self.opt.dispatch, self.opt.lookahead)
+        dispatcher = Dispatcher(sc, self.geo, self.log, self.opt.dispatch, self.opt.lookahead,
+                                self.opt.area_margin_m)
         self._dispatcher = dispatcher
         for c in self.crafts:
             self.resume_dispatch(c)
@@ -924,6 +924,8 @@ def vehicle_facts(c: Craft) -> dict[str, object]:
         "vehicle": c.number, "url": c.link.url, "sysid": c.link.sysid,
         "autopilot": c.dialect.name, "status": c.status, "uploads": c.uploads,
         "upload_retries": c.upload_retries, "upload_failures": c.upload_failures,
+        "uploads_skipped": c.uploads_skipped, "plans_superseded": c.plans_superseded,
+        "refused_outside": c.refused_outside, "duplicate_frames": c.duplicate_frames,
         "lost": c.lost_count, "rejoined": c.rejoined_count, "relaunched": c.relaunches,
         "reboots": c.boots, "garbage": c.link.counters.garbage, "dropped": c.dropped,
         "skipped_unused": c.link.counters.skipped, "stale_frames": c.stale_frames,

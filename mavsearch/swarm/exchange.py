@@ -107,4 +107,5 @@ class LocalExchange:
         return {"bytes": sum(len(s.to_bytes()) for s in snaps.values()) if fused else 0}
 
     def totals(self) -> dict[str, Any]:
-        return {"radio_bytes_per_message": None, "radio_late": 0, "radio_garbage": 0}
+        return {"radio_bytes_per_message": None, "radio_late": 0, "radio_garbage": 0,
+                "radio_rebroadcasts": 0, "radio_duplicates": 0, "radio_missing": 0}
