@@ -108,6 +108,8 @@ CASES: list[tuple[str, str, Callable[[Path], str] | None, list[str], str]] = [
     # fly
     ("fly-link-timeout-nan", "fly", _demo, ["--link-timeout", "nan"], "--link-timeout"),
     ("fly-link-timeout-zero", "fly", _demo, ["--link-timeout", "0"], "--link-timeout"),
+    ("fly-area-margin-nan", "fly", _demo, ["--area-margin", "nan"], "--area-margin"),
+    ("demo-area-margin-negative", "demo", _demo, ["--area-margin", "-1"], "--area-margin"),
     ("fly-connect-timeout-inf", "fly", _demo, ["--connect-timeout", "inf"], "--connect-timeout"),
     ("fly-connect-timeout-nan", "fly", _demo, ["--connect-timeout", "nan"], "--connect-timeout"),
     ("fly-steps-past-the-mission", "fly", _demo, ["--steps", "1000000000000"], "--steps"),
