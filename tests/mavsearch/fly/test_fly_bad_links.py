@@ -1,0 +1,196 @@
+"""Whole short searches through broken links and a meddling ground station.
+
+Each flies the demo (shortened) with ``mavsearch fly`` against the emulator
+over loopback UDP, the faults acting on the real datagrams (the scenario's
+``[[faults]]``, or the control port), and checks what flying controls: every
+decision the live vehicles could make was made, the others never waited for
+a missing one, what came back rejoined, and the report says what happened and
+when.  docs/reliability.md, "Bad links", has the figures of the longer runs.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+from test_fly_loss import plans_resolved
+from test_fly_missions import decisions, fly, variant
+
+STEPS = 40
+
+
+def flight_with(emulator_factory: Any, tmp_path: Path, faults: str, *args: str,
+                steps: int = STEPS) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    return fly(emulator_factory, variant(tmp_path, steps=steps, faults=faults),
+               tmp_path / "out", *args)
+
+
+def link_events(records: list[dict[str, Any]], vehicle: int) -> list[tuple[str, int]]:
+    return [(r["event"], r["step"]) for r in records if r["kind"] == "link"
+            and r.get("vehicle") == vehicle and r["event"] in ("lost", "rejoined")]
+
+
+@pytest.mark.xdist_group("fast-clock-flights")
+def test_half_a_second_of_jittered_latency_and_one_percent_corruption(
+        emulator_factory: Any, tmp_path: Path) -> None:
+    faults = "".join(f"""
+[[faults]]
+kind = "link_latency"
+vehicle = {v}
+latency_ms = 500.0
+jitter_ms = 200.0
+
+[[faults]]
+kind = "link_corrupt"
+vehicle = {v}
+rate = 0.01
+""" for v in (1, 2, 3))
+    summary, records = flight_with(emulator_factory, tmp_path, faults)
+    f = summary["fly"]
+    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    assert len(decisions(records)) >= 3 * STEPS - 3 and f["missed_frames"] <= 3
+    assert not [e for v in (1, 2, 3) for e in link_events(records, v)]  # nobody lost
+    assert sum(v["garbage"] for v in f["vehicles"]) > 0  # the corruption, counted
+    for v in f["vehicles"]:
+        # An upload here takes about a step and a half (a round trip per item): newer
+        # plans supersede older ones, and the last few are still on their way.
+        assert plans_resolved(records, v["vehicle"], STEPS, tail=6) == []
+
+
+@pytest.mark.xdist_group("fast-clock-flights")
+def test_every_link_cut_at_once_then_restored_everyone_rejoins(
+        emulator_factory: Any, tmp_path: Path) -> None:
+    # Steps 12-23 (60-120 s of mission time): nothing passes either way on any link.
+    # (A link is lost after --link-timeout of vehicle time and at least a wall second:
+    # at 40x that is 40 s, so a shorter cut of every link is only steps nobody flew.)
+    faults = "".join(f"""
+[[faults]]
+kind = "link_cut"
+vehicle = {v}
+start_s = 60.0
+end_s = 120.0
+""" for v in (1, 2, 3))
+    summary, records = flight_with(emulator_factory, tmp_path, faults, "--link-timeout", "1")
+    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    assert summary["failures"] == [] and summary["alive_end"] == 3
+    dec = decisions(records)
+    for v in (1, 2, 3):
+        ev = link_events(records, v)
+        assert [e for e, _ in ev][:2] == ["lost", "rejoined"], ev
+        lost_at, back_at = ev[0][1], ev[1][1]
+        assert 12 <= lost_at <= 23 and lost_at < back_at <= 27
+        after = range(back_at + 1, STEPS)
+        assert sum((k, v) in dec for k in after) >= len(after) - 2  # searching again
+        assert plans_resolved(records, v, STEPS) == []
+    # Back together, they share maps again (the radio carries their snapshots).
+    assert sum(int(r["fusions"]) for r in records if r["kind"] == "exchange"
+               and r["step"] > 28) > 0
+    assert summary["coverage_curve"][-1] > summary["coverage_curve"][27]
+
+
+@pytest.mark.xdist_group("fast-clock-flights")
+def test_a_vehicle_failing_while_its_uploads_struggle_the_others_fly_on(
+        emulator_factory: Any, tmp_path: Path) -> None:
+    # Vehicle 2's link loses 40 % each way, so an upload to it takes a good part of
+    # every step; it dies at 102.5 s, in the middle of a step (and of an upload).
+    faults = """
+[[faults]]
+kind = "link_loss"
+vehicle = 2
+rate = 0.4
+
+[[faults]]
+kind = "vehicle_failure"
+vehicle = 2
+at_s = 102.5
+"""
+    summary, records = flight_with(emulator_factory, tmp_path, faults, "--link-timeout", "1")
+    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    failed = {f["vehicle"]: f["time_s"] for f in summary["failures"]}
+    assert set(failed) == {2} and failed[2] == pytest.approx(102.5, abs=1.5)
+    dec = decisions(records)
+    # The others never waited for it (a starved machine may miss a frame or two).
+    assert sum((k, 1) in dec and (k, 3) in dec for k in range(STEPS)) >= STEPS - 2
+    assert not any((k, 2) in dec for k in range(22, STEPS))
+    lost = [r for r in records if r["kind"] == "link" and r.get("event") == "lost"]
+    # Lost after --link-timeout and at least a wall second (40 s of mission at 40x).
+    assert [r["vehicle"] for r in lost] == [2] and 20 <= lost[0]["step"] <= 32
+
+
+def _meddle(port: int, stop: threading.Event, sent: list[int]) -> None:
+    """A second ground station (system 200) on the vehicle's own port: reads its
+    parameters, downloads its mission and asks for messages, 20 times a second."""
+    mav = M.MAVLink(None, srcSystem=200, srcComponent=190)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        while not stop.is_set():
+            for msg in (M.MAVLink_command_long_message(2, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                       M.MAVLINK_MSG_ID_HOME_POSITION,
+                                                       0, 0, 0, 0, 0, 0),
+                        M.MAVLink_param_request_read_message(2, 1, b"MPC_XY_VEL_MAX", -1),
+                        M.MAVLink_mission_request_list_message(2, 1, 0)):
+                s.sendto(msg.pack(mav), ("127.0.0.1", port))
+                sent[0] += 1
+            time.sleep(0.05)
+
+
+@pytest.mark.xdist_group("fast-clock-flights")
+def test_a_second_ground_station_talking_to_a_vehicle_does_not_stop_the_search(
+        emulator_factory: Any, tmp_path: Path) -> None:
+    scen = variant(tmp_path, steps=STEPS)
+    emu = emulator_factory(vehicles=3, speed=40.0, scenario=scen)
+    stop, sent = threading.Event(), [0]
+    meddler = threading.Thread(target=_meddle, args=(emu.vehicle_ports[1], stop, sent),
+                               daemon=True)
+    meddler.start()
+    try:
+        summary, records = _fly_on(emu, scen, tmp_path / "out")
+    finally:
+        stop.set()
+        meddler.join(timeout=10)
+    assert sent[0] > 100
+    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    assert len(decisions(records)) >= 3 * STEPS - 3
+    assert not link_events(records, 2)  # the vehicle it talked to was never lost
+    assert plans_resolved(records, 2, STEPS) == []
+
+
+def _fly_on(emu: Any, scen: Path, out: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    import json
+    import subprocess
+    import sys
+
+    from test_fly_missions import REPO
+
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scen),
+         "--json", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+    return json.loads(proc.stdout), records
+
+
+@pytest.mark.xdist_group("fast-clock-flights")
+def test_duplicated_and_reordered_datagrams_on_every_link(emulator_factory: Any,
+                                                          control: Any, tmp_path: Path) -> None:
+    scen = variant(tmp_path, steps=STEPS)
+    emu = emulator_factory("--control-port", "0", vehicles=3, speed=40.0, scenario=scen)
+    for v in (1, 2, 3):
+        # A third of all datagrams twice; 0-0.4 s of latency reorders them.
+        control(emu, cmd="duplicate", vehicle=v, rate=0.33)
+        control(emu, cmd="latency", vehicle=v, ms=200, jitter_ms=200)
+    summary, records = _fly_on(emu, scen, tmp_path / "out")
+    f = summary["fly"]
+    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    assert len(decisions(records)) >= 3 * STEPS - 3 and f["missed_frames"] <= 3
+    assert sum(v["duplicate_frames"] for v in f["vehicles"]) > 0  # kept once, counted
+    counters = control(emu, cmd="counters")["links"]
+    assert all(c["duplicated_up"] > 0 and c["duplicated_down"] > 0 for c in counters.values())
+    for v in (1, 2, 3):
+        assert plans_resolved(records, v, STEPS) == []
