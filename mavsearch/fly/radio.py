@@ -14,7 +14,7 @@ decode) is dropped and counted.
 On a lossy link one broadcast reaches a neighbour only if both its own
 downlink and the neighbour's uplink carry it.  fly is the ground side of
 every vehicle, so it sees which snapshots each receiver got: within the
-step's budget (:meth:`MeshRadio.exchange`) a snapshot that an expected
+step's budget (:meth:`MeshExchange.settle`) a snapshot that an expected
 receiver (in range by the planned cells and R) has not got is broadcast
 again, ``REBROADCASTS`` times a budget at most (``rebroadcasts``); copies that
 arrive twice are counted (``duplicates``) and kept once.
