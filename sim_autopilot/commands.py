@@ -142,8 +142,8 @@ def _arm(v: Vehicle, c: Command, now: float) -> int:
 
 
 def _takeoff(v: Vehicle, c: Command, now: float) -> int:
-    if not v.armed:
-        return M.MAV_RESULT_DENIED
+    # PX4 takes NAV_TAKEOFF disarmed too: into AUTO.TAKEOFF with the altitude kept; the
+    # vehicle climbs once armed (docs/emulator.md).  ArduPilot's personality screens it.
     v.takeoff_alt = v._alt_rel(c.p[6], c.frame, v.params["MIS_TAKEOFF_ALT"])
     v._set_mode(modes.AUTO_TAKEOFF, now)
     return _OK

@@ -70,6 +70,8 @@ class Personality:
     def __init__(self, vehicle_type: str, strict: bool = False) -> None:
         self.fixed_wing = vehicle_type == "fixed-wing"
         self.strict = strict
+        self.armed_at: float | None = None  # vehicle time of the last arming
+        self.flew_since_arming = False
 
     # ------------------------------------------------------------ parameters
 
@@ -209,7 +211,22 @@ class Personality:
         """REQUEST_DATA_STREAM: PX4 ignores it."""
 
     def tick(self, v: Vehicle, now: float) -> None:
-        """Time-driven autopilot state (ArduPilot's EKF)."""
+        """Time-driven autopilot state: strict PX4's preflight auto-disarm (Commander:
+        armed and not taken off for COM_SPOOLUP_TIME + COM_DISARM_PRFLT of its time,
+        it disarms, "Disarmed by auto preflight disarming")."""
+        if not v.armed:
+            self.armed_at = None
+            return
+        if self.armed_at is None:
+            self.armed_at, self.flew_since_arming = now, False
+        self.flew_since_arming = self.flew_since_arming or v.kin.airborne
+        limit = v.params["COM_DISARM_PRFLT"]
+        if self.strict and limit > 0 and not self.flew_since_arming and \
+                now - self.armed_at > v.params["COM_SPOOLUP_TIME"] + limit:
+            v.armed = False
+            self.armed_at = None
+            v.statustext(M.MAV_SEVERITY_INFO, "Disarmed by auto preflight disarming")
+            v._announce(now)
 
 
 # ================================================================ ArduPilot

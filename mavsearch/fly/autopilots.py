@@ -93,6 +93,14 @@ class Autopilot:
         return False
 
     @property
+    def takeoff_before_arm(self) -> bool:
+        """The take-off command goes before arming: PX4 accepts NAV_TAKEOFF disarmed (its
+        commander switches to AUTO.TAKEOFF, its navigator keeps the altitude) and climbs
+        the moment it is armed, so no gap is left in which it disarms itself for not
+        taking off (COM_DISARM_PRFLT, 10 s of its time: 2 s of wall time at x5)."""
+        return False
+
+    @property
     def yaw_unchanged(self) -> float:
         """The yaw parameter for "keep the heading mode": NaN by the spec, 0 where NaN kills."""
         return math.nan if self.nan_tolerant else 0.0
@@ -152,6 +160,10 @@ class Px4(Autopilot):
     name: str = "PX4"
     supports_loiter_radius: bool = True
     takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
+
+    @property
+    def takeoff_before_arm(self) -> bool:
+        return True
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         main = (custom_mode >> 16) & 0xFF

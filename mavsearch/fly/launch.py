@@ -223,13 +223,23 @@ async def arm_when_ready(craft: Craft, ready: Readiness, say: Callable[[str], No
     shown: list[str] | None = None
     refused = ""
     while True:
+        if craft.armed:
+            return  # its HEARTBEAT says so, whatever became of the ACK
         blockers = ready.blockers()
         if ready.may_try():
-            result = await commands.send_command(link, exp, d.arm(), check=False)
+            try:
+                result = await commands.send_command(link, exp, d.arm(), check=False)
+            except HandshakeTimeout as exc:
+                # A loaded SITL's ACK can be late or lost (PX4 queues only 4 acks per
+                # link); its HEARTBEAT's armed flag answers as well.  Ask again.
+                if craft.armed:
+                    return
+                refused, result = str(exc), None
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return
-            refused = f"ARM -> {commands.result_name(result)}"
-            await vehicle_sleep(craft, 0.5)  # its pre-arm STATUSTEXT follows the ACK
+            if result is not None:
+                refused = f"ARM -> {commands.result_name(result)}"
+                await vehicle_sleep(craft, 0.5)  # its pre-arm STATUSTEXT follows the ACK
             blockers = ready.blockers() or [refused]
         if blockers != shown:
             shown = blockers
@@ -292,13 +302,19 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
                     await commands.param_set(link, exp, name, value, retries=2)
                     if old is not None:
                         held.append((name, old))
+            takeoff = d.takeoff(pos.alt_amsl_m - pos.rel_alt_m, spec.altitude_m)
+            told = False
+            if d.takeoff_before_arm:
+                # PX4: into AUTO.TAKEOFF while disarmed; arming then climbs at once.
+                with contextlib.suppress(commands.CommandFailed, HandshakeTimeout):
+                    await commands.send_command(link, exp, takeoff)
+                    told = True
             await arm_when_ready(craft, ready, say, READY_LIMIT_S, timeout_s)
             if d.takeoff_by_mission:
                 items = [takeoff_item(pos.lat, pos.lon, spec.altitude_m), *items]
                 await fly_mission(craft, items, start=True)
-            else:
-                await commands.send_command(link, exp, d.takeoff(pos.alt_amsl_m - pos.rel_alt_m,
-                                                                  spec.altitude_m))
+            elif not told:
+                await commands.send_command(link, exp, takeoff)
             await until(lambda: craft.position is not None
                         and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
                         f"vehicle {craft.number} did not reach its altitude", craft, climb_s,

@@ -80,13 +80,26 @@ REPEAT_FLOOR_S = 0.005  # ... unless what it repeats is harmless twice (a nudge,
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink signing epoch
 # Telemetry the planner never reads.  On UDP a datagram that is exactly one of
 # these (PX4 and the emulator send most messages alone) is dropped before
-# pymavlink decodes it: at 100x they are two thirds of all traffic.
+# pymavlink decodes it: at 100x they are two thirds of all traffic.  PX4's onboard
+# link (UDP 14540+N) also streams its estimator and controller state: at x5 about
+# 2000 messages a second per vehicle, three quarters of them in this list (SIH).
 UNUSED_MSG_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_VFR_HUD,
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+    mavlink.MAVLINK_MSG_ID_VIBRATION,
 })
 _V2_MAGIC, _V2_FRAME, _V2_SIGNATURE = 0xFD, 12, 13  # header + CRC bytes; signature block
 _V1_MAGIC = 0xFE

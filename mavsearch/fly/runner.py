@@ -78,6 +78,11 @@ BEHIND_LOST_STEPS = 3  # frames missed in a row by a vehicle whose clock is behi
 LINK_FLOOR_WALL_S = 1.0  # a link is never lost after less wall time than this
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
 LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
+# Wall seconds a silence must last before it counts when no other vehicle is heard either:
+# then nobody's clock measures it (lockstep SITLs on a starved machine stop their clocks;
+# a starved ground station reads every link late), so only a long silence is a loss.
+# 10 s: PX4's own data-link loss time (COM_DL_LOSS_T).
+ALL_SILENT_WALL_S = 10.0
 
 # Why a search ended (FlyResult.end_reason); the exit status follows from it (fly/cli.py).
 COMPLETED, INTERRUPTED, ALL_LOST = "completed", "interrupted", "all vehicles lost"
@@ -638,9 +643,13 @@ class Runner:
         it sent after) is half a step past step k: its frame k, sent before on
         the same link, is then lost, however late we read it (so a starved
         ground station decides as an idle one).  A craft that says nothing at
-        all is waited for half a step of wall time (scaled by the speed factor)
-        after the first frame k is in: a silent vehicle must not stall the
-        survivors, whose rolling missions hold only a few steps of waypoints.
+        all is waited for until a vehicle whose frame k is in has flown on half a
+        step on its own clock and the craft has been silent that long in wall
+        time (scaled by the speed factor): a silent vehicle must not stall the
+        survivors, whose rolling missions hold only a few steps of waypoints, but
+        a machine that stalls every vehicle at once (their clocks stand still)
+        costs no step.  The overall bound, two steps of wall time, holds once a
+        vehicle's clock is two steps past k (else after :data:`ALL_SILENT_WALL_S`).
         """
         step_s = self.scenario.step_s
         step_wall = step_s / self.speed_factor
@@ -648,9 +657,9 @@ class Runner:
         overall = start + max(2.0 * step_wall, self.vehicle_timeout(self.opt.link_timeout_s))
         first_in: float | None = None
 
-        def past_k(c: Craft) -> bool:
+        def past_k(c: Craft, steps: float = 0.5) -> bool:
             t0 = c.mission_t0_s
-            return t0 is not None and c.link.vehicle_time_s - t0 > (k + 0.5) * step_s
+            return t0 is not None and c.link.vehicle_time_s - t0 > (k + steps) * step_s
 
         while True:
             searching = [c for c in self.crafts if c.status == SEARCHING]
@@ -660,9 +669,13 @@ class Runner:
             # The first frame k in (not a vehicle whose frames are already past k).
             if first_in is None and any(k in c.frames for c in searching):
                 first_in = now
-            silent = first_in is not None and now > first_in + 0.5 * step_wall and all(
+            # Vehicle time went by: a vehicle whose frame k is in is half a step past it.
+            flew_on = any(past_k(c) for c in searching if k in c.frames)
+            silent = first_in is not None and flew_on and all(
                 c.link.silent_for() > 0.5 * step_wall for c in waiting)
-            if not waiting or now > overall or self._stop.is_set() or silent:
+            stalled = now > overall and (any(past_k(c, 2.0) for c in searching)
+                                         or now > start + ALL_SILENT_WALL_S)
+            if not waiting or stalled or self._stop.is_set() or silent:
                 break
             if k >= NO_CAMERA_STEPS and self.mission_t0 is not None:
                 for c in waiting:
@@ -758,11 +771,13 @@ class Runner:
         """Vehicle seconds the craft's last message is behind the swarm: behind the
         freshest other searching vehicle's clock (so a ground station that reads late
         reads everyone late, and judges no one), or, with no one else heard within
-        ``timeout_wall``, its wall-clock silence at the measured speed."""
+        ``timeout_wall``, its wall-clock silence at the measured speed once it has
+        lasted :data:`ALL_SILENT_WALL_S` (before that, no clock says time went by)."""
         others = [o for o in self.crafts if o is not c and o.status == SEARCHING
                   and o.mission_t0_s is not None and o.link.silent_for() <= timeout_wall]
         if not others or c.mission_t0_s is None:
-            return c.link.silent_for() * self.speed_factor
+            silent = c.link.silent_for()
+            return silent * self.speed_factor if silent >= ALL_SILENT_WALL_S else 0.0
         swarm = max(o.link.vehicle_time_s - o.mission_t0_s for o in others)
         return swarm - (c.link.vehicle_time_s - c.mission_t0_s)
 

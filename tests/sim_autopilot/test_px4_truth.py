@@ -242,3 +242,61 @@ def test_transfer_timeouts_run_on_vehicle_time() -> None:
     last = v.mission.tick(5.1)
     assert last and last[0].get_type() == "MISSION_ACK"
     assert last[0].type == M.MAV_MISSION_OPERATION_CANCELLED
+
+
+def run(v: Vehicle, until_s: float, dt: float = 0.1) -> list[Any]:
+    """Tick the vehicle to ``until_s`` of its time; everything it sent meanwhile."""
+    out: list[Any] = []
+    t = v.last_tick
+    while t < until_s - 1e-9:
+        t = min(until_s, t + dt)
+        out.extend(v.tick(t))
+    return out
+
+
+@pytest.mark.parametrize("strict", [False, True])
+def test_takeoff_accepted_disarmed_then_climbs_once_armed(strict: bool) -> None:
+    # Real PX4 SIH: NAV_TAKEOFF before ARM is ACCEPTED (AUTO.TAKEOFF, altitude kept) and the
+    # vehicle climbs the moment it is armed, so no preflight auto-disarm can come between.
+    v = Vehicle(VehicleConfig(1, *HOME, strict=strict), 0.0)
+    run(v, 1.0)
+    assert command(v, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN,
+                   HOME[2] + 20.0) == M.MAV_RESULT_ACCEPTED
+    assert v.mode.name == "AUTO.TAKEOFF" and not v.armed
+    run(v, 20.0)
+    assert not v.kin.airborne  # disarmed: it stays on the ground
+    assert command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0) == M.MAV_RESULT_ACCEPTED
+    run(v, 60.0)
+    assert v.armed and v.kin.alt == pytest.approx(20.0, abs=1.5)
+
+
+@pytest.mark.parametrize("vtype", ["multicopter", "fixed-wing"])
+def test_strict_px4_disarms_when_not_taking_off(vtype: str) -> None:
+    # PX4 Commander: armed, not taken off within COM_SPOOLUP_TIME + COM_DISARM_PRFLT
+    # (1 + 10 s of its time) -> "Disarmed by auto preflight disarming".
+    v = Vehicle(VehicleConfig(1, *HOME, vehicle_type=vtype, strict=True), 0.0)
+    assert command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0) == M.MAV_RESULT_ACCEPTED
+    run(v, 10.5)
+    assert v.armed
+    texts = [m.text for m in run(v, 12.0) if m.get_type() == "STATUSTEXT"]
+    assert not v.armed and "Disarmed by auto preflight disarming" in texts
+    # Held longer (what a ground station sets for a slow take-off): it waits that long.
+    v.params.set("COM_DISARM_PRFLT", 60.0)
+    assert command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0) == M.MAV_RESULT_ACCEPTED
+    run(v, 70.0)
+    assert v.armed
+    run(v, 75.0)
+    assert not v.armed
+
+
+def test_px4_that_took_off_is_not_auto_disarmed() -> None:
+    v = Vehicle(VehicleConfig(1, *HOME, strict=True), 0.0)
+    assert command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0) == M.MAV_RESULT_ACCEPTED
+    assert command(v, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN,
+                   HOME[2] + 20.0) == M.MAV_RESULT_ACCEPTED
+    run(v, 40.0)
+    assert v.armed and v.kin.airborne
+    lax = Vehicle(VehicleConfig(1, *HOME), 0.0)  # not strict: clients that arm and wait
+    command(lax, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
+    run(lax, 40.0)
+    assert lax.armed
