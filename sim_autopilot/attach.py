@@ -56,6 +56,14 @@ SILENT_S = 3.0  # wall seconds without the autopilot's heartbeat: no frames mean
 TICK_S = 0.01  # wall: frames are stamped with their due time, so this only bounds latency
 CAMERA_COMMANDS = (MAV_CMD_IMAGE_START_CAPTURE, MAV_CMD_IMAGE_STOP_CAPTURE)
 TIMED = ("GLOBAL_POSITION_INT", "ATTITUDE", "SYSTEM_TIME", "LOCAL_POSITION_NED")
+# What the payload reads from the autopilot; on UDP a datagram that is one MAVLink 2
+# frame of anything else is forwarded as it came, undecoded: PX4's onboard link sends
+# about 2000 messages a second per vehicle at x5, and decoding them all kept this
+# process so busy that its socket overflowed and COMMAND_ACKs to the ground were lost.
+READ_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME,
+                      mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT})
+RCVBUF_BYTES = 4 << 20  # a second or more of that traffic while the process is starved
+DRAIN_MAX = 256  # datagrams read per wake-up
 
 
 @dataclass(frozen=True)
@@ -147,6 +155,7 @@ class Route:
         self.ground = ground
         self.ground_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.ground_sock.setblocking(False)
+        _big_buffer(self.ground_sock)
         self.ground_sock.bind(("0.0.0.0", own_port))
         self.up_sock: socket.socket | None = None
         self.up_peer: tuple[str, int] | None = None  # where the autopilot is (UDP)
@@ -178,6 +187,7 @@ class Route:
         else:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setblocking(False)
+            _big_buffer(sock)
             if t.kind == "udpin":
                 try:
                     sock.bind((t.host, t.port))
@@ -202,20 +212,31 @@ class Route:
 
     def _read_up(self) -> None:
         assert self.up_sock is not None
-        try:
-            if self.vehicle.target.kind == "tcp":
+        if self.vehicle.target.kind == "tcp":
+            try:
                 data = self.up_sock.recv(65536)
-                if not data:  # the autopilot closed: stop reading, stay up for the rest
-                    asyncio.get_running_loop().remove_reader(self.up_sock.fileno())
-                    return
-            else:
+            except OSError:  # incl. BlockingIOError, InterruptedError
+                return
+            if not data:  # the autopilot closed: stop reading, stay up for the rest
+                asyncio.get_running_loop().remove_reader(self.up_sock.fileno())
+                return
+            self._up_bytes(data)
+            return
+        for _ in range(DRAIN_MAX):  # a UDP burst: read it all now, not one per wake-up
+            try:
                 data, peer = self.up_sock.recvfrom(65536)
-                if self.vehicle.target.kind == "udpin":
-                    self.up_peer = peer
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            return
+            except OSError:
+                return
+            if self.vehicle.target.kind == "udpin":
+                self.up_peer = peer
+            msgid = _lone_v2_frame_id(data)
+            if msgid is not None and msgid not in READ_IDS:
+                self._send_ground(data)  # nothing of ours in it: on as it came
+                self.vehicle.counters.up_messages += 1
+            else:
+                self._up_bytes(data)
+
+    def _up_bytes(self, data: bytes) -> None:
         for msg in self._parse(self.up_parser, data, up=True):
             self._from_autopilot(msg)
             self._send_ground(msg.get_msgbuf())
@@ -312,6 +333,22 @@ class Route:
             self.vehicle.counters.garbage_up += 1
         else:
             self.vehicle.counters.garbage_down += 1
+
+
+def _big_buffer(sock: socket.socket) -> None:
+    """Ask for RCVBUF_BYTES of receive buffer (the kernel caps it at net.core.rmem_max)."""
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+
+
+def _lone_v2_frame_id(data: bytes) -> int | None:
+    """The message id of a datagram that is exactly one MAVLink 2 frame, else None."""
+    if len(data) < 12 or data[0] != 0xFD:
+        return None
+    size = 12 + data[1] + (13 if data[2] & 0x01 else 0)  # header + CRC, signature
+    if len(data) != size:
+        return None
+    return data[7] | data[8] << 8 | data[9] << 16
 
 
 def _parser() -> Any:
