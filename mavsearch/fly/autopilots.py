@@ -86,6 +86,8 @@ class Autopilot:
     # COM_DISARM_PRFLT: it disarms 10 s of its time after arming without a take-off, 2 s
     # of wall time at x5, less than a loaded SITL takes to answer the take-off command.
     takeoff_params: tuple[tuple[str, float], ...] = ()
+    # Streams the vehicle sends unasked that fly never reads: stopped on fly's link.
+    unread_streams: tuple[int, ...] = ()
 
     @property
     def takeoff_by_mission(self) -> bool:
@@ -160,6 +162,25 @@ class Px4(Autopilot):
     name: str = "PX4"
     supports_loiter_radius: bool = True
     takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
+    # PX4's onboard-mode streams (mavlink_main.cpp, MAVLINK_MODE_ONBOARD), three quarters
+    # of its traffic: estimator and controller state a ground station of ours never reads.
+    unread_streams: tuple[int, ...] = (
+        mavlink.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+        mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mavlink.MAVLINK_MSG_ID_ODOMETRY,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+        mavlink.MAVLINK_MSG_ID_ALTITUDE,
+        mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD,
+        mavlink.MAVLINK_MSG_ID_RC_CHANNELS,
+        mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+        mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+        mavlink.MAVLINK_MSG_ID_WIND_COV,
+    )
 
     @property
     def takeoff_before_arm(self) -> bool:

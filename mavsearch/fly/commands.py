@@ -352,6 +352,17 @@ async def perform(
 # ---------------------------------------------------------------------- streams
 
 
+def stop_streams(link: VehicleLink, msg_ids: Sequence[int]) -> None:
+    """SET_MESSAGE_INTERVAL -1 (stop) for each of ``msg_ids`` on this link, unanswered:
+    what a ground station never reads, it does not let the vehicle send (PX4's onboard
+    link streams about 2000 messages a second per vehicle at x5; with three on a
+    loaded machine the ground station's socket overflowed and COMMAND_ACKs were lost).
+    The ground-to-vehicle direction does not overflow, so sending once is enough; the
+    setting holds for this link only (PX4 keeps intervals per MAVLink instance)."""
+    for msg_id in msg_ids:
+        send_once(link, build(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), -1.0))
+
+
 async def ask_stream(
     link: VehicleLink,
     expectations: Expectations,

@@ -418,6 +418,7 @@ class Runner:
             await asyncio.sleep(max(1.0 / self.speed_factor, 0.02))
 
     async def _ask_position(self, craft: Craft) -> None:
+        commands.stop_streams(craft.link, craft.dialect.unread_streams)
         # Third-party autopilots may not stream positions by default; 5 Hz of vehicle time.
         how = await commands.ask_stream(
             craft.link, craft.expectations, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0,

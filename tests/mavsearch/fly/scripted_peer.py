@@ -56,6 +56,7 @@ class Behaviour:
     sys_status: tuple[int, int, int] | None = None
     ack_delay_s: float = 0.0  # every COMMAND_ACK this many wall seconds late (a loaded SITL)
     silent: frozenset[int] = frozenset()  # commands it never acknowledges
+    lost_acks: frozenset[int] = frozenset()  # commands it carries out, their ACK lost
     home_after_s: float | None = None  # ArduPilot: positions near 0, 0 and no home before this
     camera_heartbeat: bool = False  # a camera component (100) on its system, disarmed, mode 0
 
@@ -149,6 +150,8 @@ class ScriptedPeer:
         if c in self.b.silent:
             return []
         result = self._result(msg, now)
+        if c in self.b.lost_acks:
+            return []  # done, but the ACK never reaches the ground station
         if c == M.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == M.MAVLINK_MSG_ID_HOME_POSITION \
                 and result == M.MAV_RESULT_ACCEPTED:
             return [self._ack(c, result), self._home()]

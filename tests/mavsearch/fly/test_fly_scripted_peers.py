@@ -172,6 +172,31 @@ async def not_ready(c: Craft, p: UdpPeer) -> None:
     assert p.peer.armed and any("Need Position Estimate" in s for s in said)
 
 
+async def arm_ack_lost(c: Craft, p: UdpPeer) -> None:
+    """Armed, but every ARM ACK lost on the way (a loaded PX4 SITL's flooded link): the
+    HEARTBEAT's armed flag answers too, so fly goes on instead of failing."""
+    ready = Readiness()
+    c.link.listeners.append(ready.feed)
+    await arm_when_ready(c, ready, lambda _s: None, limit_s=120.0, stall_s=10.0)
+    assert p.peer.armed and c.armed
+    assert sum(m.command == M.MAV_CMD_COMPONENT_ARM_DISARM for m in p.peer.commands) >= 1
+
+
+async def unread_streams_stopped(c: Craft, p: UdpPeer) -> None:
+    """PX4 streams its estimator state unasked: fly stops on its link what it never reads
+    (SET_MESSAGE_INTERVAL -1), and nothing it reads."""
+    commands.stop_streams(c.link, c.dialect.unread_streams)
+    want = set(c.dialect.unread_streams)
+    await _wait(lambda: {int(m.param1) for m in p.peer.commands
+                         if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL} >= want)
+    stopped = [m for m in p.peer.commands if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert all(m.param2 == -1 for m in stopped)
+    read = {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+            M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_COMMAND_ACK}
+    assert not want & read
+
+
 async def never_ready(c: Craft, p: UdpPeer) -> None:
     """Never ready: one line naming what blocks arming."""
     ready = Readiness()
@@ -312,6 +337,8 @@ ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] =
     (rtl_at_end, {**AP_PLANE, "rtl_at_end": True}),
     (not_ready, {**AP_COPTER, "ready_after_s": 15.0}),
     (never_ready, {**AP_COPTER, "ready_after_s": 1e9}),
+    (arm_ack_lost, {"lost_acks": frozenset({M.MAV_CMD_COMPONENT_ARM_DISARM})}),
+    (unread_streams_stopped, {}),
     (denied_interval, {**AP_COPTER, "deny_interval": True, "streaming": False}),
     (not_startable, {"start_after_ack_s": 1.0}),
     (do_item_at_once, {"do_item_at_once": True}),
