@@ -50,7 +50,6 @@ __all__ = [
     "parse_scenario",
 ]
 
-FAULT_KINDS = ("vehicle_failure", "link_cut", "link_loss", "link_latency", "link_corrupt")
 DIRECTIONS = ("both", "up", "down")  # up = vehicle -> ground, down = ground -> vehicle
 WEIGHT_TOLERANCE = 1e-6
 MAX_SIGMA_M = 1e7  # 10 000 km: wider than any search area
@@ -179,6 +178,31 @@ class Fault:
 
 
 @dataclass(frozen=True)
+class FaultKind:
+    """One kind of scheduled fault, all of it in one place (:data:`FAULT_KINDS`): the keys
+    its ``[[faults]]`` table takes, those it must have, and for a link fault the link
+    window it opens (keyword arguments of the emulator's ``sim_autopilot.links.Window``,
+    from the fault); ``window`` None is a vehicle's death."""
+
+    keys: tuple[str, ...]
+    required: tuple[str, ...] = ()
+    window: Callable[[Fault], dict[str, float | bool]] | None = None
+
+
+_LINK_KEYS = ("kind", "vehicle", "start_s", "end_s", "direction")
+
+# The registry of fault kinds: a new kind is one entry here.
+FAULT_KINDS: dict[str, FaultKind] = {
+    "vehicle_failure": FaultKind(("kind", "vehicle", "at_s")),
+    "link_cut": FaultKind(_LINK_KEYS, window=lambda f: {"cut": True}),
+    "link_loss": FaultKind((*_LINK_KEYS, "rate"), ("rate",), lambda f: {"loss": f.rate}),
+    "link_latency": FaultKind((*_LINK_KEYS, "latency_ms", "jitter_ms"), window=lambda f: {
+        "latency_s": f.latency_ms / 1000.0, "jitter_s": f.jitter_ms / 1000.0}),
+    "link_corrupt": FaultKind((*_LINK_KEYS, "rate"), ("rate",), lambda f: {"corrupt": f.rate}),
+}
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     description: str
@@ -211,9 +235,8 @@ class Scenario:
 
     def failure_time(self, vehicle: int) -> float | None:
         """Vehicle time at which 1-based ``vehicle`` dies, or None."""
-        times = [
-            f.start_s for f in self.faults if f.kind == "vehicle_failure" and f.vehicle == vehicle
-        ]
+        times = [f.start_s for f in self.faults
+                 if FAULT_KINDS[f.kind].window is None and f.vehicle == vehicle]
         return min(times) if times else None
 
     def planner_view(self) -> Scenario:
@@ -622,26 +645,18 @@ def _schedule(r: _Reader) -> tuple[RangeStep, ...]:
     return tuple(steps)
 
 
-_FAULT_FIELDS: dict[str, tuple[str, ...]] = {
-    "vehicle_failure": ("kind", "vehicle", "at_s"),
-    "link_cut": ("kind", "vehicle", "start_s", "end_s", "direction"),
-    "link_loss": ("kind", "vehicle", "start_s", "end_s", "direction", "rate"),
-    "link_corrupt": ("kind", "vehicle", "start_s", "end_s", "direction", "rate"),
-    "link_latency": ("kind", "vehicle", "start_s", "end_s", "direction", "latency_ms", "jitter_ms"),
-}
-
-
 def _fault(r: _Reader, n_vehicles: int) -> Fault:
-    kind = r.string("kind", choices=FAULT_KINDS)
+    kind = r.string("kind", choices=tuple(FAULT_KINDS))
     vehicle = r.integer("vehicle", lo=1)
     if vehicle > n_vehicles:
         raise r.fail("vehicle", f"names vehicle {vehicle} but the scenario has {n_vehicles}")
-    allowed = _FAULT_FIELDS[kind]
+    spec = FAULT_KINDS[kind]
+    allowed = spec.keys
     for key in r.table:
         if key not in allowed:
             raise r.fail(key, f"unknown key for a {kind} fault")
     num: Callable[..., float] = r.number
-    if kind == "vehicle_failure":
+    if spec.window is None:
         fault = Fault(kind, vehicle, num("at_s", lo=0.0))
     else:
         start = num("start_s", 0.0, lo=0.0)
@@ -662,7 +677,8 @@ def _fault(r: _Reader, n_vehicles: int) -> Fault:
             else 0.0,
             jitter_ms=num("jitter_ms", 0.0, lo=0.0, hi=60_000.0) if "jitter_ms" in allowed else 0.0,
         )
-        if kind in ("link_loss", "link_corrupt") and "rate" not in r.table:
-            raise r.fail("rate", f"is required for a {kind} fault")
+        for key in spec.required:
+            if key not in r.table:
+                raise r.fail(key, f"is required for a {kind} fault")
     r.done()
     return fault

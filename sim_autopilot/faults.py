@@ -23,7 +23,7 @@ import heapq
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from mavsearch.scenario import Fault
+from mavsearch.scenario import FAULT_KINDS, Fault
 from sim_autopilot.links import Link, Window
 from sim_autopilot.mission_clock import MissionClock
 
@@ -32,24 +32,13 @@ SCHEDULE_TAG = "schedule"
 
 
 def fault_window(fault: Fault, offset_s: float = 0.0) -> Window:
-    """The Link window of a ``link_*`` fault, shifted by ``offset_s`` (the mission start)."""
-    end = None if fault.end_s is None else fault.end_s + offset_s
-    start = fault.start_s + offset_s
-    kinds = {
-        "link_cut": Window(start, end, cut=True, tag=SCHEDULE_TAG),
-        "link_loss": Window(start, end, loss=fault.rate, tag=SCHEDULE_TAG),
-        "link_corrupt": Window(start, end, corrupt=fault.rate, tag=SCHEDULE_TAG),
-        "link_latency": Window(
-            start,
-            end,
-            latency_s=fault.latency_ms / 1000.0,
-            jitter_s=fault.jitter_ms / 1000.0,
-            tag=SCHEDULE_TAG,
-        ),
-    }
-    if fault.kind not in kinds:
+    """The Link window of a ``link_*`` fault, shifted by ``offset_s`` (the mission start);
+    what it does is the fault kind's entry in :data:`mavsearch.scenario.FAULT_KINDS`."""
+    kind = FAULT_KINDS.get(fault.kind)
+    if kind is None or kind.window is None:
         raise ValueError(f"{fault.kind} is not a link fault")
-    return kinds[fault.kind]
+    end = None if fault.end_s is None else fault.end_s + offset_s
+    return Window(fault.start_s + offset_s, end, tag=SCHEDULE_TAG, **kind.window(fault))
 
 
 @dataclass
@@ -83,7 +72,7 @@ class FaultSchedule:
             return
         self.armed_at = offset_s
         for f in self.faults:
-            if f.kind == "vehicle_failure":
+            if FAULT_KINDS[f.kind].window is None:  # a death, not a link window
                 heapq.heappush(self._failures, (f.start_s + offset_s, f.vehicle))
             else:
                 self.links[f.vehicle].faults.add_window(fault_window(f, offset_s), f.direction)

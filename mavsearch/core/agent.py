@@ -28,12 +28,13 @@ from mavsearch.core import solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
 from mavsearch.core.maps import BeliefMaps
 from mavsearch.core.objective import HorizonProblem, reach_cells, rollout
+from mavsearch.core.policies import POLICIES as POLICY_TABLE
 from mavsearch.core.priors import prior_model
 from mavsearch.scenario import Scenario
 
 __all__ = ["POLICIES", "Agent", "Decision", "SharedState", "SharedStateError"]
 
-POLICIES = ("horizon", "de", "lawnmower", "random", "greedy")
+POLICIES = tuple(POLICY_TABLE)  # the names, in the registry's order (core/policies.py)
 FRONTIER_MEMORY_STEPS = 60  # how long a neighbour's last heard cell counts for the frontier
 
 
@@ -131,7 +132,7 @@ class Agent:
         v = scenario.vehicles[index]
         self.state = UavState(v.start[0], v.start[1], v.heading)
         self.m = v.max_turn_steps
-        self.q = 1 if policy in ("greedy", "lawnmower", "random") else scenario.planner.horizon
+        self.q = 1 if POLICY_TABLE[policy].one_step else scenario.planner.horizon
         # The exhaustive solver is exact but grows as (2m+1)^q: past
         # MAX_EXHAUSTIVE sequences the horizon policy solves with DE instead.
         self.solver = policy
@@ -147,9 +148,7 @@ class Agent:
         # "stay in the area over the horizon" is asked of a sequence.
         self.viable: np.ndarray | None = viable if viable.any() else None
         self.rng = np.random.default_rng([seed, 2, index])
-        self.lawnmower = (solvers.Lawnmower(index, len(scenario.vehicles), area.width, area.height,
-                                            scenario.sensor.footprint_radius)
-                          if policy == "lawnmower" else None)
+        self.lawnmower: solvers.Lawnmower | None = None  # the lawnmower policy's strip
         self.step = 0
         self.fusions = 0
         self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
@@ -220,7 +219,7 @@ class Agent:
         interactive = len(nb) > 0
         pl = self.scenario.planner
         weights = pl.interactive_weights if interactive else pl.autonomous_weights
-        needs_maps = self.policy in ("horizon", "de", "greedy")
+        needs_maps = POLICY_TABLE[self.policy].needs_maps
         w, h = self.maps.shape
         if needs_maps:
             p, psi = self._horizon_maps(step)
@@ -246,18 +245,7 @@ class Agent:
             frontier_at=(self._frontier_at if needs_maps and pl.tie_break == "unsearched"
                          else None),
         )
-        if self.policy == "de":
-            sol = solvers.differential_evolution(problem, self.m, self.q, self.rng)
-        elif self.policy == "random":
-            sol = solvers.random_move(problem, self.m, self.rng)
-        elif self.policy == "lawnmower":
-            assert self.lawnmower is not None
-            sol = self.lawnmower.decide(problem, self.m)
-        elif self.solver == "de":
-            sol = solvers.differential_evolution(problem, self.m, self.q, self.rng,
-                                                 pop_size=40, generations=60)
-        else:
-            sol = solvers.exhaustive(problem, self.m, self.q)
+        sol = POLICY_TABLE[self.policy].solve(self, problem)
         u = sol.sequence[0]
         nxt = self.state.step(u)
         seq = sol.sequence

@@ -70,3 +70,33 @@ def test_the_step_decides_every_live_agent_and_records_the_row() -> None:
 
 def test_exchanges_are_registered_by_name() -> None:
     assert EXCHANGES["local"] is LocalExchange
+
+
+def test_every_registered_policy_flies_a_step() -> None:
+    from mavsearch.core.agent import POLICIES
+    from mavsearch.core.policies import POLICIES as TABLE
+
+    assert tuple(TABLE) == POLICIES
+    sc = load_scenario(DEMO)
+    for policy in POLICIES:
+        eng = SwarmEngine(sc, make_agents(sc, policy, 0), LocalExchange(sc.area.cell_m))
+        out = eng.step(0, np.ones(eng.n, dtype=bool), {i: _reading(eng, i) for i in range(eng.n)})
+        assert len(out.decisions) == eng.n, policy
+        assert all(len(d.sequence) == (1 if TABLE[policy].one_step else sc.planner.horizon)
+                   for d in out.decisions.values()), policy
+
+
+def test_every_link_fault_kind_is_one_registry_entry() -> None:
+    """A fault kind is its FAULT_KINDS entry: the schema reads it, the emulator's link
+    window comes from it, a death is the one without a window."""
+    from mavsearch.scenario import FAULT_KINDS, Fault
+    from sim_autopilot.faults import fault_window
+
+    for kind, spec in FAULT_KINDS.items():
+        fault = Fault(kind, 1, 10.0, 20.0, rate=0.5, latency_ms=200.0, jitter_ms=10.0)
+        if spec.window is None:
+            assert kind == "vehicle_failure"
+            continue
+        w = fault_window(fault, 5.0)
+        assert (w.start_s, w.end_s) == (15.0, 25.0)
+        assert (w.cut, w.loss, w.corrupt, w.latency_s) != (False, 0.0, 0.0, 0.0), kind
