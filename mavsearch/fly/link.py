@@ -370,6 +370,7 @@ class VehicleLink:
     rate: float = 1.0
     _rate_ref: tuple[float, float] | None = None
     _last_peer: Address | None = None
+    _last_message: float = 0.0  # monotonic time of its last message of any kind
     _vehicle_time_wall: float = 0.0
     _conn: Connection | None = None
     _first_heartbeat: asyncio.Event = field(default_factory=asyncio.Event)
@@ -446,6 +447,7 @@ class VehicleLink:
         self.counters.received += 1
         mtype = msg.get_type()
         now = time.monotonic()
+        self._last_message = now
         if mtype == "HEARTBEAT" and msg.get_srcComponent() == AUTOPILOT_COMPID:
             self.heartbeat = msg
             self.last_heard = now
@@ -483,8 +485,13 @@ class VehicleLink:
         return self._first_heartbeat.is_set()
 
     def silent_for(self) -> float:
-        """Wall seconds since the last heartbeat (inf before the first)."""
-        return float("inf") if self.last_heard is None else time.monotonic() - self.last_heard
+        """Wall seconds since the vehicle last said anything (inf before its first
+        heartbeat).  Any message counts, not only heartbeats: on a lossy link two lost
+        heartbeats in a row are common, and its frames and positions still say it is
+        there."""
+        if self.last_heard is None:
+            return float("inf")
+        return time.monotonic() - max(self.last_heard, self._last_message)
 
     def send(self, msg: Message) -> None:
         """Pack (our sysid/compid, sequence, signature) and write; never raises or blocks."""

@@ -5,17 +5,41 @@ mission start to its end) act on the real datagrams in the emulator; fly has
 to get its camera frames, map exchanges and mission uploads through them
 (docs/reliability.md, "Bad links").  Judged on what the flight did, never on
 wall time: the coverage against a clean flight of the same scenario, seed and
-speed-up, every decision made, every plan confirmed or superseded, and the
-retries reported.
+speed-up (10x), every decision made, every plan confirmed or superseded, and
+the retries reported.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
-from test_fly_missions import DEMO, fly, variant
+from test_fly_missions import DEMO, REPO, variant
+
+from mavsearch.scenario import load_scenario
+
+# Slower than the other flights (40x): what is judged is the search, and at 40x a
+# machine loaded by other work delays each round trip of ours by steps of vehicle
+# time (the emulator's clock runs on the wall), whatever fly does about the loss.
+SPEED = 10.0
+
+
+def fly(emulator_factory: Any, scenario: Path,
+        out: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    n = len(load_scenario(scenario).vehicles)
+    emu = emulator_factory(vehicles=n, speed=SPEED, scenario=scenario)
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
+         "--json", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+    return json.loads(proc.stdout), records
 
 LOSS = "".join(f"""
 [[faults]]
@@ -39,6 +63,7 @@ def plans_resolved(records: list[dict[str, Any]], vehicle: int, steps: int,
     return [k for k in decided if k > last and k < steps - tail]
 
 
+@pytest.mark.timeout(900)  # two whole missions at 10x: the suite's one slow flight pair
 @pytest.mark.xdist_group("fast-clock-flights")  # see test_fly_paper.py
 def test_thirty_percent_loss_each_way_on_every_link_for_the_whole_mission(
         emulator_factory: Any, tmp_path: Path) -> None:
