@@ -46,6 +46,15 @@ from mavsearch.web.frames import (
 )
 
 
+def observe(counts: np.ndarray, cells: np.ndarray, radius: int) -> None:
+    """Count one observation of every footprint cell of the sensors over ``cells`` (m, 2),
+    one sensor at a time (Eq. 23: a cell two sensors saw was observed twice)."""
+    w, h = counts.shape
+    for x, y in np.asarray(cells, dtype=np.int64).reshape(-1, 2):
+        fp = footprint_cells(int(x), int(y), radius, w, h)
+        counts[fp[:, 0], fp[:, 1]] += 1
+
+
 def replay_of(directory: Path) -> tuple[Scenario, list[dict[str, Any]]]:
     """(scenario, frames) of the run in ``directory``: its flight log if it has one."""
     if not directory.is_dir():
@@ -86,9 +95,8 @@ def flight_frames(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for r in steps:
         k = int(r["step"])
         t_s = k * sc.step_s
-        for _vehicle, x, y in r["observed"]:
-            fp = footprint_cells(int(x), int(y), sc.sensor.footprint_radius, a.width, a.height)
-            counts[fp[:, 0], fp[:, 1]] += 1
+        observe(counts, np.array([[x, y] for _v, x, y in r["observed"]], dtype=np.int64
+                                 ).reshape(-1, 2), sc.sensor.footprint_radius)
         for target, cls, vehicle, x, y in r["captures"]:
             captured.setdefault(int(target), {"x": rounded(x), "y": rounded(y), "cls": int(cls),
                                               "vehicle": int(vehicle), "t": t_s})
@@ -182,9 +190,8 @@ def run_frames(run: Any) -> list[dict[str, Any]]:
             alive.append(here)
             xy.append(last if last is not None else (0.0, 0.0))
             if here and last is not None:
-                fp = footprint_cells(int(last[0]), int(last[1]), sc.sensor.footprint_radius,
-                                     a.width, a.height)
-                counts[fp[:, 0], fp[:, 1]] += 1
+                observe(counts, np.array([[int(last[0]), int(last[1])]]),
+                        sc.sensor.footprint_radius)
             if last is None or tr is None:
                 continue
             # tracks.csv's heading is the planner's (counter-clockwise from east): compass.

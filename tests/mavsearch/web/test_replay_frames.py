@@ -107,3 +107,18 @@ def test_a_malformed_maps_record_is_one_clear_error(tmp_path: Path) -> None:
     _sc, frames = replay_of(tmp_path)  # a killed flight: no summary.json, still replayed
     assert [f["k"] for f in frames] == [0] and "p" not in frames[0]
     assert [v["hdg"] for v in frames[0]["vehicles"]] == [None] * 3  # no position heard
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2])
+def test_the_replays_footprints_are_the_sensors(radius: int) -> None:
+    from mavsearch.web.replay import observe
+    from mavsearch.geo import footprint_cells
+
+    cells = np.array([[0, 0], [5, 3], [15, 11], [14, 0], [5, 3]])
+    got = np.zeros((16, 12), dtype=np.int64)
+    observe(got, cells, radius)
+    want = np.zeros_like(got)
+    for x, y in cells:
+        fp = footprint_cells(int(x), int(y), radius, 16, 12)
+        want[fp[:, 0], fp[:, 1]] += 1
+    assert (got == want).all() and got.max() == 2  # (5, 3) twice: two observations
