@@ -122,10 +122,10 @@ window.mavsearch = state;
         slider.value = +slider.value + 1; draw(at(+slider.value));
       }, 250);
     });
-    if (!p) {  // a headless run (simulate) records no target-probability map
+    if (!p) {  // a headless run (simulate), or an older flight log, has none
       const input = document.querySelector("input[name=heat][value=p]");
       input.disabled = true;
-      input.parentElement.title = "not recorded: a simulate run keeps no target-probability map";
+      input.parentElement.title = "not recorded in this run (simulate keeps no target-probability map)";
     }
     if (frames.length) draw(at(0));
   } else {
