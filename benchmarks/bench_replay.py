@@ -32,13 +32,13 @@ sys.path.insert(0, str(ROOT))
 
 from tables import markdown, rich_table  # noqa: E402  (benchmarks/tables.py)
 
-from mavsearch.core.agent import Agent  # noqa: E402
 from mavsearch.export.run import load_run  # noqa: E402
 from mavsearch.fly.flightlog import decode_map, encode_map, map_every  # noqa: E402
+from mavsearch.geo import footprint_cells  # noqa: E402
 from mavsearch.scenario import load_scenario  # noqa: E402
 from mavsearch.simulate import simulate, summary_of, write_outputs  # noqa: E402
+from mavsearch.swarm.engine import make_agents  # noqa: E402
 from mavsearch.web.replay import run_frames  # noqa: E402
-from sim_autopilot.world import footprint_cells  # noqa: E402
 
 MISSIONS = ("demo", "paper-5.2-moving-targets", "bench-hard-8uav-40targets")
 
@@ -57,7 +57,7 @@ def one(name: str, steps: int | None) -> list[str]:
     k_total = min(steps or sc.steps, sc.steps)
     sim = simulate(sc, seed=0, steps=k_total)
     a = sc.area
-    agents = [Agent(i, sc, seed=0) for i in range(len(sc.vehicles))]
+    agents = make_agents(sc, "horizon", 0)
     for k in range(k_total):  # each agent sees its own footprints: a search's p maps
         for i, agent in enumerate(agents):
             if sim.alive[k, i]:

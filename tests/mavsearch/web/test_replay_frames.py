@@ -110,15 +110,13 @@ def test_a_malformed_maps_record_is_one_clear_error(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("radius", [0, 1, 2])
-def test_the_replays_footprints_are_the_sensors(radius: int) -> None:
+def test_the_replay_counts_every_sensors_footprint(radius: int) -> None:
     from mavsearch.web.replay import observe
-    from mavsearch.geo import footprint_cells
 
     cells = np.array([[0, 0], [5, 3], [15, 11], [14, 0], [5, 3]])
     got = np.zeros((16, 12), dtype=np.int64)
     observe(got, cells, radius)
     want = np.zeros_like(got)
-    for x, y in cells:
-        fp = footprint_cells(int(x), int(y), radius, 16, 12)
-        want[fp[:, 0], fp[:, 1]] += 1
+    for x, y in cells:  # the (2r+1)^2 square, clipped to the grid, once per sensor
+        want[max(0, x - radius):x + radius + 1, max(0, y - radius):y + radius + 1] += 1
     assert (got == want).all() and got.max() == 2  # (5, 3) twice: two observations
