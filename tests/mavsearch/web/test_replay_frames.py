@@ -64,8 +64,9 @@ def test_the_replay_of_a_flight_is_what_the_live_page_showed(emulator_factory: A
     replay = flight_frames(read_log(tmp_path / "flight.jsonl"))
 
     assert len(live) == len(replay) == steps
-    assert sum(f["exchanges"] > 0 for f in live) > 0  # the demo's vehicles share maps
-    assert any(f["detections"] for f in live)  # and see targets (or false alarms)
+    assert any(f["detections"] for f in live)  # the cameras saw targets (or false alarms)
+    # Exchanges, links and failures are compared step by step, whatever they were: how many
+    # maps the radio carried depends on where the vehicles flew and on the machine's load.
     tracks: dict[int, list[list[int]]] = {}
     for a, b in zip(live, replay, strict=True):
         for key in ("k", "t", "steps", "coverage", "exchanges", "captured", "range_m",
