@@ -179,13 +179,18 @@ def load_run(directory: str | Path) -> Run:
     scenario = load_scenario(scenario_file)
     uavs, targets = _tracks(d / "tracks.csv")
     by_number = {t.number: t for t in targets}
+    geo = GridGeo.from_area(scenario.area)
     captures = []
     for c in summary.get("captures", []):
         t = by_number.get(int(c["target"]) + 1)  # summary counts targets from 0
-        at = np.flatnonzero(np.isclose(t.time_s, float(c["time_s"]))) if t else []
-        if t is None or not len(at):
-            continue  # the target had left the area in the same step (no row to place it)
-        captures.append(Captured(t.number, int(c["class"]), int(c["vehicle"]),
-                                 float(c["time_s"]), float(t.lat[at[0]]), float(t.lon[at[0]])))
+        if "x" in c and "y" in c:  # the detection cell's centre (a flight has no target rows)
+            lat, lon = geo.grid_to_latlon(float(c["x"]), float(c["y"]))
+        else:  # an older directory: the target's own row at that time
+            at = np.flatnonzero(np.isclose(t.time_s, float(c["time_s"]))) if t else []
+            if t is None or not len(at):
+                continue  # the target had left the area in the same step (no row to place it)
+            lat, lon = float(t.lat[at[0]]), float(t.lon[at[0]])
+        captures.append(Captured(int(c["target"]) + 1, int(c["class"]), int(c["vehicle"]),
+                                 float(c["time_s"]), lat, lon))
     airframes, start = _from_flight_log(d / "flight.jsonl")
     return Run(d, scenario, summary, uavs, targets, captures, airframes, start)

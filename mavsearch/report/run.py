@@ -30,7 +30,7 @@ def summary_of(result: RunResult) -> dict[str, Any]:
     ]
     captures = [
         {"target": c.target, "class": c.target_class, "step": c.step,
-         "time_s": c.step * sc.step_s, "vehicle": c.vehicle}
+         "time_s": c.step * sc.step_s, "vehicle": c.vehicle, "x": c.x, "y": c.y}
         for c in result.captures
     ]
     return build_summary(

@@ -16,6 +16,8 @@ from mavproxy_harness import MavProxy
 
 from mavsearch import cli
 from mavsearch.export.run import load_run
+from mavsearch.geo import GridGeo
+from mavsearch.scenario import load_scenario
 
 pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install MAVProxy)")
 
@@ -95,3 +97,13 @@ def test_a_flown_demo_exports_with_the_vehicles_airframe(tmp_path: Path) -> None
     written = dt.datetime.fromisoformat(area["properties"]["start_utc"])
     assert abs(written - run.start_utc) < dt.timedelta(milliseconds=1)
     assert "<when>" in (out / "run.kml").read_text()
+    # A flight writes no target rows: its captures are placed at the cell they were seen in.
+    summary = json.loads((out / "summary.json").read_text())
+    placed = sorted((f["properties"]["time_s"], tuple(f["geometry"]["coordinates"][:2]))
+                    for f in doc["features"] if f["properties"]["kind"] == "capture")
+    geo = GridGeo.from_area(load_scenario("demo").area)
+    wanted = sorted((c["time_s"], geo.grid_to_latlon(c["x"], c["y"])[::-1])
+                    for c in summary["captures"])
+    assert [t for t, _ in placed] == [t for t, _ in wanted]
+    for (_, got), (_, want) in zip(placed, wanted, strict=True):
+        assert got == pytest.approx(want, abs=1e-7)
