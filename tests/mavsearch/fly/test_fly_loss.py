@@ -28,14 +28,14 @@ from mavsearch.scenario import load_scenario
 SPEED = 10.0
 
 
-def fly(emulator_factory: Any, scenario: Path,
-        out: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+def fly(emulator_factory: Any, scenario: Path, out: Path,
+        *args: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     n = len(load_scenario(scenario).vehicles)
     emu = emulator_factory(vehicles=n, speed=SPEED, scenario=scenario)
     urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
     proc = subprocess.run(
         [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
-         "--json", "--out", str(out)],
+         "--json", "--out", str(out), *args],
         cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
