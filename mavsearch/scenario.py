@@ -141,6 +141,9 @@ class PlannerSpec:
     span_floors: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     j4_reach_m: float = math.inf     # J4 counts only neighbours this close
     tie_break: str = "order"         # see TIE_BREAKS
+    target_map: str = "posterior"    # what J1/J3 sum, see TARGET_MAPS
+    lookahead_weight: float = 0.0    # weight of the look-ahead value (0: none)
+    lookahead_cells: float = 4.0     # its reach, the Gaussian's sigma in cells
 
     def with_algorithm(self, algorithm: str) -> PlannerSpec:
         """This spec with every search choice of ``algorithm`` (weights etc. kept)."""
@@ -149,7 +152,9 @@ class PlannerSpec:
         base = PLANNER_ALGORITHMS[algorithm]
         return replace(self, algorithm=algorithm, horizon=base["horizon"],
                        span_floors=tuple(base["span_floors"]), j4_reach_m=base["j4_reach_m"],
-                       tie_break=base["tie_break"])
+                       tie_break=base["tie_break"], target_map=base["target_map"],
+                       lookahead_weight=base["lookahead_weight"],
+                       lookahead_cells=base["lookahead_cells"])
 
 
 @dataclass(frozen=True)
@@ -513,15 +518,20 @@ def _weights(r: _Reader, key: str, n: int, default: list[float]) -> tuple[float,
 # shipped default, chosen by measurement (docs/results.md).
 PLANNER_ALGORITHMS: dict[str, dict[str, Any]] = {
     "paper": {"horizon": 3, "span_floors": [0.0, 0.0, 0.0, 1.0], "j4_reach_m": math.inf,
-              "tie_break": "order"},
+              "tie_break": "order", "target_map": "posterior", "lookahead_weight": 0.0,
+              "lookahead_cells": 4.0},
     "improved": {"horizon": 3, "span_floors": [0.25, 0.25, 0.05, 1.0], "j4_reach_m": 5000.0,
-                 "tie_break": "unsearched"},
+                 "tie_break": "unsearched", "target_map": "posterior", "lookahead_weight": 0.0,
+                 "lookahead_cells": 4.0},
 }
 DEFAULT_ALGORITHM = "improved"
 # order: the solver's table order (fewest turns); random: seeded, uniform among
 # the best; unsearched: toward the nearest cell nobody is known to have seen,
 # then seeded among what still ties.
 TIE_BREAKS = ("order", "random", "unsearched")
+# posterior: the paper's p (Eq. 15 with the Bayesian update); undetected: the
+# probability of a target nobody has detected yet (mavsearch/core/undetected.py).
+TARGET_MAPS = ("posterior", "undetected")
 
 
 def _planner(r: _Reader) -> PlannerSpec:
@@ -536,6 +546,10 @@ def _planner(r: _Reader) -> PlannerSpec:
         j4_reach_m=r.number("j4_reach_m", base["j4_reach_m"], lo=0.0, lo_open=True,
                             allow_inf=True),
         tie_break=r.string("tie_break", base["tie_break"], choices=TIE_BREAKS),
+        target_map=r.string("target_map", base["target_map"], choices=TARGET_MAPS),
+        lookahead_weight=r.number("lookahead_weight", base["lookahead_weight"], lo=0.0),
+        lookahead_cells=r.number("lookahead_cells", base["lookahead_cells"], lo=0.0,
+                                 lo_open=True),
         horizon=r.integer("horizon", base["horizon"], lo=1, hi=12),
         eta=r.number("eta", 0.5, lo=0.0, hi=1.0),
         autonomous_weights=_weights(r, "autonomous_weights", 3, [0.3, 0.3, 0.4]),  # type: ignore[arg-type]

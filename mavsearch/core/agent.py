@@ -22,7 +22,7 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
+from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from mavsearch.core import solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
@@ -30,6 +30,7 @@ from mavsearch.core.maps import BeliefMaps
 from mavsearch.core.objective import HorizonProblem, reach_cells, rollout
 from mavsearch.core.policies import POLICIES as POLICY_TABLE
 from mavsearch.core.priors import prior_model
+from mavsearch.core.undetected import UndetectedMass
 from mavsearch.scenario import Scenario
 
 __all__ = ["POLICIES", "Agent", "Decision", "SharedState", "SharedStateError"]
@@ -149,6 +150,10 @@ class Agent:
         self.viable: np.ndarray | None = viable if viable.any() else None
         self.rng = np.random.default_rng([seed, 2, index])
         self.lawnmower: solvers.Lawnmower | None = None  # the lawnmower policy's strip
+        # The capture-aware target map (docs/algorithm.md), with its own
+        # generator so that switching it on leaves the tie-breaks' draws alone.
+        self.undetected = (UndetectedMass(scenario, np.random.default_rng([seed, 5, index]))
+                           if scenario.planner.target_map == "undetected" else None)
         self.step = 0
         self.fusions = 0
         self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
@@ -169,6 +174,13 @@ class Agent:
         t = self.time_of(self.step if step is None else step)
         return self.maps.p(self.priors.existence(t), t)
 
+    def _target_map(self, step: int) -> np.ndarray:
+        """The map J1 and J3 sum: p (Eq. 15, 22), or the undetected targets' map."""
+        if self.undetected is None:
+            return self.p_map(step)
+        self.undetected.advance_to(self.time_of(step))
+        return self.undetected.p()
+
     def psi_map(self) -> np.ndarray:
         """Uncertainty map psi (Eq. 22-23), fused with what neighbours shared."""
         return self.maps.psi()
@@ -179,6 +191,8 @@ class Agent:
         """Step 1: the Bayesian update and Eq. 23 for the footprint seen at ``step``."""
         self.step = step
         self.maps.observe(self.time_of(step), cells, detected)
+        if self.undetected is not None:
+            self.undetected.observe(self.time_of(step), cells)
 
     def share(self) -> SharedState:
         """Step 2: a snapshot of this agent's shareable state (copies, safe to keep)."""
@@ -195,6 +209,10 @@ class Agent:
         if other.llr is not None and other.llr.shape != self.maps.shape:
             raise SharedStateError(f"shared evidence shape {other.llr.shape} != {self.maps.shape}")
         llr = other.llr if self.scenario.planner.share_evidence else None
+        if self.undetected is not None:
+            # The neighbour's looks this UAV did not know of: the rise of its counts.
+            new = other.counts.astype(np.int64) - self.maps.counts.astype(np.int64)
+            self.undetected.look(self.time_of(max(other.step, self.step)), np.maximum(new, 0))
         self.maps.fuse(other.counts, llr, self.time_of(other.step))
         self.fusions += 1
         # Remember where it is heading: decide() at this step uses it to know
@@ -222,7 +240,10 @@ class Agent:
         needs_maps = POLICY_TABLE[self.policy].needs_maps
         w, h = self.maps.shape
         if needs_maps:
-            p, psi = self._horizon_maps(step)
+            # The look-ahead reads the whole maps; the objective only the horizon's window.
+            p, psi = self._horizon_maps(step, full=pl.lookahead_weight > 0)
+            if self.undetected is not None:
+                p = self._target_map(step)
         else:
             p, psi = np.zeros((w, h)), np.ones((w, h))
         problem = HorizonProblem(
@@ -244,6 +265,8 @@ class Agent:
             rng=self.rng,
             frontier_at=(self._frontier_at if needs_maps and pl.tie_break == "unsearched"
                          else None),
+            terminal=(self._terminal(p, psi, weights) if needs_maps and pl.lookahead_weight > 0
+                      else None),
         )
         sol = POLICY_TABLE[self.policy].solve(self, problem)
         u = sol.sequence[0]
@@ -365,6 +388,39 @@ class Agent:
                 return d
             r = max(2 * r, math.ceil(float(d.max())))
 
+    def _terminal(self, p: np.ndarray, psi: np.ndarray,
+                  weights: tuple[float, ...]) -> np.ndarray:
+        """(W, H) look-ahead value: the per-cell gain of J1..J3 (Eq. 7-9) near each cell.
+
+        Each term's per-cell gain is counted in units of its span floor (the
+        difference at which the horizon objective weighs it fully), weighted
+        as in Eq. 6 / 13 and averaged with a Gaussian of ``lookahead_cells``
+        around each cell; cells beyond the area count 0.  Only the cells of
+        this UAV's share (:meth:`_share`) count, so that neighbours are not
+        drawn to the same gain.  Scaled by ``lookahead_weight``.
+        """
+        pl = self.scenario.planner
+        floors = [f if f > 0 else 1.0 for f in pl.span_floors[:3]]
+        fresh = (1.0 - pl.eta) * psi
+        gain = (weights[0] * p / floors[0] + weights[1] * fresh / floors[1]
+                + weights[2] * p * fresh / floors[2])
+        share = self._share()
+        if share is not None:
+            gain = np.where(share, gain, 0.0)
+        return pl.lookahead_weight * gaussian_filter(gain, pl.lookahead_cells, mode="constant")
+
+    def _share(self) -> np.ndarray | None:
+        """(W, H) the cells nearer to this UAV than to any neighbour heard lately; None: all."""
+        recent = [c for k, c in self._last_seen.values()
+                  if self.step - k <= FRONTIER_MEMORY_STEPS]
+        if not recent:
+            return None
+        w, h = self.maps.shape
+        gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
+        mine = np.hypot(gx - self.state.x, gy - self.state.y)
+        other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
+        return mine <= other
+
     def _frontier(self) -> np.ndarray | None:
         """(W, H) distance in cells to the nearest unsearched cell this UAV should take.
 
@@ -377,16 +433,9 @@ class Agent:
         free = self.maps.counts == 0
         if not free.any():
             return None
-        recent = [c for k, c in self._last_seen.values()
-                  if self.step - k <= FRONTIER_MEMORY_STEPS]
-        if recent:
-            w, h = free.shape
-            gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
-            mine = np.hypot(gx - self.state.x, gy - self.state.y)
-            other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
-            own = free & (mine <= other)
-            if own.any():
-                free = own
+        share = self._share()
+        if share is not None and (free & share).any():
+            free = free & share
         return distance_transform_edt(~free)
 
     def _reach(self, step: int, nb: np.ndarray) -> np.ndarray:

@@ -172,6 +172,9 @@ class HorizonProblem:
     # Or the same distances at given cells only, (xs, ys) -> (n,) (None: no unsearched cell),
     # so a decision without ties never computes the map.
     frontier_at: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None
+    # (W, H) value of ending the horizon in each cell (the look-ahead of
+    # docs/algorithm.md), added to the score; None: no look-ahead.
+    terminal: np.ndarray | None = None
 
     def _safety(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(tier, first-step separation, first-step reach distance), each (n,)."""
@@ -281,6 +284,9 @@ class HorizonProblem:
         norm = normalise(ev.terms[:, :k], ev.legal, None if bounds is None else
                          (bounds[0][:k], bounds[1][:k]), floors)
         s = norm @ np.asarray(self.weights, dtype=float)
+        if self.terminal is not None:
+            w, h = self.terminal.shape
+            s = s + self.terminal[np.clip(ev.end[:, 0], 0, w - 1), np.clip(ev.end[:, 1], 0, h - 1)]
         return np.where(ev.legal, s, -np.inf)
 
     def best_index(self, ev: Evaluation, scores: np.ndarray) -> int:

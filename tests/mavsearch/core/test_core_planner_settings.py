@@ -24,6 +24,7 @@ def test_paper_setting_is_the_papers_algorithm() -> None:
     pl = make_scenario(planner={"algorithm": "paper"}).planner
     assert (pl.horizon, pl.span_floors, pl.j4_reach_m, pl.tie_break) == (
         3, (0.0, 0.0, 0.0, 1.0), math.inf, "order")
+    assert (pl.target_map, pl.lookahead_weight) == ("posterior", 0.0)
 
 
 def test_improved_is_the_default_and_keys_override_it() -> None:
@@ -47,6 +48,9 @@ def test_improved_is_the_default_and_keys_override_it() -> None:
     ("span_floors", [0.1, 0.1], "planner.span_floors"),
     ("span_floors", [0.1, -0.1, 0.0, 1.0], "planner.span_floors"),
     ("j4_reach_m", 0.0, "planner.j4_reach_m"),
+    ("target_map", "best", "planner.target_map"),
+    ("lookahead_weight", -1.0, "planner.lookahead_weight"),
+    ("lookahead_cells", 0.0, "planner.lookahead_cells"),
 ])
 def test_bad_planner_choices_name_the_field(key: str, value: object, field: str) -> None:
     with pytest.raises(ScenarioError) as exc:
