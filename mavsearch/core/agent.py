@@ -241,7 +241,8 @@ class Agent:
         w, h = self.maps.shape
         if needs_maps:
             # The look-ahead reads the whole maps; the objective only the horizon's window.
-            p, psi = self._horizon_maps(step, full=pl.lookahead_weight > 0)
+            p, psi = (self.p_map(step), self.psi_map()) if pl.lookahead_weight > 0 \
+                else self._horizon_maps(step)
             if self.undetected is not None:
                 p = self._target_map(step)
         else:
