@@ -16,7 +16,6 @@ import argparse
 import asyncio
 import atexit
 import contextlib
-import ctypes
 import os
 import signal
 import socket
@@ -40,20 +39,12 @@ from mavsearch.fly.cli import (
 )
 from mavsearch.fly.link import parse_url
 from mavsearch.fly.runner import FlyError
+from mavsearch.orphans import die_with_parent
 from mavsearch.scenario import load_scenario
 
 DEFAULT_SCENARIO = "demo"  # the bundled missions/demo.toml
 DEFAULT_SPEED = 30.0
 PORT_STEP = 10
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: the kernel sends it SIGTERM when its parent dies."""
-    with contextlib.suppress(Exception):  # not Linux: the cleanup on exit still holds
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-
-
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     """SIGINT (the emulator's clean stop), then SIGKILL if it lingers."""
     if proc.poll() is None:
@@ -106,7 +97,7 @@ def emulator(scenario: str, n: int, speed: float, seed: int, extra: list[str] | 
     # the emulator must keep flying until fly has told the vehicles so.
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                             cwd=Path(__file__).resolve().parents[2], start_new_session=True,
-                            preexec_fn=_die_with_parent)
+                            preexec_fn=die_with_parent)
     atexit.register(_stop, proc)  # whatever way demo's interpreter exits
     try:
         yield ports, proc

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from mavsearch.errors import UsageError
+from mavsearch.orphans import die_with_parent
 from mavsearch.report import CLASSES
 from mavsearch.scenario import Scenario
 from mavsearch.simulate import simulate, summary_of
@@ -78,9 +79,12 @@ def run_one(task: Task) -> list[str]:
     ]
 
 
-def _ignore_sigint() -> None:
+def _worker_start() -> None:
     # The terminal's Ctrl-C reaches the whole process group: the parent alone decides.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A parent killed outright would leave its workers waiting for tasks forever; they hold
+    # nothing (the parent writes every row), so they go at once.
+    die_with_parent(signal.SIGKILL)
 
 
 class PoolBackend:
@@ -96,7 +100,7 @@ class PoolBackend:
         # fork where it is safe (Linux) is the cheapest start; the workers start here, before
         # the progress bar's thread exists.
         ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else None)
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_ignore_sigint)
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_start)
         self._pool.submit(int).result()
         self._children = multiprocessing.active_children()  # the workers, to stop on Ctrl-C
         return self

@@ -124,6 +124,31 @@ def test_sigkill_keeps_finished_rows_and_resume_runs_only_the_rest(tmp_path: Pat
     assert (out / "summary.csv").exists() and (out / "coverage_time.png").exists()
 
 
+def _children_of(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone meanwhile
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="parent-death signal: Linux only")
+def test_workers_do_not_outlive_a_parent_killed_outright(tmp_path: Path) -> None:
+    out = tmp_path / "parent-killed"
+    proc = _start(out, SEEDS)
+    _wait_rows(proc, out / "runs.csv", 1)
+    workers = _children_of(proc.pid)
+    assert len(workers) >= 2, workers  # the pool's two workers (and its resource tracker)
+    os.kill(proc.pid, signal.SIGKILL)  # the sweep alone, not its process group
+    proc.wait(timeout=30)
+    assert _group_gone(proc.pid), "a worker outlived its sweep"
+
+
 def test_resume_needs_the_same_plan_and_cuts_a_torn_last_row(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     sweep(out)
