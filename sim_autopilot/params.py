@@ -78,6 +78,8 @@ def px4_params(fixed_wing: bool, cruise: float | None, altitude: float | None) -
         Param("RTL_RETURN_ALT", rtl, REAL32, 0.0, 10_000.0),
         Param("COM_DL_LOSS_T", 10, INT32, 5, 300),
         Param("COM_DISARM_PRFLT", 10.0, REAL32, -1.0, 1000.0),
+        # rc.fw_defaults: a fixed-wing mission needs a landing (2); multicopters need none.
+        Param("MIS_TKO_LAND_REQ", 2 if fixed_wing else 0, INT32, 0, 5),
         Param("COM_SPOOLUP_TIME", 1.0, REAL32, 0.0, 30.0),
         Param("NAV_DLL_ACT", DLL_DISABLED, INT32, 0, 6),
         Param("SYS_AUTOSTART", 4001 if not fixed_wing else 2100, INT32, 0, 9_999_999),

@@ -89,6 +89,13 @@ class Autopilot:
     # Streams the vehicle sends unasked that fly never reads: stopped on fly's link.
     unread_streams: tuple[int, ...] = ()
 
+    params_bytewise: bool = False  # integer parameters' bytes in PARAM_*'s float (PX4)
+
+    def flight_params(self) -> tuple[tuple[str, int, frozenset[float], float], ...]:
+        """Parameters held for the whole flight (restored when fly ends): (name, its
+        MAV_PARAM_TYPE, the values that would stop the search, the value fly sets instead)."""
+        return ()
+
     @property
     def takeoff_by_mission(self) -> bool:
         """ArduPlane: NAV_TAKEOFF works only as a mission item in AUTO."""
@@ -161,6 +168,7 @@ class Autopilot:
 class Px4(Autopilot):
     name: str = "PX4"
     supports_loiter_radius: bool = True
+    params_bytewise: bool = True
     takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
     # PX4's onboard-mode streams (mavlink_main.cpp, MAVLINK_MODE_ONBOARD), three quarters
     # of its traffic: estimator and controller state a ground station of ours never reads.
@@ -202,6 +210,14 @@ class Px4(Autopilot):
             return SpeedParams(("MPC_XY_VEL_MAX",), 1.0, ("MPC_XY_CRUISE",), 1.0,
                                takeoff_alt=("MIS_TAKEOFF_ALT",))
         return SpeedParams(("FW_AIRSPD_MAX",), 1.0, (), 1.0, takeoff_alt=("MIS_TAKEOFF_ALT",))
+
+    def flight_params(self) -> tuple[tuple[str, int, frozenset[float], float], ...]:
+        # PX4 fixed-wing rejects a mission without a take-off and/or landing item when
+        # MIS_TKO_LAND_REQ is 1-3 ("Mission rejected: Landing waypoint/pattern required",
+        # then MISSION_START DENIED "No valid mission"; seen on SIH airplanes). The search's
+        # rolling missions never land: the operator lands the vehicle after the search.
+        return (("MIS_TKO_LAND_REQ", mavlink.MAV_PARAM_TYPE_INT32, frozenset({1.0, 2.0, 3.0}),
+                 0.0),)
 
     def start_mission(self) -> Alternatives:
         # MAVSDK's way first (DO_SET_MODE 1, 4, 4 = AUTO.MISSION), MAVProxy users' way second.

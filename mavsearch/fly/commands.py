@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import struct
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -237,6 +238,27 @@ async def command_int(
 # ---------------------------------------------------------------------- parameters
 
 
+INT_PARAM_TYPES = frozenset({
+    mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
+    mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT32})
+
+
+def param_to_wire(value: float, param_type: int, bytewise: bool) -> float:
+    """The float a PARAM_SET carries: an integer's own bytes where the autopilot encodes
+    parameters bytewise (PX4: MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), else the value
+    cast (ArduPilot)."""
+    if bytewise and param_type in INT_PARAM_TYPES:
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+    return float(value)
+
+
+def param_from_wire(value: float, param_type: int, bytewise: bool) -> float:
+    """The value a PARAM_VALUE carries (see :func:`param_to_wire`)."""
+    if bytewise and param_type in INT_PARAM_TYPES:
+        return float(struct.unpack("<i", struct.pack("<f", value))[0])
+    return float(value)
+
+
 async def param_set(
     link: VehicleLink,
     expectations: Expectations,
@@ -244,16 +266,18 @@ async def param_set(
     value: float,
     *,
     param_type: int = mavlink.MAV_PARAM_TYPE_REAL32,
+    bytewise: bool = False,
     timeout_s: float | None = None,
     retries: int = 4,
 ) -> float:
     """PARAM_SET, confirmed by the PARAM_VALUE echo; returns the value the vehicle holds."""
     target = link.sysid or 0
+    wire = param_to_wire(value, param_type, bytewise)
     reply = await request(
         expectations,
         lambda _n: link.send(
             link.mav.param_set_encode(
-                target, AUTOPILOT_COMPID, name.encode(), float(value), param_type
+                target, AUTOPILOT_COMPID, name.encode(), wire, param_type
             )
         ),
         "PARAM_VALUE",
@@ -264,7 +288,7 @@ async def param_set(
         vehicle_s=COMMAND_VEHICLE_S,
         what=f"PARAM_SET {name}",
     )
-    return float(reply.param_value)
+    return param_from_wire(reply.param_value, reply.param_type, bytewise)
 
 
 async def param_get(
@@ -274,8 +298,10 @@ async def param_get(
     *,
     timeout_s: float = 0.4,
     retries: int = 2,
+    bytewise: bool = False,
 ) -> float | None:
-    """PARAM_REQUEST_READ by name; None if the vehicle has no such parameter (no answer)."""
+    """PARAM_REQUEST_READ by name; None if the vehicle has no such parameter (no answer).
+    ``bytewise``: the autopilot encodes integer parameters bytewise (:func:`param_to_wire`)."""
     target = link.sysid or 0
     with contextlib.suppress(HandshakeTimeout):
         reply = await request(
@@ -287,7 +313,7 @@ async def param_get(
             timeout_s=timeout_s,
             retries=retries,
         )
-        return float(reply.param_value)
+        return param_from_wire(reply.param_value, reply.param_type, bytewise)
     return None
 
 

@@ -65,6 +65,7 @@ class Craft:
     uploads_skipped: int = 0  # plans its confirmed mission already flew (dispatch.py)
     plans_superseded: int = 0  # plans replaced by a newer one before they were sent
     refused_outside: int = 0  # missions not sent: a waypoint outside the area's margin
+    held_params: list[tuple[str, int, float]] = field(default_factory=list)  # restored at end
     lost_count: int = 0
     rejoined_count: int = 0
     lost_since_step: int | None = None

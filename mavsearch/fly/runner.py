@@ -929,9 +929,17 @@ class Runner:
             await asyncio.wait_for(
                 commands.perform(c.link, c.expectations, options, retries=2),
                 EXIT_WAIT_S * len(options))
-            return True
+            told = True
         except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
-            return False
+            told = False
+        for name, param_type, value in c.held_params:  # the vehicle's own setting again
+            try:
+                await asyncio.wait_for(commands.param_set(
+                    c.link, c.expectations, name, value, param_type=param_type,
+                    bytewise=c.dialect.params_bytewise, retries=2), EXIT_WAIT_S)
+            except (HandshakeTimeout, TimeoutError):
+                self.note(f"vehicle {c.number}: {name} not restored to {value:g}")
+        return told
 
 
 def vehicle_facts(c: Craft) -> dict[str, object]:

@@ -5,7 +5,9 @@ from __future__ import annotations
 import math
 
 from mavsearch.fly.autopilots import ArduPilot, Autopilot, Px4, dialect_for, px4_custom_mode
+from mavsearch.fly.commands import param_from_wire, param_to_wire
 from mavsearch.fly.link import mavlink
+from sim_autopilot.params import decode, encode
 
 
 def test_registry_picks_the_dialect_from_the_heartbeat() -> None:
@@ -58,3 +60,24 @@ def test_ardupilot_quirks() -> None:
     _, params = copter.takeoff(488.0, 30.0)
     assert params[6] == 30.0 and not any(math.isnan(p) for p in params)
     assert plane.speed_type == 0 and copter.speed_type == 1  # ArduPlane: airspeed
+
+
+def test_integer_parameters_go_bytewise_to_px4_and_cast_to_ardupilot() -> None:
+    int32, real32 = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
+    wire = param_to_wire(2, int32, bytewise=True)
+    assert wire != 2.0 and param_from_wire(wire, int32, bytewise=True) == 2.0
+    assert wire == encode(2, int32) and decode(wire, int32) == 2.0  # as PX4's bytes
+    assert param_to_wire(2, int32, bytewise=False) == 2.0  # ArduPilot casts
+    assert param_to_wire(0.5, real32, bytewise=True) == 0.5  # floats are floats
+
+
+def test_px4_holds_the_mission_landing_requirement_for_the_flight() -> None:
+    px4 = dialect_for(mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_FIXED_WING)
+    assert px4.params_bytewise
+    [(name, _, stopping, value)] = px4.flight_params()
+    # rc.fw_defaults sets 2 (landing required): "Mission rejected: Landing waypoint/pattern
+    # required" on a rolling search mission, then MISSION_START DENIED "No valid mission".
+    assert name == "MIS_TKO_LAND_REQ" and 2.0 in stopping and 0.0 not in stopping
+    assert value == 0.0
+    ardupilot = dialect_for(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_FIXED_WING)
+    assert not ardupilot.params_bytewise and ardupilot.flight_params() == ()
