@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from mavsearch.fly import commands
 from mavsearch.fly.commands import Command
-from mavsearch.fly.link import mavlink
+from mavsearch.fly.link import PX4_ONBOARD_UNREAD, mavlink
 
 # Ways to do one thing, tried in order until one is ACCEPTED; each is a sequence.
 Alternatives = list[tuple[Command, ...]]
@@ -170,25 +170,7 @@ class Px4(Autopilot):
     supports_loiter_radius: bool = True
     params_bytewise: bool = True
     takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
-    # PX4's onboard-mode streams (mavlink_main.cpp, MAVLINK_MODE_ONBOARD), three quarters
-    # of its traffic: estimator and controller state a ground station of ours never reads.
-    unread_streams: tuple[int, ...] = (
-        mavlink.MAVLINK_MSG_ID_ATTITUDE,
-        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-        mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
-        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-        mavlink.MAVLINK_MSG_ID_ODOMETRY,
-        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
-        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-        mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-        mavlink.MAVLINK_MSG_ID_ALTITUDE,
-        mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
-        mavlink.MAVLINK_MSG_ID_VFR_HUD,
-        mavlink.MAVLINK_MSG_ID_RC_CHANNELS,
-        mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
-        mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-        mavlink.MAVLINK_MSG_ID_WIND_COV,
-    )
+    unread_streams: tuple[int, ...] = PX4_ONBOARD_UNREAD  # stopped on fly's link
 
     @property
     def takeoff_before_arm(self) -> bool:

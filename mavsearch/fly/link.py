@@ -78,17 +78,12 @@ RATE_SPAN_S = 1.0  # wall seconds between two samples of a link's clock rate
 WALL_FLOOR_S = 0.05  # a wait in vehicle time is never shorter (scheduling noise) ...
 REPEAT_FLOOR_S = 0.005  # ... unless what it repeats is harmless twice (a nudge, a query)
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink signing epoch
-# Telemetry the planner never reads.  On UDP a datagram that is exactly one of
-# these (PX4 and the emulator send most messages alone) is dropped before
-# pymavlink decodes it: at 100x they are two thirds of all traffic.  PX4's onboard
-# link (UDP 14540+N) also streams its estimator and controller state: at x5 about
-# 2000 messages a second per vehicle, three quarters of them in this list (SIH).
-UNUSED_MSG_IDS = frozenset({
+# PX4's onboard-mode streams (mavlink_main.cpp, MAVLINK_MODE_ONBOARD): on its onboard
+# link (UDP 14540+N) at x5 about 2000 messages a second per vehicle, three quarters of
+# them these, estimator and controller state fly never reads. fly asks PX4 to stop them
+# on its link (Px4.unread_streams) and skips what still comes (UNUSED_MSG_IDS).
+PX4_ONBOARD_UNREAD = (
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
@@ -97,10 +92,25 @@ UNUSED_MSG_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
     mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
     mavlink.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink.MAVLINK_MSG_ID_RC_CHANNELS,
+    mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    mavlink.MAVLINK_MSG_ID_WIND_COV,
+)
+# Telemetry the planner never reads.  On UDP a datagram that is exactly one of
+# these (PX4 and the emulator send most messages alone) is dropped before
+# pymavlink decodes it: at 100x they are two thirds of all traffic.  GPS_RAW_INT is
+# among them: readiness reads its fix type only where it reaches us (TCP).
+UNUSED_MSG_IDS = frozenset(PX4_ONBOARD_UNREAD) | {
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     mavlink.MAVLINK_MSG_ID_TIMESYNC,
     mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
     mavlink.MAVLINK_MSG_ID_VIBRATION,
-})
+}
 _V2_MAGIC, _V2_FRAME, _V2_SIGNATURE = 0xFD, 12, 13  # header + CRC bytes; signature block
 _V1_MAGIC = 0xFE
 
