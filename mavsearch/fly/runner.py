@@ -903,7 +903,11 @@ class Runner:
                                             return_exceptions=True)
             told = sum(1 for o in outcomes if o is True)
             self.log.write("note", text=f"{told} vehicle(s) told to {verbs[self.opt.on_exit]}")
+        told_exit = bool(self.crafts and self.launched and not self.aborted)
         for c in self.crafts:
+            if c.held_params and (not told_exit or c.status in (LOST, FAILED)):
+                held = ", ".join(f"{n} (its own value {v:g})" for n, _, v in c.held_params)
+                self.note(f"vehicle {c.number}: {held} not restored")
             if c.status not in (LOST, FAILED):
                 c.status = DONE
             c.link.close()
