@@ -111,7 +111,9 @@ at_s = 102.5
     summary, records = flight_with(emulator_factory, tmp_path, faults, "--link-timeout", "1")
     assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
     failed = {f["vehicle"]: f["time_s"] for f in summary["failures"]}
-    assert set(failed) == {2} and failed[2] == pytest.approx(102.5, abs=1.5)
+    # The report gives when it was last heard: through 40 % loss that may be a few
+    # of its messages before it died (seen: 100.5 s), never after.
+    assert set(failed) == {2} and 102.5 - 5.0 <= failed[2] <= 102.5 + 1.5
     dec = decisions(records)
     # The others never waited for it (a starved machine may miss a frame or two).
     assert sum((k, 1) in dec and (k, 3) in dec for k in range(STEPS)) >= STEPS - 2
