@@ -130,6 +130,10 @@ class Personality:
     legacy_requests_only = False  # ArduPilot: always MISSION_REQUEST
     int_frames_need_int_mode = True  # PX4: frames 5/6 only in int mode
     legacy_item_warning: str | None = None
+    # A transfer that times out: ArduPilot ACKs OPERATION_CANCELLED, PX4 goes idle with
+    # only "Operation timeout" (mavlink_mission.cpp), so the client hears of it from the
+    # MAV_MISSION_ERROR its next item draws.
+    transfer_timeout_acks = False
 
     def mission_current_total(self, count: int, uploaded: bool) -> int:
         return count if uploaded else NO_MISSION_TOTAL
@@ -308,6 +312,7 @@ class ArduPilot(Personality):
     legacy_requests_only = True
     int_frames_need_int_mode = False
     legacy_item_warning = "got MISSION_ITEM; GCS should send MISSION_ITEM_INT"
+    transfer_timeout_acks = True
     rebroadcast_do_items = False
 
     def __init__(self, vehicle_type: str, strict: bool = False) -> None:

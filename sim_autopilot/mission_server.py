@@ -11,8 +11,12 @@ way of asking for int) switches it on too.  ``int_mode`` is the mode at boot
 pins it off (ArduPilot).  With ``int_frames_need_int_mode`` (PX4) a legacy
 MISSION_ITEM in an integer frame (5, 6, 11) fails the upload with
 UNSUPPORTED_FRAME and "IGN MISSION_ITEM: Invalid item".  It re-requests after
-``retry_s`` without the item and cancels after ``timeout_s`` without progress
-(vehicle time).  MISSION_WRITE_PARTIAL_LIST (start..end, -1 = to the end)
+``retry_s`` without the item and gives up after ``timeout_s`` without progress
+(vehicle time): ArduPilot says so with MISSION_ACK OPERATION_CANCELLED, PX4 only
+with a STATUSTEXT "Operation timeout" (``cancel_ack`` false).  An item that
+arrives outside a transfer is answered MAV_MISSION_ERROR (both autopilots; PX4
+adds "IGN MISSION_ITEM: No transfer"), except a repeat of the last item of the
+transfer just accepted (see below).  MISSION_WRITE_PARTIAL_LIST (start..end, -1 = to the end)
 replaces those items of the stored mission, without restarting it.  Items out
 of order and duplicates are ignored; an invalid item ends the transfer with an
 error ACK and the old mission stays.  If the final ACK is lost and the client
@@ -200,6 +204,7 @@ class MissionServer:
         int_frames_need_int_mode: bool = False,
         legacy_warning: str | None = None,
         home_item: Callable[[], MissionItem] | None = None,
+        cancel_ack: bool = True,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -214,6 +219,7 @@ class MissionServer:
         self.int_frames_need_int_mode = int_frames_need_int_mode
         self.legacy_warning = legacy_warning
         self.home_item = home_item
+        self.cancel_ack = cancel_ack
         self._warned = False
         self._upload: _Upload | None = None
         self._done: tuple[tuple[int, int], int, int] | None = None  # partner, count, type
@@ -334,7 +340,12 @@ class MissionServer:
             done = self._done
             if done is not None and done[0] == partner and msg.seq == done[1] - 1:
                 return [self._ack(partner, M.MAV_MISSION_ACCEPTED, done[2])]  # our ACK was lost
-            return []
+            if up is not None:
+                return []  # another client's transfer is running: not ours to answer
+            mtype = getattr(msg, "mission_type", MISSION)
+            out = [] if self.cancel_ack else [
+                _statustext(M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: No transfer")]
+            return [*out, self._ack(partner, M.MAV_MISSION_ERROR, mtype)]
         if msg.seq != up.next_seq:
             return []  # duplicate or out of order: the retry timer asks again
         legacy = msg.get_type() == "MISSION_ITEM"
@@ -389,6 +400,8 @@ class MissionServer:
         if now - up.last_progress >= self.timeout_s:
             self._upload = None
             self.uploads_failed += 1
+            if not self.cancel_ack:
+                return [_statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")]
             return [self._ack(up.partner, M.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)]
         if now - up.last_request >= self.retry_s:
             up.last_request = now

@@ -140,6 +140,7 @@ class Vehicle:
             int_frames_need_int_mode=d.int_frames_need_int_mode,
             legacy_warning=d.legacy_item_warning,
             home_item=self._home_item if d.item0_is_home else None,
+            cancel_ack=d.transfer_timeout_acks,
         )
         self.mission_ready_at = now  # PX4 (strict): a new mission is startable from here
         self.uploaded = False  # any mission accepted since boot (PX4's MISSION_CURRENT.total)

@@ -22,8 +22,11 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
   MISSION_ACK, as PX4 and our emulator do);
 - MISSION_ACK: ACCEPTED ends it once every item went out (an earlier one is
   a stale ACK of a previous upload); INVALID_SEQUENCE (an item it did not ask
-  for) means keep waiting; OPERATION_CANCELLED restarts the upload; any other
-  result is final (:class:`MissionRejected`, naming it).
+  for) means keep waiting; OPERATION_CANCELLED restarts the upload, and so does
+  MAV_MISSION_ERROR: it is what PX4 and ArduPilot answer to an item outside a
+  transfer, i.e. after the vehicle gave up on its own clock (PX4 says only
+  "Operation timeout", no ACK) or while it was busy; any other result is final
+  (:class:`MissionRejected`, naming it).
 """
 
 from __future__ import annotations
@@ -40,6 +43,10 @@ MISSION_TYPE = mavlink.MAV_MISSION_TYPE_MISSION
 FRAME_REL_ALT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
 FRAME_AMSL = mavlink.MAV_FRAME_GLOBAL_INT  # 5
 FRAME_MISSION = mavlink.MAV_FRAME_MISSION  # 2, for DO_ items
+# A vehicle in a transfer re-requests the item it waits for within this much of its
+# time (PX4 0.25 s, our emulator the same; ArduPilot about 1 s, but it ends a timed-out
+# transfer with OPERATION_CANCELLED, so it is never waited for).
+RE_REQUEST_S = 0.3
 
 
 class MissionRejected(RuntimeError):
@@ -179,8 +186,8 @@ class Upload:
             # else: the late ACK of a previous upload, not ours
         elif result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
             self.heard += 1  # an item it did not ask for (a duplicate): it asks again
-        elif result == mavlink.MAV_MISSION_OPERATION_CANCELLED:
-            self.outcome = RESTART
+        elif result in (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR):
+            self.outcome, self.why = RESTART, result_name(result)
         else:
             self.outcome, self.why = REJECTED, result_name(result)
         return []
@@ -244,8 +251,15 @@ async def upload_mission(
     link.listeners.append(on_message)
     try:
         for attempt in range(1, upload_retries + 2):
+            ended = up.why
             up = Upload(items, target, me)
-            link.send(up.count())
+            if ended == "MAV_MISSION_ERROR":
+                # A vehicle busy with our previous try (PX4: "Busy") asks on by itself
+                # and the new try answers; only one that went idle needs the count.
+                await asyncio.sleep(RE_REQUEST_S if vehicle_s is None
+                                    else link.wall_for(RE_REQUEST_S, REPEAT_FLOOR_S))
+            if up.heard == 0 and up.outcome is None:
+                link.send(up.count())
             silences, quiet = 0, 0.0
             while up.outcome is None:
                 patience = timeout_s if vehicle_s is None else link.wall_for(vehicle_s)
@@ -278,7 +292,8 @@ async def upload_mission(
             if up.outcome == REJECTED:
                 raise MissionRejected(f"the vehicle refused the mission: MISSION_ACK {up.why}")
         raise HandshakeTimeout(
-            f"mission upload: cancelled by the vehicle {upload_retries + 1} times")
+            f"mission upload: ended by the vehicle {upload_retries + 1} times "
+            f"(last: MISSION_ACK {up.why})")
     finally:
         link.listeners.remove(on_message)
 

@@ -239,9 +239,32 @@ def test_transfer_timeouts_run_on_vehicle_time() -> None:
     assert kinds == []  # retry after 250 ms of vehicle time, not before
     assert [m.get_type() for m in v.mission.tick(0.3)] == ["MISSION_REQUEST_INT"]
     assert [m.get_type() for m in v.mission.tick(4.9)] == ["MISSION_REQUEST_INT"]  # retrying
+    # PX4 (mavlink_mission.cpp) gives up after 5 s without an item and says only this:
     last = v.mission.tick(5.1)
-    assert last and last[0].get_type() == "MISSION_ACK"
+    assert [(m.get_type(), getattr(m, "text", "")) for m in last] == [
+        ("STATUSTEXT", "Operation timeout")]
+    assert not v.mission.busy
+    # ... so a client hears of it from its next item: "IGN MISSION_ITEM: No transfer".
+    item = waypoint(0, *HOME[:2])
+    item._header = M.MAVLink_header(0, srcSystem=245, srcComponent=190)
+    out = v.handle(item, 5.2)
+    assert [m.get_type() for m in out] == ["STATUSTEXT", "MISSION_ACK"]
+    assert out[0].text == "IGN MISSION_ITEM: No transfer"
+    assert out[1].type == M.MAV_MISSION_ERROR and out[1].target_system == 245
+
+
+def test_ardupilot_cancels_a_timed_out_transfer() -> None:
+    v = Vehicle(VehicleConfig(1, *HOME, autopilot="ardupilot"), 0.0)
+    msg = M.MAVLink_mission_count_message(1, 1, 2, 0)
+    msg._header = M.MAVLink_header(0, srcSystem=245, srcComponent=190)
+    v.handle(msg, 0.0)
+    last = v.mission.tick(5.1)
+    assert [m.get_type() for m in last] == ["MISSION_ACK"]
     assert last[0].type == M.MAV_MISSION_OPERATION_CANCELLED
+    item = waypoint(1, *HOME[:2])
+    item._header = M.MAVLink_header(0, srcSystem=245, srcComponent=190)
+    assert [(m.get_type(), m.type) for m in v.handle(item, 5.2)] == [
+        ("MISSION_ACK", M.MAV_MISSION_ERROR)]  # "no transfer" in ArduPilot too
 
 
 def run(v: Vehicle, until_s: float, dt: float = 0.1) -> list[Any]:

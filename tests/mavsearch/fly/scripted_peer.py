@@ -38,6 +38,9 @@ class Behaviour:
     in_progress: int = 0  # COMMAND_ACK IN_PROGRESS this many times (0.4 s wall apart) first
     invalid_sequence_once: bool = False  # one MISSION_ACK INVALID_SEQUENCE mid-transfer
     cancel_first_upload: bool = False  # OPERATION_CANCELLED in the middle of the first upload
+    # PX4: gives up the first upload halfway on its own clock, silently ("Operation
+    # timeout", no ACK), and answers items outside a transfer with MAV_MISSION_ERROR.
+    gives_up_first_upload: bool = False
     stale_ack: bool = False  # a stale MISSION_ACK ACCEPTED right after MISSION_COUNT
     duplicate_requests: bool = False  # asks for every item twice
     foreign_requests: bool = False  # also asks another ground station (254) for items
@@ -85,6 +88,7 @@ class ScriptedPeer:
     uploads: int = 0
     accepted_at: float = -1e9
     legacy_items: int = 0  # MISSION_ITEM (legacy) received
+    no_transfer_errors: int = 0  # items it answered MAV_MISSION_ERROR (outside a transfer)
     item_answers: dict[int, int] = field(default_factory=dict)  # seq -> answers received
     commands: list[M.MAVLink_message] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=lambda: {
@@ -263,6 +267,12 @@ class ScriptedPeer:
         seq = int(msg.seq)
         self.item_answers[seq] = self.item_answers.get(seq, 0) + 1
         if up is None:
+            if self.b.gives_up_first_upload:  # "IGN MISSION_ITEM: No transfer"
+                self.no_transfer_errors += 1
+                return [M.MAVLink_mission_ack_message(255, 190, M.MAV_MISSION_ERROR, 0)]
+            return []
+        if self.b.gives_up_first_upload and up["n"] == 1 and seq == int(up["count"]) // 2:
+            self._up = None  # its 5 s ran out before this item came: idle, says nothing
             return []
         if seq != up["next"]:
             if self.b.invalid_sequence_once:

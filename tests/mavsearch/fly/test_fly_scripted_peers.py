@@ -100,6 +100,15 @@ async def cancelled(c: Craft, p: UdpPeer) -> None:
     assert res.attempts == 2 and p.peer.uploads == 2 and len(p.peer.items) == 6
 
 
+async def gave_up(c: Craft, p: UdpPeer) -> None:
+    """PX4 gives up a transfer on its own clock without a word, and answers our nudged
+    items with MAV_MISSION_ERROR ("No transfer"): that ends the try, not the upload,
+    which starts again and completes (SIH airplanes, run-in upload)."""
+    res = await mission_protocol.upload_mission(c.link, _plan(), vehicle_s=2.0, nudge_s=0.1)
+    assert p.peer.no_transfer_errors >= 1
+    assert res.attempts == 2 and p.peer.uploads == 2 and len(p.peer.items) == 6
+
+
 async def stale_ack(c: Craft, p: UdpPeer) -> None:
     """A MISSION_ACK ACCEPTED before any item went out is a previous upload's."""
     res = await mission_protocol.upload_mission(c.link, _plan())
@@ -329,6 +338,7 @@ ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] =
     (in_progress, {"in_progress": 3}),
     (invalid_sequence, {"invalid_sequence_once": True}),
     (cancelled, {"cancel_first_upload": True}),
+    (gave_up, {"gives_up_first_upload": True}),
     (stale_ack, {"stale_ack": True}),
     (duplicate_requests, {"duplicate_requests": True}),
     (foreign_requests, {"foreign_requests": True}),
