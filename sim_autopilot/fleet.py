@@ -2,8 +2,11 @@
 
 Vehicle i (1-based) binds ``vehicle_port_base + i - 1`` (or an ephemeral port)
 and sends to its ground side at ``gcs_host:gcs_port_base + port_step*(i-1)``,
-the way PX4 SITL sends to a GCS on 14550; once someone talks to it, it answers
-whoever last sent it an authentic message (``Link.peer``).  The data path is
+the way PX4 SITL sends to a GCS on 14550, and it keeps sending there; it
+also sends to every ground station that sent it an authentic message
+recently (``Link.destinations``), so a second GCS on the vehicle's port and
+the planner listening on the ground port are both served, as a MAVLink
+router serves its endpoints.  The data path is
 sans-IO around one socket per vehicle::
 
     datagram -> Link.receive -> Vehicle.handle -> Link.send -> socket (now or later)
@@ -47,7 +50,7 @@ class Endpoint:
     host: str
     port: int  # the vehicle's own UDP port
     gcs_host: str
-    gcs_port: int  # where it sends until someone talks to it
+    gcs_port: int  # where it always sends (and to whoever talks to it)
 
     def describe(self) -> str:
         return (
@@ -261,7 +264,7 @@ class Fleet:
         if not v.alive:
             return  # a dead vehicle hears nothing
         now = self.clock.now()
-        # PX4 answers whoever talked to it last; the link decides who that was.
+        # Every recent ground station is served; the link decides who they are.
         for msg in self.links[index].receive(data, now, source=addr):
             self._handle(index, msg, now)
 
@@ -281,7 +284,7 @@ class Fleet:
             return 0
         for due, data in datagrams:
             if due <= now:
-                self._sendto(index, data)
+                self._sendto(index, data, now)
             else:
                 heapq.heappush(self._delayed, (due, self._delayed_seq, index, data))
                 self._delayed_seq += 1
@@ -293,20 +296,26 @@ class Fleet:
         while delayed and delayed[0][0] <= now:
             _, _, index, data = heapq.heappop(delayed)
             if self.vehicles[index].alive:
-                self._sendto(index, data)
+                self._sendto(index, data, now)
 
-    def _sendto(self, index: int, data: bytes) -> None:
+    def _sendto(self, index: int, data: bytes, now: float) -> None:
         if index >= len(self._sockets):
             return
         transport = self._sockets[index].transport
         if transport is None or transport.is_closing():
             return
-        try:
-            transport.sendto(data, self.links[index].peer or self.peers[index])
-        except OSError:
-            self.stats.socket_errors += 1
-            return
-        self.stats.datagrams_out += 1
+        # The configured ground address is served always, as a router's static
+        # endpoint: a ground station listening there (fly's udpin) hears the vehicle
+        # whoever else talked to it first.
+        heard = self.links[index].destinations(now)
+        static = self.peers[index]
+        for address in heard if static in heard else [static, *heard]:
+            try:
+                transport.sendto(data, address)
+            except OSError:
+                self.stats.socket_errors += 1
+                continue
+            self.stats.datagrams_out += 1
 
 
 async def run_fleet(

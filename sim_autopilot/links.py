@@ -20,6 +20,15 @@ window acts exactly from its start to its end whatever the tick rate.  Each
 link draws from its own seeded RNGs (one per direction), so a run is
 reproducible and traffic in one direction does not change the other's luck.
 
+Ground stations: every peer that sent an authentic message (signed with the
+key, when there is one) within the last :data:`PEER_TIMEOUT_S` of vehicle or
+wall time is served (:meth:`Link.destinations`), as a MAVLink router or
+ArduPilot's several GCS links do, so a second ground station on the same port
+(MAVProxy beside the planner) does not steal the first one's telemetry.  The
+one heard last is always served, however long ago.  At most
+:data:`MAX_PEERS` are kept (the least recently heard goes first), so
+datagrams from many addresses cannot multiply the downlink without bound.
+
 Signing (pymavlink's MAVLink 2 signing; policy in ``docs/protocol.md``): with a
 key, messages that change the vehicle must be signed with it and fresh
 (pymavlink's per-stream timestamp checks); the others may come unsigned.
@@ -73,6 +82,12 @@ PROTECTED_MSG_IDS: frozenset[int] = frozenset(
         mavlink2.MAVLINK_MSG_ID_TUNNEL,  # radio payloads (the only TUNNEL the ground sends)
     }
 )
+
+#: A ground station silent this long (vehicle time, and as long of wall time: a
+#: GCS heartbeats at 1 Hz of wall time, the planner at 1 Hz of vehicle time) is no
+#: longer sent to, unless it was the last one heard.
+PEER_TIMEOUT_S = 5.0
+MAX_PEERS = 8
 
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z, MAVLink signing epoch
 Address = tuple[str, int]  # (host, port) of a UDP peer
@@ -224,6 +239,7 @@ class Link:
         signing_key: bytes | None = None,
         seed: int = 0,
         signing_clock: Callable[[], float] = time.time,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -237,10 +253,12 @@ class Link:
             "down": random.Random(f"{seed}/{sysid}/down"),
         }
         self._inbound: list[tuple[float, int, bytes, Address | None]] = []  # delayed, from ground
-        # Where the ground side is: the source of the last datagram that carried an
+        # Where the ground side is: the sources of datagrams that carried an
         # authentic message (signed with the key, when there is one), so that
-        # garbage or an unsigned stranger cannot steer the downlink away.
-        self.peer: Address | None = None
+        # garbage or an unsigned stranger cannot steer the downlink anywhere; each
+        # with the vehicle and wall time it was last heard, least recent first.
+        self.peers: dict[Address, tuple[float, float]] = {}
+        self._wall_clock = wall_clock
         self._inbound_seq = 0
         self._reject_reason: str | None = None
         self.closed = False
@@ -271,6 +289,28 @@ class Link:
 
             self.mav.check_signature = check_signature  # type: ignore[method-assign]
 
+    @property
+    def peer(self) -> Address | None:
+        """The ground station heard last (None before any)."""
+        return next(reversed(self.peers), None)
+
+    def heard_from(self, source: Address, now: float) -> None:
+        """``source`` sent an authentic message at vehicle time ``now``."""
+        self.peers.pop(source, None)
+        self.peers[source] = (now, self._wall_clock())
+        while len(self.peers) > MAX_PEERS:
+            del self.peers[next(iter(self.peers))]
+
+    def destinations(self, now: float) -> list[Address]:
+        """The ground stations to send to at vehicle time ``now`` (module docstring)."""
+        wall = self._wall_clock()
+        last = self.peer
+        stale = [a for a, (t, w) in self.peers.items() if a != last
+                 and not (0.0 <= now - t < PEER_TIMEOUT_S or wall - w < PEER_TIMEOUT_S)]
+        for address in stale:
+            del self.peers[address]
+        return list(self.peers)
+
     def close(self) -> None:
         """The vehicle died: nothing passes either way from now on, for good."""
         self.closed = True
@@ -283,8 +323,8 @@ class Link:
     ) -> list[MAVLink_message]:
         """One datagram from the ground side -> the messages the vehicle should handle.
 
-        ``source`` (the datagram's address) becomes :attr:`peer` once the
-        datagram is parsed and holds an authentic message."""
+        ``source`` (the datagram's address) is served from now on (:attr:`peers`)
+        once the datagram is parsed and holds an authentic message."""
         self.counters.rx_datagrams += 1
         self.counters.rx_bytes += len(data)
         if self.closed:
@@ -302,7 +342,7 @@ class Link:
             heapq.heappush(self._inbound, (now + delay, self._inbound_seq, bytes(data), source))
             self._inbound_seq += 1
             return self.poll(now)
-        return self.poll(now) + self._parse(data, source)
+        return self.poll(now) + self._parse(data, now, source)
 
     def poll(self, now: float) -> list[MAVLink_message]:
         """Messages from datagrams that inbound latency held back and that are now due.
@@ -312,7 +352,7 @@ class Link:
         out: list[MAVLink_message] = []
         while self._inbound and self._inbound[0][0] <= now:
             _, _, data, source = heapq.heappop(self._inbound)
-            out.extend(self._parse(data, source))
+            out.extend(self._parse(data, now, source))
         return out
 
     def next_inbound_due(self) -> float | None:
@@ -327,7 +367,8 @@ class Link:
         signing = self.mav.signing
         signing.timestamp = max(signing.timestamp, self._signing_ticks())
 
-    def _parse(self, data: bytes, source: Address | None = None) -> list[MAVLink_message]:
+    def _parse(self, data: bytes, now: float,
+               source: Address | None = None) -> list[MAVLink_message]:
         mav = self.mav
         if self.signing_key is not None:
             self._catch_up_signing()
@@ -361,7 +402,7 @@ class Link:
         if source is not None and out and (
             self.signing_key is None or any(m.get_signed() for m in out)
         ):
-            self.peer = source
+            self.heard_from(source, now)
         return out
 
     def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:

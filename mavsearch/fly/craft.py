@@ -86,6 +86,10 @@ class Craft:
     no_frames_noted: bool = False  # said once: camera started, no frame came
     camera_frames: int = 0  # frames its own camera sent, ever (not only those kept)
     duplicate_frames: int = 0  # copies of a frame already in (a repeat for a lost ack)
+    mode_changes: int = 0  # during the search (the runner counts them)
+    foreign_mode_changes: int = 0  # of those, not after a command of ours
+    # (craft, mode before, mode now): the autopilot's heartbeat names another mode.
+    on_mode: Callable[[Craft, str, str], None] | None = None
     on_radio: Callable[[int, Message], None] | None = None
     on_frame: Callable[[Craft, CameraFrame], None] | None = None
     got_position: asyncio.Event = field(default_factory=asyncio.Event)
@@ -107,8 +111,10 @@ class Craft:
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() != AUTOPILOT_COMPID:
                 return  # another component of the vehicle (a camera): not its mode
-            self.mode = self.dialect.mode_name(msg.base_mode, msg.custom_mode)
+            was, self.mode = self.mode, self.dialect.mode_name(msg.base_mode, msg.custom_mode)
             self.armed = self.dialect.is_armed(msg.base_mode)
+            if was != self.mode and self.on_mode is not None:
+                self.on_mode(self, was, self.mode)
         elif mtype == "GLOBAL_POSITION_INT":
             if msg.lat == 0 and msg.lon == 0 and self.dialect.position_zero_until_fix:
                 return  # ArduPilot before its EKF has a fix

@@ -45,6 +45,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ipaddress
+import math
 import os
 import socket
 import time
@@ -111,6 +112,14 @@ UNUSED_MSG_IDS = frozenset(PX4_ONBOARD_UNREAD) | {
     mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
     mavlink.MAVLINK_MSG_ID_VIBRATION,
 }
+# Commands of ours that change the vehicle's flight mode: a mode change that follows
+# one of them is ours, any other is someone else's (VehicleLink.mode_command_wall).
+MODE_COMMANDS = frozenset({
+    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_MISSION_START,
+    mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+})
 _V2_MAGIC, _V2_FRAME, _V2_SIGNATURE = 0xFD, 12, 13  # header + CRC bytes; signature block
 _V1_MAGIC = 0xFE
 
@@ -379,6 +388,8 @@ class VehicleLink:
     # (1 until measured): protocol patience is vehicle time (wall_for).
     rate: float = 1.0
     _rate_ref: tuple[float, float] | None = None
+    # Monotonic time we last sent a command that changes its mode (MODE_COMMANDS, SET_MODE).
+    mode_command_wall: float = -math.inf
     _last_peer: Address | None = None
     _last_message: float = 0.0  # monotonic time of its last message of any kind
     _vehicle_time_wall: float = 0.0
@@ -514,6 +525,10 @@ class VehicleLink:
         except Exception:  # a message pymavlink cannot pack (bad field): ours to count
             self.counters.errors += 1
             return
+        kind = msg.get_type()
+        if kind == "SET_MODE" or (kind in ("COMMAND_LONG", "COMMAND_INT")
+                                  and msg.command in MODE_COMMANDS):
+            self.mode_command_wall = time.monotonic()
         done = conn.write(data, self)
         if done:
             self.counters.sent += 1

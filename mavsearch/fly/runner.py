@@ -83,6 +83,12 @@ LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, 
 # a starved ground station reads every link late), so only a long silence is a loss.
 # 10 s: PX4's own data-link loss time (COM_DL_LOSS_T).
 ALL_SILENT_WALL_S = 10.0
+# A mode change this long (vehicle time, at least MODE_OURS_FLOOR_WALL_S) after a mode
+# command of ours is ours; any other is someone else's (another ground station, its
+# pilot, or the autopilot itself).
+MODE_OURS_S = 5.0
+MODE_OURS_FLOOR_WALL_S = 2.0
+MODE_NOTES = 5  # per vehicle; further changes are events and counted, not notes
 
 # Why a search ended (FlyResult.end_reason); the exit status follows from it (fly/cli.py).
 COMPLETED, INTERRUPTED, ALL_LOST = "completed", "interrupted", "all vehicles lost"
@@ -364,6 +370,7 @@ class Runner:
                                require_signed=self.opt.require_signed)
             craft = Craft(i, link, agents[i], step_s=sc.step_s)
             craft.on_radio = self.exchange.join(i, link)
+            craft.on_mode = self._mode_changed
             craft.attach()
             link.listeners.append(self._telemetry_logger(craft))
             link.listeners.append(self._clock_listener(craft))
@@ -861,6 +868,33 @@ class Runner:
         self._mismatch_before, self._missed_before = res.cell_mismatch, res.missed_frames
         self.log.flush()
 
+    def _mode_changed(self, c: Craft, was: str, mode: str) -> None:
+        """The vehicle's heartbeat names another mode: during the search it is an event
+        (``ours`` when it follows a mode command of ours); someone else's is a note, and
+        in mission dispatch a vehicle taken off its mission gets the next plan uploaded
+        and started again (the search goes on; docs/reliability.md)."""
+        if c.status != SEARCHING:
+            return
+        link = c.link
+        ours = time.monotonic() - link.mode_command_wall <= \
+            link.wall_for(MODE_OURS_S, MODE_OURS_FLOOR_WALL_S)
+        c.mode_changes += 1
+        self.event("mode", c, mode=mode, was=was, ours=ours,
+                   vehicle_s=round(link.vehicle_time_s, 2))
+        if ours:
+            return
+        c.foreign_mode_changes += 1
+        hb = link.heartbeat
+        left = self.opt.dispatch == "mission" and hb is not None and \
+            not c.dialect.in_mission(hb.custom_mode)
+        if left and self._dispatcher is not None:
+            self._dispatcher.forget(c)  # its next plan is uploaded, its mission started
+        if c.foreign_mode_changes <= MODE_NOTES:
+            self.note(f"vehicle {c.number} ({link.url}): mode {was} -> {mode} at step "
+                      f"{self.k}, not on a command of fly's (another ground station, "
+                      "its pilot or the autopilot itself)"
+                      + ("; its next plan starts its mission again" if left else ""))
+
     def _telemetry_logger(self, craft: Craft) -> Callable[[object], None]:
         """Every position sample and mission progress message goes to flight.jsonl."""
 
@@ -954,6 +988,7 @@ def vehicle_facts(c: Craft) -> dict[str, object]:
         "upload_retries": c.upload_retries, "upload_failures": c.upload_failures,
         "uploads_skipped": c.uploads_skipped, "plans_superseded": c.plans_superseded,
         "refused_outside": c.refused_outside, "duplicate_frames": c.duplicate_frames,
+        "mode_changes": c.mode_changes, "foreign_mode_changes": c.foreign_mode_changes,
         "lost": c.lost_count, "rejoined": c.rejoined_count, "relaunched": c.relaunches,
         "reboots": c.boots, "garbage": c.link.counters.garbage, "dropped": c.dropped,
         "skipped_unused": c.link.counters.skipped, "stale_frames": c.stale_frames,

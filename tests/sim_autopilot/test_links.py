@@ -173,3 +173,35 @@ def test_inbound_latency_holds_messages_until_due() -> None:
     assert link.poll(11.9) == []
     assert [m.get_type() for m in link.poll(12.0)] == ["HEARTBEAT"]
     assert link.poll(13.0) == []
+
+
+def test_every_ground_station_heard_recently_is_served_the_last_one_always() -> None:
+    gcs = ground()
+    wall = [0.0]
+    link = Link(1, wall_clock=lambda: wall[0])
+    first, second, third = ("127.0.0.1", 14550), ("127.0.0.1", 40000), ("127.0.0.1", 40001)
+    link.receive(gcs_heartbeat(gcs), 0.0, source=first)
+    link.receive(gcs_heartbeat(gcs), 1.0, source=second)
+    assert link.destinations(1.0) == [first, second] and link.peer == second
+    link.receive(gcs_heartbeat(gcs), 2.0, source=first)  # heard again: the last one now
+    assert link.destinations(2.0) == [second, first] and link.peer == first
+    # Garbage from a third address serves nobody new.
+    link.receive(b"\xfd\x09garbage", 2.0, source=third)
+    assert third not in link.destinations(2.0)
+    # Silent for PEER_TIMEOUT_S of vehicle time but not of wall time: still served
+    # (a ground station heartbeats at 1 Hz of wall time, whatever the speed-up).
+    assert link.destinations(100.0) == [second, first]
+    wall[0] = 10.0  # and of wall time too: only the last one heard is left
+    assert link.destinations(100.0) == [first]
+    assert link.destinations(10_000.0) == [first]  # the last one is never dropped
+
+
+def test_at_most_max_peers_addresses_are_served() -> None:
+    from sim_autopilot.links import MAX_PEERS
+
+    gcs = ground()
+    link = Link(1)
+    for port in range(30000, 30000 + 3 * MAX_PEERS):
+        link.receive(gcs_heartbeat(gcs), 0.0, source=("127.0.0.1", port))
+    served = link.destinations(0.0)
+    assert len(served) == MAX_PEERS and served[-1] == ("127.0.0.1", 30000 + 3 * MAX_PEERS - 1)

@@ -140,3 +140,46 @@ def test_garbage_datagrams_are_counted_and_the_vehicle_carries_on(emulator_facto
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
     counters = control(emu, cmd="counters", vehicle=1)["links"]["1"]
     assert counters["garbage"] >= len(junk) - 1  # the empty datagram holds nothing to count
+
+
+def test_a_second_ground_station_on_the_vehicle_port_does_not_take_the_first_ones_downlink(
+    emulator_factory: Any,
+) -> None:
+    """MAVProxy or a script beside the planner: both are served (a router's behaviour),
+    each gets the replies to its own requests, and the first keeps its telemetry."""
+    from emulator_harness import GCS_SYSID
+    from pymavlink import mavutil
+
+    emu = emulator_factory(vehicles=1, speed=20.0)
+    gcs = emu.gcs(1)
+    gcs.connect()
+    other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{emu.vehicle_ports[0]}",
+                                       source_system=200, source_component=190,
+                                       dialect="common")
+    try:
+        def ask(conn: Any, sysid: int) -> Any:
+            """REQUEST_MESSAGE HOME_POSITION from ``conn``: its ACK (to ``sysid``), or None."""
+            end = time.monotonic() + 10.0
+            while time.monotonic() < end:
+                conn.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                           M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                if ack is not None and ack.target_system == sysid:
+                    return ack
+            return None
+
+        other.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert ask(other, 200) is not None  # the second station is answered ...
+        # ... and the first still hears the vehicle while the second keeps talking,
+        # and is answered too.
+        heard = 0
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            other.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            if gcs.wait("HEARTBEAT", 0.2) is not None:
+                heard += 1
+        assert heard >= 5
+        assert ask(gcs.conn, GCS_SYSID) is not None
+        assert other.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0) is not None
+    finally:
+        other.close()
