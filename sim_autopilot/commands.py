@@ -226,7 +226,7 @@ def _set_home(v: Vehicle, c: Command, now: float) -> int:
             return M.MAV_RESULT_DENIED
         v.home_lat, v.home_lon, v.home_alt = lat, lon, alt
     v.home_e, v.home_n = v.geo.latlon_to_metres(v.home_lat, v.home_lon)
-    v._outbox.append(v._home_position(now))
+    v._outbox.append(v.build(M.MAVLINK_MSG_ID_HOME_POSITION, now))
     return _OK
 
 
@@ -263,7 +263,7 @@ def _request_message(v: Vehicle, c: Command, now: float) -> int:
     msg_id = c.p[0]
     if not math.isfinite(msg_id) or int(msg_id) not in v._builders:
         return M.MAV_RESULT_DENIED
-    raise _Reply(_OK, [v._builders[int(msg_id)](now)])
+    raise _Reply(_OK, [v.build(int(msg_id), now)])
 
 
 def _capabilities(v: Vehicle, c: Command, now: float) -> int:
@@ -271,7 +271,7 @@ def _capabilities(v: Vehicle, c: Command, now: float) -> int:
 
 
 def _get_home(v: Vehicle, c: Command, now: float) -> int:
-    raise _Reply(_OK, [v._home_position(now)])
+    raise _Reply(_OK, [v.build(M.MAVLINK_MSG_ID_HOME_POSITION, now)])
 
 
 HANDLERS: dict[int, Handler] = {

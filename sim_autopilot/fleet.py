@@ -34,6 +34,7 @@ from typing import Any, cast
 
 from pymavlink.dialects.v20 import common as M
 
+from sim_autopilot import wire
 from sim_autopilot.clock import SimClock
 from sim_autopilot.links import Link
 from sim_autopilot.vehicle import Vehicle
@@ -150,7 +151,7 @@ class Fleet:
         if install is not None:
             install()
 
-    def emit(self, sysid: int, msg: M.MAVLink_message, now: float) -> int:
+    def emit(self, sysid: int, msg: wire.Outgoing, now: float) -> int:
         """Send ``msg`` from vehicle ``sysid`` to its ground side; datagrams scheduled."""
         return self._send(self._by_sysid[sysid], msg, now)
 
@@ -232,7 +233,7 @@ class Fleet:
             for msg in link.poll(now):  # ground datagrams latency held back, now due
                 self._handle(i, msg, now)
             try:
-                out = v.tick(now)
+                out = v.advance(now)
             except Exception:
                 self._error("tick of vehicle %d", v.sysid)
                 continue
@@ -268,11 +269,11 @@ class Fleet:
         for msg in self.links[index].receive(data, now, source=addr):
             self._handle(index, msg, now)
 
-    def _send_all(self, index: int, msgs: list[M.MAVLink_message], now: float) -> None:
+    def _send_all(self, index: int, msgs: list[wire.Outgoing], now: float) -> None:
         for msg in msgs:
             self._send(index, msg, now)
 
-    def _send(self, index: int, msg: M.MAVLink_message, now: float) -> int:
+    def _send(self, index: int, msg: wire.Outgoing, now: float) -> int:
         if not self.vehicles[index].alive:
             self.stats.silent_drops += 1
             return 0
@@ -280,7 +281,8 @@ class Fleet:
         try:
             datagrams = self.links[index].send(msg, now)
         except Exception:  # e.g. a field out of its wire range
-            self._error("packing %s of vehicle %d", msg.get_type(), self.vehicles[index].sysid)
+            name = msg[0].name if type(msg) is tuple else msg.get_type()  # type: ignore[union-attr]
+            self._error("packing %s of vehicle %d", name, self.vehicles[index].sysid)
             return 0
         for due, data in datagrams:
             if due <= now:

@@ -54,6 +54,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from mavsearch.signing import signature_matches
+from sim_autopilot import wire
 
 DIRECTIONS = ("up", "down")
 
@@ -422,18 +423,36 @@ class Link:
     # ----------------------------------------------------------------- outbound
 
     def pack(self, msg: MAVLink_message) -> bytes:
-        """Pack one message as this vehicle (own sequence number, signed with a key)."""
-        mav = self.mav
-        if self.signing_key is not None:
-            self._catch_up_signing()
-        data = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        self.counters.tx_messages += 1
-        return data
+        """Pack one message as this vehicle (own sequence number, signed with a key);
+        the bytes pymavlink's ``msg.pack`` gives, from precompiled structs (wire.py)."""
+        mt = wire.message_type(type(msg))
+        return self.frame(mt.pack_message(msg), mt)
 
-    def send(self, msg: MAVLink_message, now: float) -> list[tuple[float, bytes]]:
+    def pack_out(self, out: wire.Outgoing) -> bytes:
+        """Pack a message object, or a (type, fields) pair without making the object."""
+        if type(out) is tuple:
+            mt, fields = out
+            return self.frame(mt.pack_fields(*fields), mt)
+        return self.pack(out)  # type: ignore[arg-type]
+
+    def frame(self, payload: bytes, mt: wire.MessageType) -> bytes:
+        """Frame a payload as this vehicle's next message (sequence number, signature)."""
+        mav = self.mav
+        seq = mav.seq
+        mav.seq = (seq + 1) % 256
+        self.counters.tx_messages += 1
+        if self.signing_key is None:
+            return wire.frame(payload, mt, seq, self.sysid, self.compid)
+        self._catch_up_signing()
+        signing = mav.signing
+        ts = signing.timestamp
+        signing.timestamp = ts + 1  # one timestamp per signed frame, as pymavlink counts
+        return wire.frame(payload, mt, seq, self.sysid, self.compid, self.signing_key,
+                          signing.link_id, ts)
+
+    def send(self, msg: wire.Outgoing, now: float) -> list[tuple[float, bytes]]:
         """Pack ``msg`` and apply the outbound faults -> (send-at vehicle time, datagram) pairs."""
-        return self.send_bytes(self.pack(msg), now)
+        return self.send_bytes(self.pack_out(msg), now)
 
     def send_bytes(self, data: bytes, now: float) -> list[tuple[float, bytes]]:
         """Apply the outbound faults to an already packed datagram."""

@@ -2,7 +2,10 @@
 
 The builders are plain functions of the facts each message carries (the
 :class:`~sim_autopilot.vehicle.Vehicle` gathers them); :class:`StreamSchedule`
-decides which streams are due at a vehicle time.  Times are vehicle time:
+decides which streams are due at a vehicle time.  A streamed message is built
+as its type and constructor arguments (:data:`sim_autopilot.wire.Fields`), so
+the link packs it from precompiled structs without a pymavlink object;
+``wire.message`` makes the object where one is wanted.  Times are vehicle time:
 ``time_boot_ms`` and ``time_usec`` are counted from boot.
 """
 
@@ -14,6 +17,8 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from sim_autopilot import kinematics as K
+from sim_autopilot import wire
+from sim_autopilot.wire import Fields
 
 # PX4's "normal" MAVLink mode stream rates (Hz), mavlink_main.cpp.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -125,6 +130,18 @@ class StreamSchedule:
 
 # ================================================================ messages
 
+_HEARTBEAT = wire.message_type(M.MAVLink_heartbeat_message)
+_GLOBAL_POSITION_INT = wire.message_type(M.MAVLink_global_position_int_message)
+_ATTITUDE = wire.message_type(M.MAVLink_attitude_message)
+_SYS_STATUS = wire.message_type(M.MAVLink_sys_status_message)
+_VFR_HUD = wire.message_type(M.MAVLink_vfr_hud_message)
+_BATTERY_STATUS = wire.message_type(M.MAVLink_battery_status_message)
+_EXTENDED_SYS_STATE = wire.message_type(M.MAVLink_extended_sys_state_message)
+_HOME_POSITION = wire.message_type(M.MAVLink_home_position_message)
+_SYSTEM_TIME = wire.message_type(M.MAVLink_system_time_message)
+_MISSION_CURRENT = wire.message_type(M.MAVLink_mission_current_message)
+_GPS_RAW_INT = wire.message_type(M.MAVLink_gps_raw_int_message)
+
 
 def time_boot_ms(now: float, boot: float) -> int:
     return int((now - boot) * 1000) & 0xFFFFFFFF
@@ -138,13 +155,13 @@ def heartbeat(
     armed: bool,
     airborne: bool,
     failsafe: bool,
-) -> M.MAVLink_message:
+) -> Fields:
     mav_type = M.MAV_TYPE_FIXED_WING if fixed_wing else M.MAV_TYPE_QUADROTOR
     if failsafe or (not armed and airborne):
         status = M.MAV_STATE_CRITICAL
     else:
         status = M.MAV_STATE_ACTIVE if armed else M.MAV_STATE_STANDBY
-    return M.MAVLink_heartbeat_message(
+    return _HEARTBEAT, (
         mav_type,
         autopilot,
         base_mode,
@@ -156,9 +173,9 @@ def heartbeat(
 
 def global_position_int(
     ms: int, lat: float, lon: float, alt_amsl_m: float, heading_deg: float, kin: K.Kinematics
-) -> M.MAVLink_message:
+) -> Fields:
     vn, ve, vd = kin.speed * math.cos(kin.yaw), kin.speed * math.sin(kin.yaw), -kin.climb  # NED
-    return M.MAVLink_global_position_int_message(
+    return _GLOBAL_POSITION_INT, (
         ms,
         round(lat * 1e7),
         round(lon * 1e7),
@@ -171,13 +188,13 @@ def global_position_int(
     )
 
 
-def attitude(ms: int, kin: K.Kinematics) -> M.MAVLink_message:
+def attitude(ms: int, kin: K.Kinematics) -> Fields:
     yaw = K.wrap_pi(kin.yaw)
-    return M.MAVLink_attitude_message(ms, kin.roll, kin.pitch, yaw, 0.0, 0.0, kin.yaw_rate)
+    return _ATTITUDE, (ms, kin.roll, kin.pitch, yaw, 0.0, 0.0, kin.yaw_rate)
 
 
-def sys_status(armed: bool, battery_pct: float) -> M.MAVLink_message:
-    return M.MAVLink_sys_status_message(
+def sys_status(armed: bool, battery_pct: float) -> Fields:
+    return _SYS_STATUS, (
         _SENSORS,
         _SENSORS,
         _SENSORS,
@@ -203,9 +220,9 @@ def _voltage_mv(battery_pct: float) -> int:
 
 def vfr_hud(
     armed: bool, alt_amsl_m: float, heading_deg: float, kin: K.Kinematics
-) -> M.MAVLink_message:
+) -> Fields:
     throttle = 0 if not armed else (60 if kin.airborne else 10)
-    return M.MAVLink_vfr_hud_message(
+    return _VFR_HUD, (
         kin.speed,
         kin.speed,
         round(heading_deg) % 360,
@@ -215,10 +232,10 @@ def vfr_hud(
     )
 
 
-def battery_status(armed: bool, battery_pct: float) -> M.MAVLink_message:
+def battery_status(armed: bool, battery_pct: float) -> Fields:
     cell = _voltage_mv(battery_pct) // 4
     voltages = [cell] * 4 + [65535] * 6
-    return M.MAVLink_battery_status_message(
+    return _BATTERY_STATUS, (
         0,
         M.MAV_BATTERY_FUNCTION_ALL,
         M.MAV_BATTERY_TYPE_LIPO,
@@ -236,7 +253,7 @@ def battery_status(armed: bool, battery_pct: float) -> M.MAVLink_message:
     )
 
 
-def extended_sys_state(airborne: bool, guidance_kind: str) -> M.MAVLink_message:
+def extended_sys_state(airborne: bool, guidance_kind: str) -> Fields:
     if not airborne:
         landed = M.MAV_LANDED_STATE_ON_GROUND
     elif guidance_kind == K.TAKEOFF:
@@ -245,12 +262,12 @@ def extended_sys_state(airborne: bool, guidance_kind: str) -> M.MAVLink_message:
         landed = M.MAV_LANDED_STATE_LANDING
     else:
         landed = M.MAV_LANDED_STATE_IN_AIR
-    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, landed)
+    return _EXTENDED_SYS_STATE, (M.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
-def home_position(lat: float, lon: float, alt_amsl_m: float, usec: int) -> M.MAVLink_message:
+def home_position(lat: float, lon: float, alt_amsl_m: float, usec: int) -> Fields:
     """Home in the local frame is the origin (x = y = z = 0)."""
-    return M.MAVLink_home_position_message(
+    return _HOME_POSITION, (
         round(lat * 1e7),
         round(lon * 1e7),
         round(alt_amsl_m * 1000),
@@ -265,13 +282,13 @@ def home_position(lat: float, lon: float, alt_amsl_m: float, usec: int) -> M.MAV
     )
 
 
-def system_time(unix_usec: int, ms: int) -> M.MAVLink_message:
-    return M.MAVLink_system_time_message(unix_usec, ms)
+def system_time(unix_usec: int, ms: int) -> Fields:
+    return _SYSTEM_TIME, (unix_usec, ms)
 
 
 def mission_current(
     current: int, total: int, has_mission: bool, done: bool, in_mission_mode: bool, armed: bool
-) -> M.MAVLink_message:
+) -> Fields:
     if not has_mission:
         state = M.MISSION_STATE_NO_MISSION
     elif done:
@@ -280,7 +297,7 @@ def mission_current(
         state = M.MISSION_STATE_ACTIVE
     else:
         state = M.MISSION_STATE_NOT_STARTED
-    return M.MAVLink_mission_current_message(current, total, state, int(in_mission_mode))
+    return _MISSION_CURRENT, (current, total, state, int(in_mission_mode))
 
 
 def gps_raw_int(
@@ -291,9 +308,9 @@ def gps_raw_int(
     speed_mps: float,
     heading_deg: float,
     fix: bool = True,
-) -> M.MAVLink_message:
+) -> Fields:
     alt = round(alt_amsl_m * 1000)
-    return M.MAVLink_gps_raw_int_message(
+    return _GPS_RAW_INT, (
         usec,
         M.GPS_FIX_TYPE_3D_FIX if fix else M.GPS_FIX_TYPE_NO_FIX,
         round(lat * 1e7),

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from mavsearch.geo import GridGeo
-from sim_autopilot import commands, dialects, ftp, modes
+from sim_autopilot import commands, dialects, ftp, modes, wire
 from sim_autopilot import kinematics as K
 from sim_autopilot import params as P
 from sim_autopilot import telemetry as T
@@ -152,7 +152,8 @@ class Vehicle:
         self._streams = T.StreamSchedule(now, d.default_rates())
         self._later: list[tuple[float, M.MAVLink_message]] = []  # (due, message): re-sends
         self._pos_cache: tuple[float, float, float, float] | None = None
-        self._builders: dict[int, Callable[[float], M.MAVLink_message]] = {
+        # Streams and requested messages; the telemetry as (type, fields) pairs (wire.py).
+        self._builders: dict[int, Callable[[float], wire.Outgoing]] = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
             M.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
@@ -263,6 +264,11 @@ class Vehicle:
 
     def tick(self, now: float) -> list[M.MAVLink_message]:
         """Advance to vehicle time ``now``; telemetry and protocol retries that are due."""
+        return [wire.message(out) for out in self.advance(now)]
+
+    def advance(self, now: float) -> list[wire.Outgoing]:
+        """:meth:`tick` for the fleet: streamed telemetry stays (type, fields) pairs
+        that the link packs without a message object."""
         dt = now - self.last_tick
         if dt < 0:
             return []
@@ -322,6 +328,10 @@ class Vehicle:
         """<= 0 disables; the next one is sent at once."""
         self._streams.set_interval(msg_id, interval_s, now)
 
+    def build(self, msg_id: int, now: float) -> M.MAVLink_message:
+        """One message of a stream or a requested one (REQUEST_MESSAGE), as an object."""
+        return wire.message(self._builders[msg_id](now))
+
     def _drain(self) -> list[M.MAVLink_message]:
         out, self._outbox = self._outbox, []
         return out
@@ -334,7 +344,7 @@ class Vehicle:
     def _usec(self, now: float) -> int:
         return int((now - self.boot) * 1e6)
 
-    def _heartbeat(self, now: float) -> M.MAVLink_message:
+    def _heartbeat(self, now: float) -> wire.Fields:
         d = self.dialect
         return T.heartbeat(
             self.fixed_wing,
@@ -346,7 +356,7 @@ class Vehicle:
             self.failsafe,
         )
 
-    def _global_position_int(self, now: float) -> M.MAVLink_message:
+    def _global_position_int(self, now: float) -> wire.Fields:
         lat, lon, _, _ = self._position()
         if not self.dialect.position_valid(self, now):
             lat = lon = 0.0  # ArduPilot: 0,0 until the EKF has a position
@@ -354,35 +364,35 @@ class Vehicle:
             self._ms(now), lat, lon, self.alt_amsl_m, self.heading_deg, self.kin
         )
 
-    def _attitude(self, now: float) -> M.MAVLink_message:
+    def _attitude(self, now: float) -> wire.Fields:
         return T.attitude(self._ms(now), self.kin)
 
-    def _sys_status(self, now: float) -> M.MAVLink_message:
+    def _sys_status(self, now: float) -> wire.Fields:
         return T.sys_status(self.armed, self.battery)
 
-    def _vfr_hud(self, now: float) -> M.MAVLink_message:
+    def _vfr_hud(self, now: float) -> wire.Fields:
         return T.vfr_hud(self.armed, self.alt_amsl_m, self.heading_deg, self.kin)
 
-    def _battery_status(self, now: float) -> M.MAVLink_message:
+    def _battery_status(self, now: float) -> wire.Fields:
         return T.battery_status(self.armed, self.battery)
 
-    def _extended_sys_state(self, now: float) -> M.MAVLink_message:
+    def _extended_sys_state(self, now: float) -> wire.Fields:
         return T.extended_sys_state(self.kin.airborne, self.guidance.kind)
 
-    def _home_position(self, now: float) -> M.MAVLink_message:
+    def _home_position(self, now: float) -> wire.Fields:
         return T.home_position(self.home_lat, self.home_lon, self.home_alt, self._usec(now))
 
-    def _system_time(self, now: float) -> M.MAVLink_message:
+    def _system_time(self, now: float) -> wire.Fields:
         return T.system_time(int((self.config.unix_epoch_s + now) * 1e6), self._ms(now))
 
-    def _mission_current(self, now: float) -> M.MAVLink_message:
+    def _mission_current(self, now: float) -> wire.Fields:
         m = self.mission
         total = self.dialect.mission_current_total(len(m.items), self.uploaded)
         active = self.mode == modes.AUTO_MISSION
         return T.mission_current(m.current, total, len(m.items) > self.dialect.first_item,
                                  self.mission_done, active, self.armed)
 
-    def _gps_raw_int(self, now: float) -> M.MAVLink_message:
+    def _gps_raw_int(self, now: float) -> wire.Fields:
         lat, lon, _, _ = self._position()
         fix = self.dialect.position_valid(self, now)
         return T.gps_raw_int(
@@ -500,7 +510,7 @@ class Vehicle:
     def _set_current(self, seq: int) -> list[M.MAVLink_message]:
         self.restart_item()
         if not self.dialect.on_set_current(self, self.last_tick):
-            return [self._mission_current(self.last_tick)]
+            return [wire.message(self._mission_current(self.last_tick))]
         # PX4: a DO item made current runs at once; MISSION_CURRENT names the next.
         items = self.mission.items
         while items[self.mission.current].command in DO_COMMANDS:
@@ -771,7 +781,7 @@ class Vehicle:
             log.info("vehicle %d: mission complete", self.sysid)
         else:
             server.current += 1
-        self._outbox.append(self._mission_current(self.last_tick))
+        self._outbox.append(wire.message(self._mission_current(self.last_tick)))
         if self.mission_done:
             last = self._last_nav_point()
             if last is not None:

@@ -201,7 +201,7 @@ def test_px4_modes_round_trip(how: str) -> None:
         else:
             out = cmd(v, M.MAV_CMD_DO_SET_MODE, base, mode.main, mode.sub)
         assert ack_of(out, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
-        hb = v._heartbeat(0.0)
+        hb = v.build(M.MAVLINK_MSG_ID_HEARTBEAT, 0.0)
         assert hb.custom_mode == (mode.main << 16) | (mode.sub << 24)
         assert modes.decode_custom_mode(hb.custom_mode) == mode
         auto = bool(hb.base_mode & M.MAV_MODE_FLAG_AUTO_ENABLED)
