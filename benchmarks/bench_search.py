@@ -5,7 +5,7 @@ seed) asked for, over at most ``--jobs`` processes, prints rich tables
 (``--markdown``: the same rows for docs/results.md), and with ``--json`` /
 ``--plots`` keeps the per-run numbers and draws the figures of docs/results.md.
 
-    nice python benchmarks/bench_search.py --experiments 5.2,5.5 --seeds 20 --jobs 2 \\
+    nice python benchmarks/bench_search.py --experiments 5.2,5.5 --seeds 20 --jobs 1 \\
         --settings paper,improved [--set horizon=5 --set tie_break=random] \\
         [--json out.json] [--plots docs/img] [--markdown]
     python benchmarks/bench_search.py --load a.json b.json --plots docs/img --markdown
@@ -17,17 +17,21 @@ were run.  Metrics: coverage at steps 300 and 600 (or the last), k95 (the
 first step with coverage >= 0.95; None when never), captures and their mean
 step, the first-capture step per class, exchanges, fallbacks, the minimum
 separation between UAVs in radio range and the close pair-steps out of range.
+A table cell is the mean over the seeds ± the half-width of its 95 % Student's t
+interval (0 for a setting that is deterministic in the seed).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import tomllib
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +46,7 @@ from tables import markdown, rich_table  # noqa: E402  (benchmarks/tables.py)
 
 from mavsearch.scenario import Scenario, parse_scenario  # noqa: E402
 from mavsearch.simulate import simulate  # noqa: E402
+from mavsearch.sweep.collect import Stat  # noqa: E402
 
 MISSIONS = ROOT / "missions"
 BASELINES = ("lawnmower", "random", "greedy")
@@ -162,15 +167,18 @@ def jobs_for(experiment: str, settings: list[str], overrides: dict[str, Any], se
 
 
 def _ms(values: Iterable[float | None], fmt: str = ".3f") -> str:
-    """mean ± sd (n/N when some runs have no value)."""
+    """mean ± half-width of its 95 % t interval over the seeds (n/N when some runs
+    have no value).  The interval is the sweep's (mavsearch.sweep.collect.Stat):
+    it says how well the seeds pin the mean down, which is what a comparison of
+    two settings needs; the seeds' own spread is sqrt(n) / t(0.975, n-1) times wider."""
     vals = list(values)
-    got = [v for v in vals if v is not None]
+    got = [float(v) for v in vals if v is not None]
     if not got:
         return "never"
-    mean = statistics.mean(got)
-    sd = statistics.stdev(got) if len(got) > 1 else 0.0
+    st = Stat.of(got)
+    half = 0.0 if math.isnan(st.half) else st.half
     tail = "" if len(got) == len(vals) else f" ({len(got)}/{len(vals)})"
-    return f"{mean:{fmt}} ± {sd:{fmt}}{tail}"
+    return f"{st.mean:{fmt}} ± {half:{fmt}}{tail}"
 
 
 COLUMNS = ("experiment", "run", "cov@300", "cov@end", "k95", "captures", "mean capture step",
@@ -219,7 +227,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--steps", type=int, default=None)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="worker processes (at most 2; 1 keeps a shared machine usable)")
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--ranges", default=",".join(f"{r:g}" for r in SWEEP_M),
                     help="the §5.5 sweep's R values in metres")
@@ -245,14 +254,22 @@ def main() -> int:
             results.append(r)
     if args.load:
         jobs = []
-    with ProcessPoolExecutor(max_workers=max(1, min(2, args.jobs))) as pool, \
-            Progress(console=console, transient=True) as progress:
+    with ExitStack() as stack:
+        progress = stack.enter_context(Progress(console=console, transient=True))
         task = progress.add_task("runs", total=len(jobs))
-        for res in pool.map(run_one, jobs, chunksize=1):
+        if args.jobs > 1:  # at most 2 workers; with 1 the runs stay in this process
+            pool = stack.enter_context(ProcessPoolExecutor(max_workers=min(2, args.jobs)))
+            done: Iterable[dict[str, Any]] = pool.map(run_one, jobs, chunksize=1)
+        else:
+            done = map(run_one, jobs)
+        for i, res in enumerate(done):
             results.append(res)
             progress.advance(task)
+            if args.json is not None and i % 20 == 19:  # a long run killed keeps most of it
+                args.json.write_text(json.dumps(results), encoding="utf-8")
     rows = rows_of(results)
-    title = f"search quality, {args.seeds} seeds" + (f", {overrides}" if overrides else "")
+    title = (f"search quality, {args.seeds} seeds, mean ± 95 % interval"
+             + (f", {overrides}" if overrides else ""))
     Console().print(rich_table(title, COLUMNS, rows, left=2))
     if args.markdown:
         print(markdown(COLUMNS, rows, left=2))

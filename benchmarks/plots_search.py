@@ -14,6 +14,17 @@ import numpy as np
 STEP_S = 10.0  # the paper missions' decision step
 
 
+def _ci(x: Any, axis: int = 0) -> np.ndarray:
+    """Half-width of the 95 % t interval of the mean over the seeds (the tables')."""
+    from scipy.special import stdtrit
+
+    a = np.asarray(x, dtype=float)
+    n = a.shape[axis]
+    if n < 2:
+        return np.zeros(np.delete(a.shape, axis)) if a.ndim > 1 else np.float64(0.0)
+    return stdtrit(n - 1, 0.975) * a.std(axis=axis, ddof=1) / np.sqrt(n)
+
+
 def _groups(results: list[dict[str, Any]], experiment: str) -> dict[str, list[dict[str, Any]]]:
     out: dict[str, list[dict[str, Any]]] = {}
     for r in results:
@@ -58,11 +69,11 @@ def plot_all(results: list[dict[str, Any]], out: Path) -> list[Path]:
             # Mission time of the first capture per class; never caught counts as the end.
             got = np.array([[600 if r["first_capture"][c] is None else r["first_capture"][c]
                              for c in (1, 2, 3, 4)] for r in g[label]], dtype=float) * STEP_S
-            b.bar(np.arange(4) + i * width, got.mean(axis=0), width, yerr=got.std(axis=0),
+            b.bar(np.arange(4) + i * width, got.mean(axis=0), width, yerr=_ci(got),
                   label=label, capsize=2)
         b.set_xticks(np.arange(4) + 0.4 - width / 2, ["class 1", "class 2", "class 3", "class 4"])
         b.set_ylabel("first capture of the class (s; never = 6000)")
-        b.set_title("§5.2: first capture per prior class (mean ± sd)")
+        b.set_title("§5.2: first capture per prior class (mean ± 95 % interval)")
         b.legend(fontsize=8)
         written.append(_save(fig, out / "results-5.2.png"))
 
@@ -104,10 +115,10 @@ def plot_all(results: list[dict[str, Any]], out: Path) -> list[Path]:
         for s, by_r in by_setting.items():
             rr = sorted(by_r)
             cov = [np.array([x["coverage_end"] for x in by_r[r]]) for r in rr]
-            a.errorbar(rr, [c.mean() for c in cov], yerr=[c.std() for c in cov], marker="o",
+            a.errorbar(rr, [c.mean() for c in cov], yerr=[_ci(c) for c in cov], marker="o",
                        capsize=3, label=s)
             k95 = [[x["k95"] if x["k95"] is not None else 600 for x in by_r[r]] for r in rr]
-            b.errorbar(rr, [np.mean(k) for k in k95], yerr=[np.std(k) for k in k95], marker="o",
+            b.errorbar(rr, [np.mean(k) for k in k95], yerr=[_ci(k) for k in k95], marker="o",
                        capsize=3, label=s)
         b.axhline(284, color="k", linestyle=":", label="physical bound (284)")
         b.axhline(1.2 * 284, color="grey", linestyle="--", label="1.2 x bound")
