@@ -32,7 +32,7 @@ __all__ = ["PriorModel", "gaussian_cell_mass", "prior_model", "ring_headings"]
 
 _SQRT2 = math.sqrt(2.0)
 ERF_SATURATED = 6.0  # erf(z) == 1.0 exactly for z >= 5.922 in float64
-_ERF_MASK_MIN = 8192  # below this many edges x components, erf everywhere is cheaper
+_ERF_MASK_MIN = 256  # below this many edges x components, erf everywhere is cheaper
 _BLAS_LIMIT_MIN = 128 * 128  # cells from which the one-thread limit pays (see below)
 _BLAS: ThreadpoolController | None = None
 
@@ -51,9 +51,14 @@ def _one_blas_thread() -> object:
     return _BLAS.limit(limits=1, user_api="blas")
 
 
-def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
-    """(k, n) mass of N(mu_k, sigma²) in each of the n intervals between ``edges``."""
-    z = (edges[None, :] - mu[:, None]) / (sigma * _SQRT2)
+def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float | np.ndarray) -> np.ndarray:
+    """(k, n) mass of N(mu_k, sigma_k²) in each of the n intervals between ``edges``.
+
+    ``sigma`` one for all components or (k,) one each (components of several
+    targets at once: every number is the one a target alone gives, element by element).
+    """
+    scale = sigma * _SQRT2
+    z = (edges[None, :] - mu[:, None]) / (scale[:, None] if np.ndim(scale) else scale)
     if z.size < _ERF_MASK_MIN:
         return 0.5 * np.diff(erf(z), axis=1)
     # erf is exactly +-1 in float64 beyond ERF_SATURATED (tests check it): evaluate it
@@ -64,6 +69,21 @@ def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
     return 0.5 * np.diff(e, axis=1)
 
 
+def _mixture(mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+    """(W, H) equal-weight mixture of the separable components mx (k, W), my (k, H)."""
+    if len(mx) == 1:
+        # One component: the product's one term per cell, without BLAS and the
+        # division by 1 (the same numbers: a single rounded multiply either way).
+        return mx[0][:, None] * my[0][None, :]
+    # Separable: sum_k mx[k, w] * my[k, h] / k, one matrix product.
+    return (mx.T @ my) / len(mx)
+
+
+def _edges(area: Area) -> tuple[np.ndarray, np.ndarray]:
+    return (np.arange(area.width + 1, dtype=float) * area.cell_m,
+            np.arange(area.height + 1, dtype=float) * area.cell_m)
+
+
 def gaussian_cell_mass(area: Area, centres_m: np.ndarray, sigma_m: float) -> np.ndarray:
     """(W, H) mass of the equal-weight mixture of isotropic Gaussians at ``centres_m`` (k, 2).
 
@@ -71,12 +91,9 @@ def gaussian_cell_mass(area: Area, centres_m: np.ndarray, sigma_m: float) -> np.
     how Eq. 19-20's ring integral is done numerically (equal weights 1/k).
     """
     centres_m = np.atleast_2d(np.asarray(centres_m, dtype=float))
-    ex = np.arange(area.width + 1, dtype=float) * area.cell_m
-    ey = np.arange(area.height + 1, dtype=float) * area.cell_m
-    mx = _axis_mass(ex, centres_m[:, 0], sigma_m)
-    my = _axis_mass(ey, centres_m[:, 1], sigma_m)
-    # Separable: sum_k mx[k, w] * my[k, h] / k, one matrix product.
-    return (mx.T @ my) / len(centres_m)
+    ex, ey = _edges(area)
+    return _mixture(_axis_mass(ex, centres_m[:, 0], sigma_m),
+                    _axis_mass(ey, centres_m[:, 1], sigma_m))
 
 
 def ring_headings(radius_m: float, sigma_m: float, cell_m: float = 0.0) -> int:
@@ -106,38 +123,89 @@ class PriorModel:
         self.shape = (area.width, area.height)
         # Eq. 16: density 1/(W*H) per cell-area over the whole area.
         self._uniform = np.full(self.shape, 1.0 / (area.width * area.height))
+        self._ex, self._ey = _edges(area)
         self._cache: dict[float, np.ndarray] = {}
+        # The product of Eq. 15 over the leading targets whose mass does not depend
+        # on t (class 1): the same factors, multiplied in the same order, once.
+        self._lead = 0
+        while self._lead < len(self.targets) and self.targets[self._lead].target_class == 1:
+            self._lead += 1
+        self._lead_miss: np.ndarray | None = None
 
-    def target_mass(self, j: int, t_s: float) -> np.ndarray:
-        """(W, H) probability that target j is in each cell at mission time t."""
+    def _components(self, j: int, t_s: float) -> tuple[np.ndarray, float]:
+        """Target j's density at t as an equal-weight Gaussian mixture: (k, 2) centres in
+        metres and the common sigma (not for class 1)."""
         tgt = self.targets[j]
-        if tgt.target_class == 1:
-            return self._uniform
         c = self.area.cell_m
         x0 = np.array([tgt.start[0] * c, tgt.start[1] * c])
         # Eq. 18 with SPEC's fix: variance sigma0² + sigma_e²·t.
         sigma = math.sqrt(tgt.sigma0_m**2 + tgt.sigma_e_m**2 * max(t_s, 0.0))
         if tgt.target_class == 2:
-            return gaussian_cell_mass(self.area, x0[None, :], sigma)
+            return x0[None, :], sigma
         r = tgt.speed_mps * max(t_s, 0.0)
         if tgt.target_class == 4:
             # Eq. 21: the Gaussian translated along the known heading.
             th = math.radians(tgt.heading_deg or 0.0)
-            centre = x0 + r * np.array([math.cos(th), math.sin(th)])
-            return gaussian_cell_mass(self.area, centre[None, :], sigma)
+            return (x0 + r * np.array([math.cos(th), math.sin(th)]))[None, :], sigma
         # Class 3, Eq. 19-20: heading unknown, uniform over the ring of radius v·t.
         if r == 0.0:
-            return gaussian_cell_mass(self.area, x0[None, :], sigma)
+            return x0[None, :], sigma
         k = ring_headings(r, sigma, self.area.cell_m)
         ring = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
-        centres = x0[None, :] + r * np.stack([np.cos(ring), np.sin(ring)], axis=1)
-        return gaussian_cell_mass(self.area, centres, sigma)
+        return x0[None, :] + r * np.stack([np.cos(ring), np.sin(ring)], axis=1), sigma
+
+    def target_masses(self, js: Sequence[int], t_s: float) -> list[np.ndarray]:
+        """(W, H) probability that target j is in each cell at mission time t, for each j.
+
+        The erf of every target's components is evaluated at once (the same numbers
+        as one target at a time: erf and the differences are element by element).
+        """
+        out: list[np.ndarray | None] = [None] * len(js)
+        comps = []
+        for i, j in enumerate(js):
+            if self.targets[j].target_class == 1:
+                out[i] = self._uniform
+            else:
+                comps.append((i, *self._components(j, t_s)))
+        if comps:
+            centres = np.concatenate([cen for _, cen, _ in comps])
+            sigmas = np.concatenate([np.full(len(cen), sg) for _, cen, sg in comps])
+            mx = _axis_mass(self._ex, centres[:, 0], sigmas)
+            my = _axis_mass(self._ey, centres[:, 1], sigmas)
+            a = 0
+            for i, cen, _ in comps:
+                b = a + len(cen)
+                out[i] = _mixture(mx[a:b], my[a:b])
+                a = b
+        return out  # type: ignore[return-value]
+
+    def target_mass(self, j: int, t_s: float) -> np.ndarray:
+        """(W, H) probability that target j is in each cell at mission time t."""
+        return self.target_masses([j], t_s)[0]
 
     def masses(self, t_s: float) -> np.ndarray:
         """(n_targets, W, H) per-target cell masses at time t."""
         if not self.targets:
             return np.zeros((0, *self.shape))
-        return np.stack([self.target_mass(j, t_s) for j in range(len(self.targets))])
+        return np.stack(self.target_masses(range(len(self.targets)), t_s))
+
+    @staticmethod
+    def _miss(mass: np.ndarray) -> np.ndarray:
+        """1 - clip(m, 0, 1), a new array (clip as min(max(.)): the same values)."""
+        m = np.maximum(mass, 0.0)
+        np.minimum(m, 1.0, out=m)
+        return np.subtract(1.0, m, out=m)
+
+    def _leading_miss(self) -> np.ndarray:
+        """A copy of the product over the leading t-independent targets (``_lead``)."""
+        if self._lead_miss is None:
+            ms = self.target_masses(range(self._lead), 0.0)
+            miss = self._miss(ms[0])
+            for m in ms[1:]:
+                miss *= self._miss(m)
+            miss.setflags(write=False)
+            self._lead_miss = miss
+        return self._lead_miss.copy()
 
     def existence(self, t_s: float) -> np.ndarray:
         """(W, H) prior probability that a cell holds at least one target (Eq. 15)."""
@@ -150,10 +218,13 @@ class PriorModel:
             # the stacked masses does) without stacking n full maps.
             big = self.shape[0] * self.shape[1] >= _BLAS_LIMIT_MIN
             with _one_blas_thread() if big else contextlib.nullcontext():
-                miss = 1.0 - np.clip(self.target_mass(0, t_s), 0.0, 1.0)
-                for j in range(1, len(self.targets)):
-                    miss *= 1.0 - np.clip(self.target_mass(j, t_s), 0.0, 1.0)
-            p = 1.0 - miss
+                first = max(self._lead, 1)
+                ms = self.target_masses(range(first, len(self.targets)), t_s)
+                miss = (self._miss(self.target_mass(0, t_s)) if self._lead == 0
+                        else self._leading_miss())
+                for m in ms:
+                    miss *= self._miss(m)
+            p = np.subtract(1.0, miss, out=miss)
         else:
             p = np.zeros(self.shape)
         p.setflags(write=False)

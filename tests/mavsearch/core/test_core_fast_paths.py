@@ -20,7 +20,7 @@ from scipy.special import erf
 from mavsearch.core.agent import Agent
 from mavsearch.core.grid import UavState
 from mavsearch.core.maps import COUNT_MAX, LLR_MAX, BeliefMaps
-from mavsearch.core.priors import ERF_SATURATED, PriorModel
+from mavsearch.core.priors import ERF_SATURATED, PriorModel, ring_headings
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
 from mavsearch.swarm import engine
@@ -156,11 +156,45 @@ def test_erf_is_exactly_one_beyond_where_the_prior_stops_evaluating_it() -> None
     assert (erf(z) == 1.0).all() and (erf(-z) == -1.0).all()
 
 
-def test_the_prior_is_the_product_over_every_target() -> None:
-    sc = load_scenario("paper-5.2-moving-targets")
+def _reference_mass(pm: PriorModel, j: int, t_s: float) -> np.ndarray:
+    """PriorModel.target_mass as it was: erf at every edge, one matrix product, / k."""
+    tgt, area = pm.targets[j], pm.area
+    if tgt.target_class == 1:
+        return np.full(pm.shape, 1.0 / (area.width * area.height))
+    c = area.cell_m
+    x0 = np.array([tgt.start[0] * c, tgt.start[1] * c])
+    sigma = math.sqrt(tgt.sigma0_m**2 + tgt.sigma_e_m**2 * max(t_s, 0.0))
+    r = tgt.speed_mps * max(t_s, 0.0)
+    if tgt.target_class == 2 or r == 0.0:
+        centres = x0[None, :]
+    elif tgt.target_class == 4:
+        th = math.radians(tgt.heading_deg or 0.0)
+        centres = (x0 + r * np.array([math.cos(th), math.sin(th)]))[None, :]
+    else:
+        k = ring_headings(r, sigma, c)
+        ring = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
+        centres = x0[None, :] + r * np.stack([np.cos(ring), np.sin(ring)], axis=1)
+
+    def axis(edges: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        return 0.5 * np.diff(erf((edges[None, :] - mu[:, None]) / (sigma * math.sqrt(2.0))),
+                             axis=1)
+
+    mx = axis(np.arange(area.width + 1, dtype=float) * c, centres[:, 0])
+    my = axis(np.arange(area.height + 1, dtype=float) * c, centres[:, 1])
+    return (mx.T @ my) / len(centres)
+
+
+@pytest.mark.parametrize("name", ["paper-5.2-moving-targets", "paper-5.3-comm-dynamics",
+                                  "bench-hard-6uav-30targets", "demo"])
+def test_the_prior_is_the_product_over_every_target(name: str) -> None:
+    """Masked erf, the one-component product without BLAS and the cached class-1 factors
+    give the very maps of the plain computation, at every step of the mission."""
+    sc = load_scenario(name)
     pm = PriorModel(sc.area, sc.targets)
-    for t in (0.0, 10.0, 2500.0, 5990.0):
-        m = np.clip(pm.masses(t), 0.0, 1.0)
+    for t in np.arange(0, sc.steps, 7) * sc.step_s:
+        ref = np.stack([_reference_mass(pm, j, t) for j in range(len(sc.targets))])
+        assert np.array_equal(pm.masses(t), ref)
+        m = np.clip(ref, 0.0, 1.0)
         assert np.array_equal(pm.existence(t), 1.0 - np.prod(1.0 - m, axis=0))
 
 
