@@ -47,6 +47,7 @@ def test_planner_core_knows_no_mavlink_and_no_world(path: Path) -> None:
     for module in imports(path):
         top = module.split(".")[0]
         ok = (top in STDLIB or top in {"numpy", "scipy", "threadpoolctl", "__future__"}
+              or (top in {"numba", "llvmlite"} and path.name == "_compiled.py")
               or module.startswith("mavsearch.core") or module == "mavsearch.scenario")
         assert ok, f"{path.relative_to(REPO)} imports {module}"
 

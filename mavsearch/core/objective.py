@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mavsearch.core import kernels
 from mavsearch.core.grid import DX, DY, UavState
 
 __all__ = ["SAFETY_TIERS", "Evaluation", "HorizonProblem", "normalise", "reach_cells", "rollout"]
@@ -220,6 +221,16 @@ class HorizonProblem:
         seqs = np.asarray(seqs, dtype=np.int64).reshape(len(seqs), -1)
         n, q = seqs.shape
         w, h = self.p.shape
+        if not len(self.neighbours) and self.viable is not None and kernels.enabled():
+            # Nobody heard: J1-J3 and legality in one compiled loop (the same numbers).
+            s = self.state
+            terms, inside_steps, viable_steps, end = kernels.evaluate_free(
+                s.x, s.y, s.heading, seqs, self.p, self.psi, self.viable, self.offsets,
+                float(self.eta))
+            area_ok = viable_steps == q
+            inf = np.full(n, np.inf)
+            return Evaluation(seqs, terms, area_ok.copy(), area_ok, inside_steps, viable_steps,
+                              inf, inf.copy(), np.zeros(n, dtype=np.int64), end)
         x, y, hd = rollout(self.state, seqs)
         inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
         inside_steps = np.cumprod(inside, axis=1).sum(axis=1)

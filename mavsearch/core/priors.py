@@ -26,6 +26,7 @@ import numpy as np
 from scipy.special import erf
 from threadpoolctl import ThreadpoolController
 
+from mavsearch.core import kernels
 from mavsearch.scenario import Area, Scenario, TargetSpec
 
 __all__ = ["PriorModel", "gaussian_cell_mass", "prior_model", "ring_headings"]
@@ -58,6 +59,8 @@ def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float | np.ndarray) -> 
     targets at once: every number is the one a target alone gives, element by element).
     """
     scale = sigma * _SQRT2
+    if kernels.enabled():
+        return kernels.axis_mass(edges, mu, np.broadcast_to(scale, mu.shape))
     z = (edges[None, :] - mu[:, None]) / (scale[:, None] if np.ndim(scale) else scale)
     if z.size < _ERF_MASK_MIN:
         return 0.5 * np.diff(erf(z), axis=1)

@@ -1,0 +1,168 @@
+"""The numba kernels of :mod:`mavsearch.core.kernels` (imported only through it).
+
+Module-level functions so that numba's on-disk cache (``cache=True``) finds them again
+in the next process.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from llvmlite import binding
+from numba.core import types
+from numba.extending import get_cython_function_address
+
+from mavsearch.core.grid import DX, DY
+from mavsearch.core.priors import ERF_SATURATED
+
+# The double erf that scipy.special.erf's ufunc loop calls (scipy's Cython export;
+# the second argument is Cython's skip-dispatch flag), linked by name so that the
+# cached machine code stays valid in the next process.
+binding.add_symbol("mavsearch_scipy_erf", get_cython_function_address(
+    "scipy.special.cython_special", "__pyx_fuse_1erf"))
+_erf = types.ExternalFunction("mavsearch_scipy_erf", types.float64(types.float64, types.intc))
+_SAT = float(ERF_SATURATED)
+_DX = DX.copy()
+_DY = DY.copy()
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def axis_mass(edges, mu, scale):
+    k, n = mu.shape[0], edges.shape[0]
+    out = np.empty((k, n - 1))
+    e = np.empty(n)
+    for i in range(k):
+        for j in range(n):
+            z = (edges[j] - mu[i]) / scale[i]
+            if z >= _SAT:
+                e[j] = 1.0
+            elif z <= -_SAT:
+                e[j] = -1.0
+            else:
+                e[j] = _erf(z, 1)
+        for j in range(n - 1):
+            out[i, j] = 0.5 * (e[j + 1] - e[j])
+    return out
+
+
+@_jit
+def _block(a, lo, n):
+    # numpy's pairwise sum below its block size (loops_utils.h): a plain loop under
+    # 8 values, else 8 accumulators added as a tree, then the rest in order.
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@_jit
+def _pairwise(a, lo, n):
+    """numpy's pairwise sum of a[lo:lo+n], the sum add.reduce takes along a contiguous
+    row: past 128 values the halves (the first a multiple of 8) are summed apart and
+    added.  The recursion on a stack of frames (numba's cache does not keep recursive
+    functions); the additions are the same ones."""
+    if n <= 128:
+        return _block(a, lo, n)
+    los = np.empty(64, dtype=np.int64)
+    ns = np.empty(64, dtype=np.int64)
+    stages = np.zeros(64, dtype=np.int64)
+    lefts = np.empty(64)
+    top = 0
+    los[0], ns[0] = lo, n
+    ret = 0.0  # what the frame popped last returned
+    while top >= 0:
+        fl, fn = los[top], ns[top]
+        if fn <= 128:
+            ret = _block(a, fl, fn)
+            top -= 1
+            continue
+        n2 = fn // 2
+        n2 -= n2 % 8
+        if stages[top] == 0:  # the left half first
+            stages[top] = 1
+            top += 1
+            los[top], ns[top], stages[top] = fl, n2, 0
+        elif stages[top] == 1:  # then the right half
+            lefts[top] = ret
+            stages[top] = 2
+            top += 1
+            los[top], ns[top], stages[top] = fl + n2, fn - n2, 0
+        else:
+            ret = lefts[top] + ret
+            top -= 1
+    return ret
+
+
+@_jit
+def evaluate_free(x0, y0, h0, seqs, p, psi, viable, offsets, eta):
+    n, q = seqs.shape
+    w, h = p.shape
+    f = offsets.shape[0]
+    m = q * f
+    terms = np.zeros((n, 4))
+    inside_steps = np.zeros(n, dtype=np.int64)
+    viable_steps = np.zeros(n, dtype=np.int64)
+    end = np.empty((n, 2), dtype=np.int64)
+    pf = p.ravel()
+    sf = psi.ravel()
+    flat = np.empty(m, dtype=np.int64)
+    pv = np.empty(m)
+    sv = np.empty(m)
+    pvsv = np.empty(m)
+    fresh = 1.0 - eta
+    for r in range(n):
+        x, y, hd = x0, y0, h0
+        ins, via = True, True
+        for t in range(q):
+            hd = (hd + seqs[r, t]) % 8
+            x += _DX[hd]
+            y += _DY[hd]
+            inside = 0 <= x < w and 0 <= y < h
+            ins = ins and inside
+            if ins:
+                inside_steps[r] += 1
+            xc = min(max(x, 0), w - 1)
+            yc = min(max(y, 0), h - 1)
+            via = via and inside and viable[xc, yc, hd]
+            if via:
+                viable_steps[r] += 1
+            for o in range(f):
+                fx = x + offsets[o, 0]
+                fy = y + offsets[o, 1]
+                flat[t * f + o] = fx * h + fy if (0 <= fx < w and 0 <= fy < h) else -1
+        end[r, 0] = x
+        end[r, 1] = y
+        fs = np.sort(flat)
+        for i in range(m):
+            keep = fs[i] >= 0 and (i == 0 or fs[i] != fs[i - 1])
+            if keep:
+                pv[i] = pf[fs[i]]
+                sv[i] = sf[fs[i]]
+            else:
+                pv[i] = 0.0
+                sv[i] = 0.0
+            pvsv[i] = pv[i] * sv[i]
+        terms[r, 0] = 0.0 + _pairwise(pv, 0, m)
+        terms[r, 1] = fresh * (0.0 + _pairwise(sv, 0, m))
+        terms[r, 2] = fresh * (0.0 + _pairwise(pvsv, 0, m))
+    return terms, inside_steps, viable_steps, end

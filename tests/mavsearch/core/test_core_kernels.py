@@ -1,0 +1,122 @@
+"""The compiled kernels (numba) give the very numbers of the numpy paths they stand for.
+
+mavsearch/core/kernels.py runs the prior's erf and the objective of a UAV that hears
+nobody as compiled loops when numba is installed; the numpy paths stay.  Here both are
+run on the same inputs, piece by piece and as whole simulate runs over several
+missions, seeds and policies, and compared with np.array_equal (bit for bit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from core_helpers import make_scenario
+
+from mavsearch.core import kernels
+from mavsearch.core.grid import UavState, footprint_offsets, viable_states
+from mavsearch.core.objective import HorizonProblem
+from mavsearch.core.priors import PriorModel
+from mavsearch.core.solvers import sequence_table
+from mavsearch.scenario import load_scenario
+from mavsearch.simulate import simulate
+
+pytest.importorskip("numba")
+
+
+@pytest.fixture
+def numpy_path() -> Iterator[None]:
+    """The numpy paths for the test's duration."""
+    old = kernels.set_enabled(False)
+    yield
+    kernels.set_enabled(old)
+
+
+def _both(fn):  # type: ignore[no-untyped-def]
+    """fn() with the kernels, then with the numpy paths."""
+    old = kernels.set_enabled(True)
+    try:
+        assert kernels.enabled()
+        fast = fn()
+        kernels.set_enabled(False)
+        slow = fn()
+    finally:
+        kernels.set_enabled(old)
+    return fast, slow
+
+
+@pytest.mark.parametrize("name", ["paper-5.2-moving-targets", "bench-hard-6uav-30targets",
+                                  "demo"])
+def test_the_prior_is_the_same_with_the_kernel(name: str) -> None:
+    sc = load_scenario(name)
+    times = np.arange(0, sc.steps, 11) * sc.step_s
+
+    def prior() -> list[np.ndarray]:
+        pm = PriorModel(sc.area, sc.targets)
+        return [pm.existence(t) for t in times] + [pm.masses(t) for t in times[::5]]
+
+    fast, slow = _both(prior)
+    assert all(np.array_equal(a, b) for a, b in zip(fast, slow, strict=True))
+
+
+@pytest.mark.parametrize("radius,q", [(0, 3), (1, 3), (2, 4), (0, 6), (3, 5)])
+def test_the_objective_of_a_uav_alone_is_the_same_with_the_kernel(radius: int, q: int) -> None:
+    """Random maps, every start state near and far from the border: rows of 3^q
+    sequences and footprints of q (2r+1)² cells (beyond numpy's 128-value sum blocks)."""
+    rng = np.random.default_rng(radius * 10 + q)
+    w, h = 17, 13
+    viable = viable_states(w, h, 1)
+    offsets = footprint_offsets(radius)
+    table = sequence_table(1, q)
+    for _ in range(40):
+        p = rng.random((w, h)) * 10.0 ** rng.integers(-12, 0, (w, h))
+        psi = 0.5 ** rng.integers(0, 6, (w, h)).astype(float)
+        state = UavState(int(rng.integers(0, w)), int(rng.integers(0, h)),
+                         int(rng.integers(0, 8)))
+        problem = HorizonProblem(state, p, psi, 0.5, offsets, 100.0, (0.3, 0.3, 0.4),
+                                 viable=viable)
+        fast, slow = _both(lambda pr=problem: pr.evaluate(table))
+        for f in dataclasses.fields(fast):
+            assert np.array_equal(getattr(fast, f.name), getattr(slow, f.name)), f.name
+
+
+def _runs() -> list[tuple[str, object, int, str]]:
+    paper = load_scenario("paper-5.2-moving-targets")
+    hard = load_scenario("bench-hard-6uav-30targets")
+    wide = make_scenario(
+        area={"width": 30, "height": 24},
+        time={"step_s": 5.0, "steps": 60},
+        planner={"algorithm": "improved", "share_evidence": True},
+        sensor={"footprint_radius": 1},
+        vehicles=[{"start": [2 + 6 * i, 1], "heading_deg": 90, "speed_mps": 29.0}
+                  for i in range(4)],
+        faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 100.0}],
+    )
+    demo = load_scenario("demo")
+    paper = dataclasses.replace(paper, steps=200)
+    return [("paper-5.2", paper, 0, "horizon"), ("paper-5.2", paper, 3, "horizon"),
+            ("hard-6", dataclasses.replace(hard, steps=80), 1, "horizon"),
+            ("evidence+r1", wide, 0, "horizon"), ("evidence+r1", wide, 2, "horizon"),
+            ("demo", demo, 1, "horizon"), ("demo-40", dataclasses.replace(demo, steps=40), 0,
+                                          "de")]
+
+
+@pytest.mark.parametrize("name,scenario,seed,policy", _runs(),
+                         ids=[f"{n}-{s}-{p}" for n, _, s, p in _runs()])
+def test_whole_runs_are_the_same_with_the_kernels(name: str, scenario: object, seed: int,
+                                                  policy: str) -> None:
+    fast, slow = _both(lambda: simulate(scenario, seed, policy))  # type: ignore[arg-type]
+    for field in ("tracks", "alive", "coverage_curve", "exchanges", "range_m", "observations"):
+        assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
+    assert fast.captures == slow.captures
+    assert fast.modes == slow.modes
+    assert (fast.min_separation_m, fast.close_out_of_range) == \
+        (slow.min_separation_m, slow.close_out_of_range)
+
+
+def test_without_numba_the_numpy_paths_run(numpy_path: None) -> None:
+    assert not kernels.enabled()
+    sc = dataclasses.replace(load_scenario("demo"), steps=5)
+    assert len(simulate(sc, 0).tracks) == 5
