@@ -95,7 +95,12 @@ def footprint_cells(x: int, y: int, radius: int, width: int, height: int) -> np.
     sensor draws over these cells, and a driver turns a camera frame's cell
     into the cells its agent observed with it.
     """
-    xs = np.arange(max(0, x - radius), min(width, x + radius + 1), dtype=np.int64)
-    ys = np.arange(max(0, y - radius), min(height, y + radius + 1), dtype=np.int64)
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+    x0, x1 = max(0, x - radius), min(width, x + radius + 1)
+    y0, y1 = max(0, y - radius), min(height, y + radius + 1)
+    nx, ny = max(x1 - x0, 0), max(y1 - y0, 0)
+    if nx == 1 and ny == 1:  # the paper's one-cell footprint: one call, not a grid's five
+        return np.array([[x0, y0]], dtype=np.int64)
+    out = np.empty((nx * ny, 2), dtype=np.int64)
+    out[:, 0] = np.repeat(np.arange(x0, x1, dtype=np.int64), ny)  # x slowest
+    out[:, 1] = np.tile(np.arange(y0, y1, dtype=np.int64), nx)
+    return out

@@ -27,7 +27,7 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter
 from mavsearch.core import solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
 from mavsearch.core.maps import BeliefMaps
-from mavsearch.core.objective import HorizonProblem, reach_cells, rollout
+from mavsearch.core.objective import HorizonProblem, reach_cells
 from mavsearch.core.policies import POLICIES as POLICY_TABLE
 from mavsearch.core.priors import prior_model
 from mavsearch.core.undetected import UndetectedMass
@@ -284,8 +284,7 @@ class Agent:
             seq = (u,)
             cells = ((nxt.x, nxt.y),)
         else:
-            x, y, _ = rollout(self.state, np.array([seq]))
-            cells = tuple((int(a), int(b)) for a, b in zip(x[0], y[0], strict=True))
+            cells = _cells_of(self.state, seq)
         return Decision(u, nxt, seq, "interactive" if interactive else "autonomous",
                         sol.score, sol.fallback, cells, evade is not None)
 
@@ -491,6 +490,15 @@ class Agent:
             if 0 <= x < w and 0 <= y < h:
                 return UavState(x, y, hd), turn
         return self.state, 0  # a 1x1 grid: nowhere to go
+
+
+def _cells_of(state: UavState, seq: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
+    """The cells after each move of ``seq`` (Eq. 4-5; ``rollout`` for one sequence)."""
+    out = []
+    for u in seq:
+        state = state.step(u)
+        out.append((state.x, state.y))
+    return tuple(out)
 
 
 def _plan_array(plans: list[tuple[tuple[int, int], ...] | None] | None,

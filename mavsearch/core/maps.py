@@ -162,13 +162,19 @@ class BeliefMaps:
         ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
         cells, det = cells[ok], det[ok]
         flat = cells[:, 0] * h + cells[:, 1]
-        seen, n = np.unique(flat, return_counts=True)
+        if len(flat) == 1:  # one cell (the paper's footprint): np.unique's answer, directly
+            seen, n = flat, np.ones(1, dtype=np.int64)
+        else:
+            seen, n = np.unique(flat, return_counts=True)
         self._mark(seen)
         counts = self.counts.reshape(-1)
         counts[seen] = np.minimum(counts[seen].astype(np.int64) + n, COUNT_MAX)
         gain = np.where(det, self.log_hit, self.log_miss)
         llr = self.llr.reshape(-1)
-        np.add.at(llr, flat, gain)
+        if len(seen) == len(flat):
+            llr[flat] += gain  # no cell twice: np.add.at's one addition per cell
+        else:
+            np.add.at(llr, flat, gain)
         if self._unclipped:
             np.clip(self.llr, -LLR_MAX, LLR_MAX, out=self.llr)
             self._unclipped = False

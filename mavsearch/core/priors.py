@@ -82,6 +82,15 @@ def _mixture(mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     return (mx.T @ my) / len(mx)
 
 
+@lru_cache(maxsize=4096)
+def _ring_directions(k: int) -> np.ndarray:
+    """(k, 2) unit vectors of the ring's k headings, (i + 0.5) 2π/k (read-only, per k)."""
+    ring = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
+    out = np.stack([np.cos(ring), np.sin(ring)], axis=1)
+    out.setflags(write=False)
+    return out
+
+
 def _edges(area: Area) -> tuple[np.ndarray, np.ndarray]:
     return (np.arange(area.width + 1, dtype=float) * area.cell_m,
             np.arange(area.height + 1, dtype=float) * area.cell_m)
@@ -154,8 +163,7 @@ class PriorModel:
         if r == 0.0:
             return x0[None, :], sigma
         k = ring_headings(r, sigma, self.area.cell_m)
-        ring = (np.arange(k) + 0.5) * (2.0 * math.pi / k)
-        return x0[None, :] + r * np.stack([np.cos(ring), np.sin(ring)], axis=1), sigma
+        return x0[None, :] + r * _ring_directions(k), sigma
 
     def target_masses(self, js: Sequence[int], t_s: float) -> list[np.ndarray]:
         """(W, H) probability that target j is in each cell at mission time t, for each j.

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -202,11 +203,20 @@ def fold_separation(rec: RunRecord, prev_links: np.ndarray, alive: np.ndarray,
     idx = np.flatnonzero(alive)
     if len(idx) < 2:
         return
-    d = distances_m(cells[idx], cell_m)
-    iu = np.triu_indices(len(idx), 1)
-    rec.min_separation_m = min(rec.min_separation_m, float(d[iu].min()))
-    linked = prev_links[np.ix_(idx, idx)][iu]
+    iu, ju = _pairs(len(idx))
+    d = distances_m(cells[idx], cell_m)[iu, ju]
+    rec.min_separation_m = min(rec.min_separation_m, float(d.min()))
+    linked = prev_links[idx[iu], idx[ju]]
     if linked.any():
         rec.min_separation_in_range_m = min(rec.min_separation_in_range_m,
-                                            float(d[iu][linked].min()))
-    rec.close_out_of_range += int(((d[iu] < safe_m) & ~linked).sum())
+                                            float(d[linked].min()))
+    rec.close_out_of_range += int(np.count_nonzero((d < safe_m) & ~linked))
+
+
+@lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.triu_indices(n, 1), made once per swarm size (read-only)."""
+    iu, ju = np.triu_indices(n, 1)
+    iu.setflags(write=False)
+    ju.setflags(write=False)
+    return iu, ju

@@ -27,7 +27,7 @@ area (its grid coordinates outside ``[0, W) x [0, H)``) is gone for good.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,6 +46,13 @@ class TargetTruth:
     step_s: float
     width: int
     height: int
+    # Every step's integer cells, made once (each vehicle's sensor asks at each step).
+    _cells: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        cells = np.floor(self.tracks).astype(np.int64)
+        cells.setflags(write=False)
+        object.__setattr__(self, "_cells", cells)
 
     @property
     def n_steps(self) -> int:
@@ -96,7 +103,7 @@ class TargetTruth:
     def target_cells(self, step: int) -> tuple[np.ndarray, np.ndarray]:
         """Integer cells (n, 2) of the targets at decision step ``step`` and their alive mask."""
         k = min(max(int(step), 0), self.n_steps)
-        return np.floor(self.tracks[k]).astype(np.int64), self.alive[k]
+        return self._cells[k], self.alive[k]
 
 
 def _inside(pos: np.ndarray, w: int, h: int) -> np.ndarray:
