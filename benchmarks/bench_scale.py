@@ -13,9 +13,13 @@ headings turning 45° from one to the next.  Everything else is the shipped defa
 
 Each measurement runs in a fresh process (so its peak resident memory is its own) and
 reports wall and CPU seconds; on a shared machine the CPU time is the figure to
-compare.  ``--ref DIR`` also runs every measurement with the source tree DIR (for
-example a worktree of an older commit), interleaved with this tree's, so before and
-after are measured side by side under the same load.
+compare.  The planner's compiled kernels (``mavsearch.core.kernels``, with numba
+installed) are loaded before the run starts and their one-off cost per process
+(numba's import and its cached machine code) is reported apart, "kernel load CPU s";
+``MAVSEARCH_NUMBA=0`` measures the numpy paths.  ``--ref DIR`` also runs every
+measurement with the source tree DIR (for example a worktree of an older commit),
+interleaved with this tree's, so before and after are measured side by side under the
+same load.
 
 Terms: time inside the planner's and the driver's parts (exclusive of what they call
 that is itself a term), by wrapping them with a timer:
@@ -147,6 +151,13 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     else:
         sc = scaled_scenario(spec["n"], spec["w"], spec["h"], spec["steps"], spec.get("q"))
     terms = _instrument() if spec.get("terms") else None
+    # The compiled kernels' one-off cost per process (numba's import, its cached code),
+    # measured apart from the run; code without them has nothing to load.
+    try:
+        from mavsearch.core import kernels
+    except ImportError:
+        kernels = None  # type: ignore[assignment]
+    load_s = kernels.warm() if kernels is not None and hasattr(kernels, "warm") else 0.0
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     c0, w0 = time.process_time(), time.perf_counter()
     r = simulate(sc, spec.get("seed", 0))
@@ -155,7 +166,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
            "rss0_mb": rss0, "mission_s": r.steps * sc.step_s,
            "coverage": float(r.coverage_curve[-1]), "captures": len(r.captures),
-           "exchanges": r.total_exchanges,
+           "exchanges": r.total_exchanges, "kernels_load_s": load_s,
            "code": str(Path(sys.modules[simulate.__module__].__file__ or "").parents[1])}
     if terms is not None:
         t = dict(terms.total)
@@ -256,9 +267,11 @@ def headline(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) 
                              f"{r['mission_s'] / r['wall_s']:,.0f}",
                              f"{r['mission_s'] / r['cpu_s']:,.0f}",
                              f"{r['rss_mb']:.0f}", f"{r['rss_mb'] - r['rss0_mb']:.0f}",
-                             f"{r['coverage']:.3f}", str(r["captures"]), str(r["exchanges"])))
+                             f"{r['coverage']:.3f}", str(r["captures"]), str(r["exchanges"]),
+                             f"{r.get('kernels_load_s', 0.0):.2f}"))
     cols = ("run", "code", "wall s", "CPU s", "x mission (wall)", "x mission (CPU)",
-            "peak RSS MB", "run's own MB", "coverage", "captured", "exchanges")
+            "peak RSS MB", "run's own MB", "coverage", "captured", "exchanges",
+            "kernel load CPU s")
     out.print(rich_table("Whole runs (seed 0)", cols, rows, left=2))
     if args.markdown:
         print(markdown(cols, rows, left=2))

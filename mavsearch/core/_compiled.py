@@ -166,3 +166,25 @@ def evaluate_free(x0, y0, h0, seqs, p, psi, viable, offsets, eta):
         terms[r, 1] = fresh * (0.0 + _pairwise(sv, 0, m))
         terms[r, 2] = fresh * (0.0 + _pairwise(pvsv, 0, m))
     return terms, inside_steps, viable_steps, end
+
+
+@_jit
+def normalise(values, mask, floors):
+    n, k = values.shape
+    out = np.zeros((n, k))
+    for c in range(k):
+        lo, hi, seen = 0.0, 0.0, False
+        for r in range(n):
+            if mask[r]:
+                v = values[r, c]
+                if not seen:
+                    lo, hi, seen = v, v, True
+                else:
+                    lo = min(lo, v)
+                    hi = max(hi, v)
+        span = hi - lo
+        if span > 0:
+            span = max(span, floors[c])
+            for r in range(n):
+                out[r, c] = (values[r, c] - lo) / span
+    return out

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_mass", "enabled", "evaluate_free", "set_enabled"]
+__all__ = ["axis_mass", "enabled", "evaluate_free", "normalise", "set_enabled", "warm"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -58,7 +58,10 @@ def axis_mass(edges: np.ndarray, mu: np.ndarray, scale: np.ndarray) -> np.ndarra
     :func:`mavsearch.core.priors._axis_mass` with its saturation mask; call only
     when :func:`enabled`.
     """
-    return _STATE["kernels"]["axis_mass"](edges, mu, scale)
+    # One array type per argument (contiguous, writable), so numba loads one compiled form.
+    return _STATE["kernels"]["axis_mass"](np.ascontiguousarray(edges, dtype=float),
+                                          np.ascontiguousarray(mu, dtype=float),
+                                          np.array(scale, dtype=float))
 
 
 def evaluate_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray,
@@ -70,7 +73,38 @@ def evaluate_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray,
     return _STATE["kernels"]["evaluate_free"](x0, y0, h0, seqs, p, psi, viable, offsets, eta)
 
 
+def normalise(values: np.ndarray, mask: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    """:func:`mavsearch.core.objective.normalise` without ``bounds`` (the set's own range),
+    with ``mask`` having some row; call only when :func:`enabled`."""
+    return _STATE["kernels"]["normalise"](values, mask, floors)
+
+
+def warm() -> float:
+    """Import numba and load (or compile) every kernel for the argument types the planner
+    passes, so that a run's own time does not include it; returns the seconds of CPU it
+    took (0 without the kernels).  Optional: the first call of each kernel does it too."""
+    import time
+
+    t0 = time.process_time()
+    if not enabled():
+        return 0.0
+    from mavsearch.core.grid import footprint_offsets, viable_states
+    from mavsearch.core.solvers import sequence_table
+
+    axis_mass(np.arange(3.0), np.zeros(1), np.ones(1))
+    viable = viable_states(4, 4, 1)
+    viable.setflags(write=False)  # as the agents' shared table
+    table = sequence_table(1, 1)  # read-only, as the horizon solver's
+    p = np.zeros((4, 4))
+    evaluate_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5)
+    evaluate_free(1, 1, 0, np.array(table), p, p.copy(), viable, footprint_offsets(0), 0.5)
+    terms = np.zeros((3, 4))
+    normalise(terms[:, :3], np.ones(3, dtype=bool), np.zeros(3))
+    return time.process_time() - t0
+
+
 def _build() -> dict[str, Callable[..., Any]]:
     from mavsearch.core import _compiled  # imports numba (ImportError without it)
 
-    return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free}
+    return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
+            "normalise": _compiled.normalise}

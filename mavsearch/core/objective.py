@@ -108,6 +108,8 @@ def normalise(values: np.ndarray, mask: np.ndarray,
     if bounds is None:
         if not mask.any():
             return np.zeros_like(values)
+        if floors is not None and kernels.enabled():
+            return kernels.normalise(values, mask, floors)
         lo = values[mask].min(axis=0)
         hi = values[mask].max(axis=0)
     else:

@@ -17,7 +17,7 @@ from core_helpers import make_scenario
 
 from mavsearch.core import kernels
 from mavsearch.core.grid import UavState, footprint_offsets, viable_states
-from mavsearch.core.objective import HorizonProblem
+from mavsearch.core.objective import HorizonProblem, normalise
 from mavsearch.core.priors import PriorModel
 from mavsearch.core.solvers import sequence_table
 from mavsearch.scenario import load_scenario
@@ -120,3 +120,18 @@ def test_without_numba_the_numpy_paths_run(numpy_path: None) -> None:
     assert not kernels.enabled()
     sc = dataclasses.replace(load_scenario("demo"), steps=5)
     assert len(simulate(sc, 0).tracks) == 5
+
+
+def test_normalise_is_the_same_with_the_kernel() -> None:
+    """Columns that vary, that are constant, that vary less than their floor; masks with
+    one row, some rows, every row."""
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n, k = int(rng.integers(1, 60)), int(rng.integers(1, 5))
+        values = rng.random((n, k + 1)) * 10.0 ** rng.integers(-9, 2, k + 1)
+        values[:, rng.random(k + 1) < 0.2] = 0.25  # constant columns
+        mask = rng.random(n) < rng.random()
+        mask[rng.integers(n)] = True
+        floors = np.where(rng.random(k) < 0.5, 0.0, 10.0 ** rng.integers(-9, 1, k))
+        fast, slow = _both(lambda v=values[:, :k], m=mask, f=floors: normalise(v, m, None, f))
+        assert np.array_equal(fast, slow)
