@@ -78,6 +78,7 @@ class CameraCounters:
     bad_acks: int = 0  # CAMERA_ACK payloads that do not decode
     detections: int = 0
     detections_truncated: int = 0  # more than fit one TUNNEL
+    blinded: int = 0  # frames due while the camera was blind (control "blind"): never sent
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -118,6 +119,7 @@ class Camera:
         self.others_capturing: Callable[[], bool] = lambda: False  # set by the fleet's extension
         self.ground_acks = False  # the ground side acknowledges frames: repeat until it does
         self._unacked: dict[int, tuple[Any, float, float]] = {}  # n -> (TUNNEL, due, last sent)
+        self.blind_until = -math.inf  # vehicle time: a camera that takes nothing till then
 
     def install(self) -> None:
         self.vehicle.command_hooks[MAV_CMD_IMAGE_START_CAPTURE] = self.start_command
@@ -252,6 +254,9 @@ class Camera:
         )
 
     def shoot(self, n: int, at_s: float) -> None:
+        if at_s < self.blind_until:  # a camera fault: the vehicle flies on, no frame
+            self.counters.blinded += 1
+            return
         frame = self.frame(n, at_s)
         self.counters.frames += 1
         msg = tunnel(CAMERA_FRAME, frame.encode())

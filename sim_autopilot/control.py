@@ -14,6 +14,7 @@ schedule over a fleet's vehicles and links, and is the fleet's extension
 through the fleet); :class:`ControlServer` serves the same over a UDP port as
 one JSON object per datagram, answered with one JSON object
 (``docs/protocol.md``): ``{"cmd": "cut", "vehicle": 2, "seconds": 30}``,
+``{"cmd": "blind", "vehicle": 2, "seconds": 20}`` (its camera takes no frames),
 ``{"cmd": "counters"}``.  A bad request gets ``{"ok": false, "error": ...}``
 and is counted; nothing a client sends can stop the emulator.
 """
@@ -263,6 +264,16 @@ class FleetControl:
         link.faults.remove_windows(CONTROL_TAG)
         link.faults.set("both", loss=0.0, corrupt=0.0, latency_s=0.0, jitter_s=0.0)
 
+    def blind(self, vehicle: int, seconds: Any) -> float:
+        """The vehicle's camera takes no frames for ``seconds`` of its time from now while
+        the vehicle flies on and talks (a camera fault, not a link fault); the end."""
+        self._link(vehicle)
+        camera = self.ext.cameras.get(vehicle)
+        if camera is None:
+            raise ControlError(f"blind: vehicle {vehicle} has no camera")
+        camera.blind_until = self.now() + self._seconds(seconds, "seconds")
+        return camera.blind_until
+
     def kill(self, vehicle: int) -> None:
         self._link(vehicle)
         self._kill(vehicle, self.now())
@@ -323,6 +334,7 @@ class FleetControl:
             "restore": {"cmd", "vehicle"},
             "kill": {"cmd", "vehicle"},
             "reboot": {"cmd", "vehicle"},
+            "blind": {"cmd", "vehicle", "seconds"},
             "counters": {"cmd", "vehicle"},
         }
         if cmd not in known:
@@ -351,6 +363,8 @@ class FleetControl:
             self.kill(vehicle)
         elif cmd == "reboot":
             self.reboot(vehicle)
+        elif cmd == "blind":
+            return {"end_s": self.blind(vehicle, req.get("seconds"))}
         else:
             return self.counters(vehicle)
         return {}

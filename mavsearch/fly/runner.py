@@ -565,9 +565,14 @@ class Runner:
                         f.time_boot_ms / 1000.0 > c.lost_vehicle_s:
                     self._resync(c)  # a frame newer than the loss: it is back
             # Who flew step k is who sent frame k: a vehicle given up on since (fly ran
-            # behind the vehicles' clock) still flew the steps whose frames are in.
-            alive = np.array([c.status in (SEARCHING, LOST) and c.index in frames
-                              for c in self.crafts])
+            # behind the vehicles' clock) still flew the steps whose frames are in.  So
+            # did a searching vehicle, armed, whose frame k is late or lost but which is
+            # heard now (within the half step of wall time that ends the wait for
+            # frames) and is still within step k on its clock: it decides without an
+            # observation, and its plan stays in step with the vehicle.  A silent one
+            # may be dead, and steps caught up after a silence were flown by nobody.
+            alive = np.array([c.status in (SEARCHING, LOST) and (
+                c.index in frames or self._flying_step(c, k)) for c in self.crafts])
             engine = self.engine
             # 1. Observe: each live craft's frame k (its footprint, its detections).
             self._observed = []
@@ -707,6 +712,17 @@ class Runner:
             elif c.status == SEARCHING:
                 self.result.missed_frames += 1
         return got
+
+    def _flying_step(self, c: Craft, k: int) -> bool:
+        """A searching, armed vehicle heard within half a step of wall time whose clock
+        is not yet past step k: it flies step k, whether or not its frame came."""
+        step_s = self.scenario.step_s
+        t0 = c.mission_t0_s
+        if c.status != SEARCHING or not c.armed or t0 is None:
+            return False
+        if c.link.silent_for() >= 0.5 * step_s / self.speed_factor:
+            return False
+        return c.link.vehicle_time_s - t0 <= (k + 1) * step_s
 
     def _reading(self, c: Craft, frame: CameraFrame, k: int) -> Reading | None:
         """Frame k as its agent's reading: the footprint at the frame's cell, detections

@@ -217,6 +217,29 @@ def test_a_rebooted_vehicle_is_relaunched_before_it_rejoins(emulator_factory: An
     assert summary["failures"] == [] and summary["alive_end"] == 3
 
 
+def test_a_vehicle_whose_frames_stop_but_which_flies_on_decides_every_step(
+        emulator_factory: Any, tmp_path: Path) -> None:
+    # Vehicle 2's camera takes nothing for 20 s of its time (four 5 s steps) while the
+    # vehicle flies and talks on: it is not lost, and its steps are decided without an
+    # observation (before, each such step went undecided and its plan fell behind).
+    scen = _short(tmp_path, 30)
+    emu = emulator_factory("--control-port", "0", vehicles=3, speed=SPEED, scenario=scen)
+    out = tmp_path / "out"
+    proc = _fly(emu, scen, out)
+    _wait_for(out, _steps(8))
+    assert control(emu, cmd="blind", vehicle=2, seconds=20.0)["ok"]
+    code, summary, err = _end(proc, 180)
+    assert code == EXIT_COMPLETED, err
+    blinded = control(emu, cmd="counters", vehicle=2)["cameras"]["2"]["blinded"]
+    assert blinded >= 3
+    recs = _records(out)
+    dec = {(r["step"], r["vehicle"]) for r in recs if r["kind"] == "decision"}
+    assert all((k, v) in dec for k in range(30) for v in (1, 2, 3))
+    assert summary["fly"]["missed_frames"] >= blinded - 1  # the frames were missing
+    assert "lost" not in _events(recs, 2)
+    assert summary["failures"] == [] and summary["alive_end"] == 3
+
+
 # ---------------------------------------------------------------------- signals
 
 
