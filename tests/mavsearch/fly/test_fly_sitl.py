@@ -153,7 +153,8 @@ def test_three_vehicles_fly_the_search(autopilot: str, kind: str, how: str,
     missing = sorted({(k, v) for k in range(sc.steps) for v in range(1, len(procs) + 1)}
                      - decided)
     assert not missing, f"steps not decided (step, vehicle): {missing[:10]} ... of {len(missing)}"
-    assert abs(summary["coverage"] - sim_cov) <= COVERAGE_TOLERANCE, \
+    # Coverage is whole cells over the grid: exactly 0.1 apart is within (float noise).
+    assert abs(summary["coverage"] - sim_cov) <= COVERAGE_TOLERANCE + 1e-9, \
         f"coverage {summary['coverage']:.3f}, simulate {sim_cov:.3f}"
     notes = [r.get("text", "") for r in records if r["kind"] == "note"]
     assert f"{len(procs)} vehicle(s) told to loiter" in notes, notes[-5:]
