@@ -193,8 +193,8 @@ class Camera:
 
     def next_due(self) -> float | None:
         """Vehicle time of the next frame, None when not capturing (or dead: never again)."""
-        if not self.vehicle.alive:
-            return None
+        if not self.vehicle.alive or not (self.running or self._unacked):
+            return None  # (the fleet asks every camera on every tick)
         due = [t + self.resend_s for _, _, t in self._unacked.values()]
         if self.running:
             due.append(self.start_s + self.next_frame * self.interval_s)
@@ -219,6 +219,8 @@ class Camera:
     def _resend(self, now: float) -> None:
         """Unacknowledged frames again, until acknowledged or KEEP_FRACTION of the
         interval after they were due."""
+        if not self._unacked:
+            return
         if not self.vehicle.alive:
             self._unacked.clear()
             return

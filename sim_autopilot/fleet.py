@@ -211,13 +211,20 @@ class Fleet:
             wall = min(wall, (due - now) / speed)
         return max(MIN_TICK_WALL_S, wall)
 
-    def _next_due(self) -> float | None:
-        times = [self._delayed[0][0]] if self._delayed else []
+    def _extensions_due(self) -> float | None:
+        times = []
         for ext in self.extensions:
             nd = getattr(ext, "next_due", None)
             t = nd() if nd is not None else None
             if t is not None:
                 times.append(t)
+        return min(times) if times else None
+
+    def _next_due(self) -> float | None:
+        times = [self._delayed[0][0]] if self._delayed else []
+        t = self._extensions_due()
+        if t is not None:
+            times.append(t)
         for link in self.links:
             t = link.next_inbound_due()
             if t is not None:
@@ -229,9 +236,15 @@ class Fleet:
     def step(self, now: float) -> None:
         """Advance everything to vehicle time ``now`` (the tick loop calls this)."""
         self.stats.ticks += 1
+        # A vehicle with nothing due is left where it is (Vehicle.due), unless an
+        # extension acts now: a camera frame is taken where the vehicle is at its time.
+        ext_due = self._extensions_due()
+        every = ext_due is not None and ext_due <= now
         for i, (v, link) in enumerate(zip(self.vehicles, self.links, strict=True)):
             for msg in link.poll(now):  # ground datagrams latency held back, now due
                 self._handle(i, msg, now)
+            if not (every or v.due(now)):
+                continue
             try:
                 out = v.advance(now)
             except Exception:

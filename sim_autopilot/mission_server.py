@@ -393,6 +393,13 @@ class MissionServer:
 
     # ------------------------------------------------------------ timers
 
+    def next_due(self) -> float | None:
+        """When :meth:`tick` next has something to do (a retry or the timeout), if ever."""
+        up = self._upload
+        if up is None:
+            return None
+        return min(up.last_progress + self.timeout_s, up.last_request + self.retry_s)
+
     def tick(self, now: float) -> list[M.MAVLink_message]:
         up = self._upload
         if up is None:

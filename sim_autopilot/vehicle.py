@@ -50,6 +50,10 @@ OFFBOARD_SETPOINTS = frozenset(
 DO_COMMANDS = frozenset(
     {M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_IMAGE_START_CAPTURE, M.MAV_CMD_IMAGE_STOP_CAPTURE}
 )
+# A vehicle is advanced when a stream, a timer or a queued message is due, and at
+# least this often (vehicle time, the flight model's sub-step), so that the fleet
+# does not run every vehicle's guidance and flight model on every tick.
+MAX_IDLE_S = 0.1
 REBROADCASTS = 4  # PX4 sends an unacknowledged forwarded command with confirmation 0..3
 REBROADCAST_S = 0.5
 
@@ -128,6 +132,7 @@ class Vehicle:
         self.last_setpoint: float | None = None  # SET_POSITION/ATTITUDE_TARGET (offboard)
         self.boot = now
         self.last_tick = now
+        self._wake = now  # advance() is due from here (see due())
         self.mission = MissionServer(
             config.sysid,
             config.compid,
@@ -213,6 +218,7 @@ class Vehicle:
 
     def handle(self, msg: M.MAVLink_message, now: float) -> list[M.MAVLink_message]:
         """One message from the ground side -> the replies."""
+        self._wake = -math.inf  # whatever it changed, the next tick looks at it
         if not self.alive:
             return []
         kind = msg.get_type()
@@ -273,6 +279,7 @@ class Vehicle:
         if dt < 0:
             return []
         self.last_tick = now
+        self._wake = now + MAX_IDLE_S
         if not self.alive:
             self.kin.step(dt, self.guidance)  # it falls, silently
             return []
@@ -290,7 +297,19 @@ class Vehicle:
             self._later = [(due, m) for due, m in self._later if due > now]
         if now >= self._streams.next_due:
             out.extend(self._builders[mid](now) for mid in self._streams.due(now))
+        if self._later:
+            self._wake = min(self._wake, self._later[0][0])
+        mission_due = self.mission.next_due()
+        if mission_due is not None:
+            self._wake = min(self._wake, mission_due)
         return out
+
+    def due(self, now: float) -> bool:
+        """Whether :meth:`advance` has work at ``now``: a stream, a mission-protocol
+        timer, a re-send or a queued message is due, a message was handled since, or
+        MAX_IDLE_S passed.  Between, the vehicle's state is that of its last advance
+        (at most MAX_IDLE_S old; the fleet advances all of them for a camera frame)."""
+        return now >= self._wake or now >= self._streams.next_due or bool(self._outbox)
 
     def trap(self, why: str, now: float) -> None:
         """The autopilot process dies (ArduPilot SITL traps floating-point
