@@ -11,6 +11,7 @@ the link packs it from precompiled structs without a pymavlink object;
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 
@@ -80,30 +81,48 @@ class _Stream:
 
 
 class StreamSchedule:
-    """Message id -> interval; which are due.  ``next_due`` lets a tick skip the scan."""
+    """Message id -> interval; which are due.  ``next_due`` lets a tick skip the scan.
+
+    The streams wait in a heap of (due, message id), so a tick looks only at those
+    due (one or two of eleven at real time); an entry whose stream was rescheduled
+    since (``send_now``, ``set_interval``) is stale and dropped when it comes up."""
 
     def __init__(self, now: float, rates_hz: dict[int, float] | None = None) -> None:
         rates = DEFAULT_RATES_HZ if rates_hz is None else rates_hz
         self._streams = {mid: _Stream(1.0 / hz, now) for mid, hz in rates.items()}
+        self._order = {mid: i for i, mid in enumerate(self._streams)}  # output order
+        self._heap = [(now, self._order[mid], mid) for mid in self._streams]
+        heapq.heapify(self._heap)
         self.next_due = now
 
     def due(self, now: float) -> list[int]:
         """The streams due at ``now``, each rescheduled; a stream appears once per
         interval that has passed, up to MAX_BURST, so that a tick longer than the
-        interval (a fast clock) keeps the rate in vehicle time."""
-        out = []
-        next_due = math.inf
-        for mid, s in self._streams.items():
-            if s.interval_s <= 0:
-                continue
-            if now >= s.next_due:
-                n = min(MAX_BURST, 1 + int((now - s.next_due) / s.interval_s))
+        interval (a fast clock) keeps the rate in vehicle time.  In the order the
+        streams were set up, as a scan of all of them gives."""
+        heap = self._heap
+        streams = self._streams
+        due: list[tuple[int, int, int]] = []  # (order, message id, count)
+        while heap and heap[0][0] <= now:
+            t, order, mid = heapq.heappop(heap)
+            s = streams[mid]
+            if t != s.next_due or s.interval_s <= 0:
+                continue  # stale: rescheduled or switched off since
+            n = min(MAX_BURST, 1 + int((now - s.next_due) / s.interval_s))
+            due.append((order, mid, n))
+            s.next_due += n * s.interval_s
+            if s.next_due <= now:  # beyond the burst the backlog is dropped
+                s.next_due = now + s.interval_s
+            heapq.heappush(heap, (s.next_due, order, mid))
+        self.next_due = heap[0][0] if heap else math.inf
+        if len(due) > 1:
+            due.sort()
+        out: list[int] = []
+        for _, mid, n in due:
+            if n == 1:
+                out.append(mid)
+            else:
                 out.extend([mid] * n)
-                s.next_due += n * s.interval_s
-                if s.next_due <= now:  # beyond the burst the backlog is dropped
-                    s.next_due = now + s.interval_s
-            next_due = min(next_due, s.next_due)
-        self.next_due = next_due
         return out
 
     def set_interval(self, msg_id: int, interval_s: float, now: float) -> None:
@@ -111,6 +130,7 @@ class StreamSchedule:
         s = self._streams.get(msg_id)
         if s is None:
             s = self._streams[msg_id] = _Stream(interval_s, now)
+            self._order[msg_id] = len(self._order)
         s.interval_s = interval_s
         self.send_now(msg_id, now)
 
@@ -120,7 +140,8 @@ class StreamSchedule:
         if s is None or s.interval_s <= 0:
             return  # an autopilot that does not stream it
         s.next_due = now
-        self.next_due = now
+        heapq.heappush(self._heap, (now, self._order[msg_id], msg_id))
+        self.next_due = min(self.next_due, now)
 
     def interval_s(self, msg_id: int) -> float | None:
         """None for a stream that was never set up; <= 0 when off."""
