@@ -28,6 +28,7 @@ import contextlib
 import heapq
 import logging
 import math
+import socket
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
@@ -71,9 +72,10 @@ class FleetStats:
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
-    def __init__(self, fleet: Fleet, index: int) -> None:
+    def __init__(self, fleet: Fleet, index: int, sock: socket.socket) -> None:
         self.fleet = fleet
         self.index = index
+        self.sock = sock  # sent on directly while the transport has no backlog
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -179,8 +181,15 @@ class Fleet:
         loop = asyncio.get_running_loop()
         for i in range(len(self.vehicles)):
             port = 0 if self.vehicle_port_base is None else self.vehicle_port_base + i
-            proto = _VehicleSocket(self, i)
-            await loop.create_datagram_endpoint(_factory(proto), local_addr=(self.bind_host, port))
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.bind((self.bind_host, port))
+            except OSError:
+                sock.close()
+                raise
+            sock.setblocking(False)
+            proto = _VehicleSocket(self, i, sock)
+            await loop.create_datagram_endpoint(_factory(proto), sock=sock)
             self._sockets.append(proto)
         self._running = True
         self._task = asyncio.create_task(self._run(), name="sim_autopilot.fleet")
@@ -316,7 +325,8 @@ class Fleet:
     def _sendto(self, index: int, data: bytes, now: float) -> None:
         if index >= len(self._sockets):
             return
-        transport = self._sockets[index].transport
+        vs = self._sockets[index]
+        transport = vs.transport
         if transport is None or transport.is_closing():
             return
         # The configured ground address is served always, as a router's static
@@ -324,13 +334,23 @@ class Fleet:
         # whoever else talked to it first.
         heard = self.links[index].destinations(now)
         static = self.peers[index]
+        stats = self.stats
         for address in heard if static in heard else [static, *heard]:
             try:
-                transport.sendto(data, address)
+                # The socket itself (asyncio's sendto costs as much again in Python);
+                # the transport queues what the kernel would not take, and then
+                # everything after it, so the order holds.
+                if transport.get_write_buffer_size():
+                    transport.sendto(data, address)
+                else:
+                    try:
+                        vs.sock.sendto(data, address)
+                    except BlockingIOError:
+                        transport.sendto(data, address)
             except OSError:
-                self.stats.socket_errors += 1
+                stats.socket_errors += 1
                 continue
-            self.stats.datagrams_out += 1
+            stats.datagrams_out += 1
 
 
 async def run_fleet(

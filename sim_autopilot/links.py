@@ -259,6 +259,7 @@ class Link:
         # garbage or an unsigned stranger cannot steer the downlink anywhere; each
         # with the vehicle and wall time it was last heard, least recent first.
         self.peers: dict[Address, tuple[float, float]] = {}
+        self._destinations: tuple[float, float, list[Address]] | None = None  # now, wall, them
         self._wall_clock = wall_clock
         self._inbound_seq = 0
         self._reject_reason: str | None = None
@@ -301,16 +302,24 @@ class Link:
         self.peers[source] = (now, self._wall_clock())
         while len(self.peers) > MAX_PEERS:
             del self.peers[next(iter(self.peers))]
+        self._destinations = None
 
     def destinations(self, now: float) -> list[Address]:
-        """The ground stations to send to at vehicle time ``now`` (module docstring)."""
+        """The ground stations to send to at vehicle time ``now`` (module docstring);
+        worked out once per vehicle time (a tick sends many datagrams at one ``now``)
+        while the wall clock moved less than a second (timeouts are 5 s of either)."""
         wall = self._wall_clock()
+        cached = self._destinations
+        if cached is not None and cached[0] == now and 0.0 <= wall - cached[1] < 1.0:
+            return cached[2]
         last = self.peer
         stale = [a for a, (t, w) in self.peers.items() if a != last
                  and not (0.0 <= now - t < PEER_TIMEOUT_S or wall - w < PEER_TIMEOUT_S)]
         for address in stale:
             del self.peers[address]
-        return list(self.peers)
+        out = list(self.peers)
+        self._destinations = (now, wall, out)
+        return out
 
     def close(self) -> None:
         """The vehicle died: nothing passes either way from now on, for good."""
@@ -459,6 +468,12 @@ class Link:
         if self.closed:
             self.counters.dropped_dead += 1
             return []
+        up = self.faults.up
+        if not (up.windows or up.loss or up.latency_s or up.jitter_s or up.corrupt
+                or up.duplicate):
+            # No fault can act (and none draws from the RNG): the common case, short.
+            self.counters.tx_datagrams += 1
+            return [(now, data)]
         passed, delay = self._through_faults("up", data, now)
         if passed is None:
             return []
