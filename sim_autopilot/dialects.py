@@ -177,6 +177,15 @@ class Personality:
                 return M.MAV_RESULT_TEMPORARILY_REJECTED
             v.statustext(M.MAV_SEVERITY_CRITICAL, "No valid mission")
             return M.MAV_RESULT_DENIED
+        # Strict only: the default emulator flies a fixed-wing by default, and clients
+        # that do not know PX4's rule (MAVSDK's examples) would never start a mission.
+        if self.strict and starting and v.mission.items and self.fixed_wing:
+            why = takeoff_landing_missing(int(v.params["MIS_TKO_LAND_REQ"]),
+                                          [it.command for it in v.mission.items])
+            if why is not None:  # PX4's feasibility check: the mission is not valid
+                v.statustext(M.MAV_SEVERITY_CRITICAL, f"Mission rejected: {why} required.")
+                v.statustext(M.MAV_SEVERITY_CRITICAL, "No valid mission")
+                return M.MAV_RESULT_DENIED
         return None
 
     def change_speed(self, v: Vehicle, speed: float) -> bool:
@@ -296,6 +305,27 @@ STREAM_GROUPS: dict[str, tuple[int, tuple[int, ...]]] = {
 # EKF_STATUS_REPORT flags: attitude, velocities, positions (rel, abs, vertical), predicted.
 EKF_GOOD = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20 | 0x100 | 0x200
 EKF_NO_POSITION = 0x1 | 0x4 | 0x20 | 0x80  # attitude, vertical, const-position mode
+
+_TAKEOFFS = (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_VTOL_TAKEOFF)
+_LANDINGS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_VTOL_LAND, M.MAV_CMD_DO_LAND_START)
+
+
+def takeoff_landing_missing(requirement: int, commands: list[int]) -> str | None:
+    """What PX4's MIS_TKO_LAND_REQ (0 none, 1 take-off, 2 landing, 3 both, 4 both or
+    neither, 5 a landing if there is a take-off; fixed-wing default 2) finds missing in
+    a mission of these commands, None if it is valid."""
+    takeoff = any(c in _TAKEOFFS for c in commands)
+    landing = any(c in _LANDINGS for c in commands)
+    if requirement in (1, 3) and not takeoff:
+        return "Takeoff waypoint"
+    if requirement in (2, 3) and not landing:
+        return "Landing waypoint/pattern"
+    if requirement == 4 and takeoff != landing:
+        return "Takeoff and landing waypoint" if not takeoff else "Landing waypoint/pattern"
+    if requirement == 5 and takeoff and not landing:
+        return "Landing waypoint/pattern"
+    return None
+
 
 _AP_BASE = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
 

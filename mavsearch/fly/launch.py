@@ -256,9 +256,10 @@ READY_LIMIT_S = 180.0  # vehicle seconds to become ready (ArduPilot's EKF takes 
 CLIMB_MPS = 0.5  # slowest climb a take-off limit allows for (PX4 MPC_TKO_SPEED 1.5)
 
 
-async def hold_flight_params(craft: Craft, say: Callable[[str], None]) -> None:
+async def hold_flight_params(craft: Craft, say: Callable[[str], None], log: FlightLog) -> None:
     """Set what would stop the search for the flight (the dialect's ``flight_params``),
-    saying so; the vehicle's own value goes into ``craft.held_params``, restored at the end."""
+    saying so and writing it in the flight log (a change to the vehicle's settings); the
+    vehicle's own value goes into ``craft.held_params``, restored at the end."""
     link, exp, bytewise = craft.link, craft.expectations, craft.dialect.params_bytewise
     for name, param_type, stopping, value in craft.dialect.flight_params():
         if any(n == name for n, _, _ in craft.held_params):
@@ -270,8 +271,10 @@ async def hold_flight_params(craft: Craft, say: Callable[[str], None]) -> None:
             await commands.param_set(link, exp, name, value, param_type=param_type,
                                      bytewise=bytewise, retries=2)
             craft.held_params.append((name, param_type, old))
-            say(f"vehicle {craft.number}: {name} {old:g} -> {value:g} for the search "
-                "(its missions have no take-off or landing item), restored at the end")
+            text = (f"vehicle {craft.number}: {name} {old:g} -> {value:g} for the search "
+                    "(its missions have no take-off or landing item), restored at the end")
+            log.write("note", text=text)
+            say(text)
 
 
 async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, log: FlightLog,
@@ -293,7 +296,7 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
     link.listeners.append(ready.feed)
     try:
         await fit_speed(craft, spec, log)
-        await hold_flight_params(craft, say)
+        await hold_flight_params(craft, say, log)
         if d.supports_loiter_radius:
             with contextlib.suppress(HandshakeTimeout):
                 # A tight holding circle (PX4 fixed-wing loiter radius), best effort.

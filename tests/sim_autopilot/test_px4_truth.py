@@ -13,6 +13,7 @@ import pytest
 from emulator_harness import Gcs, waypoint
 from pymavlink.dialects.v20 import common as M
 
+from sim_autopilot.dialects import takeoff_landing_missing
 from sim_autopilot.vehicle import Vehicle, VehicleConfig
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -323,3 +324,47 @@ def test_px4_that_took_off_is_not_auto_disarmed() -> None:
     command(lax, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
     run(lax, 40.0)
     assert lax.armed
+
+
+def _upload(v: Vehicle, items: list[Any], now: float) -> None:
+    for msg in [M.MAVLink_mission_count_message(1, 1, len(items), 0), *items]:
+        msg._header = M.MAVLink_header(0, srcSystem=245, srcComponent=190)
+        out = v.handle(msg, now)
+    assert out[-1].get_type() == "MISSION_ACK" and out[-1].type == M.MAV_MISSION_ACCEPTED
+
+
+def test_strict_px4_fixed_wing_wants_a_landing_in_its_missions() -> None:
+    # PX4 fixed-wing, MIS_TKO_LAND_REQ 2 (its default): a mission without a landing is
+    # not valid ("Mission rejected: Landing waypoint/pattern required", then MISSION_START
+    # DENIED "No valid mission"), seen on SIH airplanes; 0 takes it.
+    v = Vehicle(VehicleConfig(1, *HOME, vehicle_type="fixed-wing", strict=True), 0.0)
+    assert v.params["MIS_TKO_LAND_REQ"] == 2
+    _upload(v, [waypoint(0, HOME[0] + 0.01, HOME[1])], 0.0)
+    run(v, 2.0)  # past the second a fresh mission is not startable
+    start = M.MAV_CMD_MISSION_START
+    msg = M.MAVLink_command_long_message(1, 1, start, 0, 0, 0, 0, 0, 0, 0, 0)
+    msg._header = M.MAVLink_header(0, srcSystem=245, srcComponent=190)
+    out = v.handle(msg, 2.0)
+    texts = [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert any(t.startswith("Mission rejected: Landing waypoint") for t in texts)  # 50 chars
+    assert [m.result for m in out if m.get_type() == "COMMAND_ACK"] == [M.MAV_RESULT_DENIED]
+    v.params.set("MIS_TKO_LAND_REQ", 0)
+    assert command(v, start, 0, 0) == M.MAV_RESULT_ACCEPTED
+    # A multicopter's default asks for nothing.
+    assert Vehicle(VehicleConfig(1, *HOME, strict=True), 0.0).params["MIS_TKO_LAND_REQ"] == 0
+
+
+@pytest.mark.parametrize(("requirement", "commands", "missing"), [
+    (0, [M.MAV_CMD_NAV_WAYPOINT], None),
+    (1, [M.MAV_CMD_NAV_WAYPOINT], "Takeoff waypoint"),
+    (2, [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT], "Landing waypoint/pattern"),
+    (2, [M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_DO_LAND_START, M.MAV_CMD_NAV_LAND], None),
+    (3, [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND], None),
+    (4, [M.MAV_CMD_NAV_WAYPOINT], None),
+    (4, [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT], "Landing waypoint/pattern"),
+    (5, [M.MAV_CMD_NAV_WAYPOINT], None),
+    (5, [M.MAV_CMD_NAV_TAKEOFF], "Landing waypoint/pattern"),
+])
+def test_takeoff_landing_requirement(requirement: int, commands: list[int],
+                                     missing: str | None) -> None:
+    assert takeoff_landing_missing(requirement, commands) == missing

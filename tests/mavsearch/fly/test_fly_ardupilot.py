@@ -79,5 +79,8 @@ def test_demo_flies_on_strict_px4_vehicles(emulator_factory: Any, tmp_path: Path
     records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
     decided = {(r["step"], r["vehicle"]) for r in records if r["kind"] == "decision"}
     assert len(decided) == 3 * STEPS
+    if vehicle_type == "fixed-wing":  # it would refuse every mission without a landing
+        notes = " ".join(r.get("text", "") for r in records if r["kind"] == "note")
+        assert "MIS_TKO_LAND_REQ 2 -> 0 for the search" in notes
     uploads = [r for r in records if r["kind"] == "upload"]
     assert uploads and not [r for r in uploads if "failed" in r]
