@@ -349,9 +349,11 @@ def test_strict_px4_fixed_wing_wants_a_landing_in_its_missions() -> None:
     assert any(t.startswith("Mission rejected: Landing waypoint") for t in texts)  # 50 chars
     assert [m.result for m in out if m.get_type() == "COMMAND_ACK"] == [M.MAV_RESULT_DENIED]
     v.params.set("MIS_TKO_LAND_REQ", 0)
+    assert command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0) == M.MAV_RESULT_ACCEPTED
     assert command(v, start, 0, 0) == M.MAV_RESULT_ACCEPTED
     # A multicopter's default asks for nothing.
-    assert Vehicle(VehicleConfig(1, *HOME, strict=True), 0.0).params["MIS_TKO_LAND_REQ"] == 0
+    mc = VehicleConfig(1, *HOME, vehicle_type="multicopter", strict=True)
+    assert Vehicle(mc, 0.0).params["MIS_TKO_LAND_REQ"] == 0
 
 
 @pytest.mark.parametrize(("requirement", "commands", "missing"), [
