@@ -86,6 +86,9 @@ class Craft:
     no_frames_noted: bool = False  # said once: camera started, no frame came
     camera_frames: int = 0  # frames its own camera sent, ever (not only those kept)
     duplicate_frames: int = 0  # copies of a frame already in (a repeat for a lost ack)
+    # A gap in its positions (vehicle time of the last before, the first after) that the
+    # step loop has yet to judge: a loss found on its return, or a stalled vehicle.
+    silence: tuple[float, float] | None = None
     mode_changes: int = 0  # during the search (the runner counts them)
     foreign_mode_changes: int = 0  # of those, not after a command of ours
     # (craft, mode before, mode now): the autopilot's heartbeat names another mode.

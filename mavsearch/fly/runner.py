@@ -57,7 +57,15 @@ from mavsearch.errors import UsageError
 from mavsearch.fly import commands, recovery
 from mavsearch.fly.autopilots import dialect_for
 from mavsearch.fly.clock import SwarmClock
-from mavsearch.fly.craft import DONE, FAILED, LOST, RELAUNCHING, SEARCHING, Craft
+from mavsearch.fly.craft import (
+    DONE,
+    FAILED,
+    LOST,
+    REBOOT_BACKWARDS_S,
+    RELAUNCHING,
+    SEARCHING,
+    Craft,
+)
 from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog, encode_map, map_every
 from mavsearch.fly.handshake import HandshakeTimeout
@@ -258,6 +266,55 @@ class Runner:
                                 msg.time_boot_ms / 1000.0)  # type: ignore[attr-defined]
         return feed
 
+    def _silence_listener(self, craft: Craft) -> Callable[[object], None]:
+        """Positions of a searching vehicle more than ``link_timeout_s`` of its own time
+        and LINK_FLOOR_WALL_S of wall time apart: a silence the link watcher may not
+        have called a loss (every link silent at once: no other vehicle's clock says
+        time went by, and below ALL_SILENT_WALL_S nothing else does).  Kept on the
+        craft (``silence``) for the step loop to judge (:meth:`_judge_silence`)."""
+        prev: list[tuple[float, float]] = []  # (vehicle time, wall time) of the last position
+
+        def feed(msg: object) -> None:
+            if msg.get_type() != "GLOBAL_POSITION_INT":  # type: ignore[attr-defined]
+                return
+            t, wall = msg.time_boot_ms / 1000.0, time.monotonic()  # type: ignore[attr-defined]
+            last = prev[0] if prev else None
+            if last is not None and last[0] - REBOOT_BACKWARDS_S <= t <= last[0]:
+                return  # reordered or repeated: the newest stays the reference
+            prev[:] = [(t, wall)]
+            if last is None or t < last[0] or craft.status != SEARCHING or \
+                    craft.mission_t0_s is None:
+                return
+            if t - last[0] > self.opt.link_timeout_s and wall - last[1] > LINK_FLOOR_WALL_S:
+                craft.silence = (last[0], t)
+        return feed
+
+    def _judge_silence(self, c: Craft, frame: CameraFrame) -> None:
+        """A searching craft's silence (``c.silence``), once its frame is past it: lost
+        and back if frames of steps inside it never came (its link was cut: the camera
+        repeats a frame until acknowledged, so loss alone leaves none missing), else
+        nothing (a vehicle process that stalled sends every frame that fell due late)."""
+        if c.silence is None or c.mission_t0_s is None:
+            return
+        last_s, back_s = c.silence
+        t0, step_s = c.mission_t0_s, self.scenario.step_s
+        if frame.time_boot_ms / 1000.0 < back_s:
+            return  # frames from before its return: judged later
+        c.silence = None
+        inside = range(math.floor((last_s - t0) / step_s) + 1,
+                       math.ceil((back_s - t0) / step_s))
+        missing = [n for n in inside if n not in c.frames]
+        if not missing:
+            return
+        c.lost_count += 1
+        c.lost_since_step = missing[0]
+        c.lost_wall = time.monotonic()
+        c.lost_vehicle_s = last_s
+        self.event("lost", c, mission_s=round(last_s - t0, 2),
+                   silent_vehicle_s=round(back_s - last_s, 2), found="on its return",
+                   frames_missing=len(missing))
+        self._resync(c, heard_s=back_s)
+
     def _check_behind(self, k: int, frames: dict[int, CameraFrame]) -> None:
         """A searching vehicle whose clock fell more than half a step behind the swarm's
         (separate autopilot processes drift apart) misses its frames: reported, and
@@ -374,6 +431,7 @@ class Runner:
             craft.attach()
             link.listeners.append(self._telemetry_logger(craft))
             link.listeners.append(self._clock_listener(craft))
+            link.listeners.append(self._silence_listener(craft))
             self.crafts.append(craft)
             link.open(hub)
         self._tasks.append(self._background(self._gcs_heartbeat(), "the ground-station heartbeat"))
@@ -564,6 +622,8 @@ class Runner:
                 if c.status == LOST and f is not None and c.armed and \
                         f.time_boot_ms / 1000.0 > c.lost_vehicle_s:
                     self._resync(c)  # a frame newer than the loss: it is back
+                elif c.status == SEARCHING and f is not None:
+                    self._judge_silence(c, f)
             # Who flew step k is who sent frame k: a vehicle given up on since (fly ran
             # behind the vehicles' clock) still flew the steps whose frames are in.  So
             # did a searching vehicle, armed, whose frame k is late or lost but which is
@@ -786,7 +846,8 @@ class Runner:
                     c.lost_wall = time.monotonic()
                     c.lost_vehicle_s = c.link.vehicle_time_s
                     self.event("lost", c, silent_s=round(silent, 2),
-                               behind_vehicle_s=round(behind, 1))
+                               behind_vehicle_s=round(behind, 1),
+                               mission_s=self._mission_s(c, c.lost_vehicle_s))
                 elif c.status == LOST and heard_since_lost and \
                         c.link.vehicle_time_s > c.lost_vehicle_s:
                     self._resync(c)  # newer than anything before we gave it up: it is back
@@ -823,7 +884,9 @@ class Runner:
         self._resync(c, event=False)
         self.resume_dispatch(c)
 
-    def _resync(self, c: Craft, event: bool = True) -> None:
+    def _resync(self, c: Craft, event: bool = True, heard_s: float | None = None) -> None:
+        """Searching again, re-anchored on its reported cell; ``heard_s``: its clock when
+        it was first heard again (default: its last message)."""
         c.status = SEARCHING
         c.rejoined_count += 1
         pos = c.position
@@ -835,7 +898,14 @@ class Runner:
         # Frames from before the loss are stale; the next frame re-enters the step loop.
         c.frames = {n: f for n, f in c.frames.items() if n > self.k}
         if event:
-            self.event("rejoined", c, cell=[c.agent.state.x, c.agent.state.y])
+            self.event("rejoined", c, cell=[c.agent.state.x, c.agent.state.y],
+                       mission_s=self._mission_s(c, c.link.vehicle_time_s
+                                                 if heard_s is None else heard_s))
+
+    @staticmethod
+    def _mission_s(c: Craft, vehicle_s: float) -> float | None:
+        """Its vehicle time ``vehicle_s`` as mission time (None before its camera started)."""
+        return None if c.mission_t0_s is None else round(vehicle_s - c.mission_t0_s, 2)
 
     def _log_run(self) -> None:
         """The search's inputs, enough to rebuild its report from flight.jsonl alone."""

@@ -60,32 +60,48 @@ rate = 0.01
         assert plans_resolved(records, v["vehicle"], STEPS, tail=6) == []
 
 
+@pytest.mark.parametrize(("end_s", "steps"), [(120.0, STEPS), (200.0, 50)],
+                         ids=["60 s, found on return", "140 s, lost while silent"])
 @pytest.mark.xdist_group("fast-clock-flights")
 def test_every_link_cut_at_once_then_restored_everyone_searches_again(
-        emulator_factory: Any, tmp_path: Path) -> None:
-    # Steps 12-23 (60-120 s of mission time): nothing passes either way on any link.
-    # (A link is lost after --link-timeout of vehicle time and at least a wall second:
-    # 10 s at 10x; a cut of every link shorter than that is only steps nobody flew.)
+        emulator_factory: Any, tmp_path: Path, end_s: float, steps: int) -> None:
+    # From 60 s of mission time (step 12) nothing passes either way on any link.
+    # No clock says time goes by while every link is silent: after ALL_SILENT_WALL_S
+    # (10 wall s, 100 s of mission at 10x) fly calls them lost while they are silent
+    # (the 140 s cut); a shorter silence is found when each vehicle speaks again, by
+    # the jump of its own clock (the 60 s cut).  Either way each vehicle's loss and
+    # rejoin are reported with their mission times.
     faults = "".join(f"""
 [[faults]]
 kind = "link_cut"
 vehicle = {v}
 start_s = 60.0
-end_s = 120.0
+end_s = {end_s}
 """ for v in (1, 2, 3))
-    summary, records = flight_with(emulator_factory, tmp_path, faults, "--link-timeout", "1")
-    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    summary, records = flight_with(emulator_factory, tmp_path, faults, "--link-timeout", "1",
+                                   steps=steps)
+    assert summary["end_reason"] == "completed" and summary["steps"] == steps
     assert summary["failures"] == [] and summary["alive_end"] == 3
     # The steps of the cut were flown by nobody: rows with alive 0, never a stall.
-    steps = {r["step"]: r for r in records if r["kind"] == "step"}
-    dark = [k for k, r in steps.items() if not any(r["alive"])]
-    assert dark and min(dark) >= 12 and max(dark) <= 25
+    by_step = {r["step"]: r for r in records if r["kind"] == "step"}
+    dark = [k for k, r in by_step.items() if not any(r["alive"])]
+    cut_steps = int(end_s // 5)
+    assert dark and min(dark) >= 12 and max(dark) <= cut_steps + 2
     dec = decisions(records)
     back = max(dark) + 1
+    reported = summary["fly"]["link_events"]
     for v in (1, 2, 3):
-        after = range(back, STEPS)
+        ev = [e for e in reported if e["vehicle"] == v and e["event"] in ("lost", "rejoined")]
+        assert [e["event"] for e in ev] == ["lost", "rejoined"], ev
+        lost, rejoined = ev
+        # When: last heard just before the cut, heard again just after it.
+        assert 60.0 - 3.0 <= lost["mission_s"] <= 60.0 + 0.5, lost
+        assert end_s - 0.5 <= rejoined["mission_s"] <= end_s + 10.0, rejoined
+        facts = summary["fly"]["vehicles"][v - 1]
+        assert (facts["lost"], facts["rejoined"]) == (1, 1)
+        after = range(back, steps)
         assert sum((k, v) in dec for k in after) >= len(after) - 2  # all search again
-        assert plans_resolved(records, v, STEPS) == []
+        assert plans_resolved(records, v, steps) == []
     # Back together, they share maps again (the radio carries their snapshots).
     assert sum(int(r["fusions"]) for r in records if r["kind"] == "exchange"
                and r["step"] >= back) > 0
