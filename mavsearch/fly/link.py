@@ -338,6 +338,30 @@ def _signing_ticks() -> int:
 
 
 @dataclass
+class RoundTrip:
+    """A link's round-trip time (wall seconds), estimated as TCP does (RFC 6298): a
+    smoothed mean and mean deviation of samples; :meth:`timeout` is how long a reply
+    may take before a repeat is due.  Unmeasured it is 0 (callers floor it)."""
+
+    srtt: float | None = None
+    rttvar: float = 0.0
+    samples: int = 0
+
+    def sample(self, rtt_s: float) -> None:
+        if not (rtt_s >= 0.0 and math.isfinite(rtt_s)):
+            return
+        self.samples += 1
+        if self.srtt is None:
+            self.srtt, self.rttvar = rtt_s, rtt_s / 2.0
+            return
+        self.rttvar = 0.75 * self.rttvar + 0.25 * abs(self.srtt - rtt_s)
+        self.srtt = 0.875 * self.srtt + 0.125 * rtt_s
+
+    def timeout(self) -> float:
+        return 0.0 if self.srtt is None else self.srtt + 4.0 * self.rttvar
+
+
+@dataclass
 class LinkCounters:
     received: int = 0  # good messages from our vehicle
     garbage: int = 0  # BAD_DATA: bad CRC, bad prefix, truncated frames
@@ -390,6 +414,8 @@ class VehicleLink:
     _rate_ref: tuple[float, float] | None = None
     # Monotonic time we last sent a command that changes its mode (MODE_COMMANDS, SET_MODE).
     mode_command_wall: float = -math.inf
+    # Measured on mission transfers (a request after the item that prompted it).
+    round_trip: RoundTrip = field(default_factory=RoundTrip)
     _last_peer: Address | None = None
     _last_message: float = 0.0  # monotonic time of its last message of any kind
     _vehicle_time_wall: float = 0.0

@@ -23,10 +23,18 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
 - MISSION_ACK: ACCEPTED ends it once every item went out (an earlier one is
   a stale ACK of a previous upload); INVALID_SEQUENCE (an item it did not ask
   for) means keep waiting; OPERATION_CANCELLED restarts the upload, and so does
-  MAV_MISSION_ERROR: it is what PX4 and ArduPilot answer to an item outside a
-  transfer, i.e. after the vehicle gave up on its own clock (PX4 says only
-  "Operation timeout", no ACK) or while it was busy; any other result is final
-  (:class:`MissionRejected`, naming it).
+  MAV_MISSION_ERROR when no request follows it within a round trip: it is what
+  PX4 and ArduPilot answer to an item outside a transfer, i.e. after the
+  vehicle gave up on its own clock (PX4 says only "Operation timeout", no ACK)
+  or while it was busy, but on a slow link also a stale answer to an item of
+  ours that arrived after the last transfer ended; any other result is final
+  (:class:`MissionRejected`, naming it);
+- each first request is answered with its item and the next one (the vehicle
+  takes the item it expects next, asked or not: a round trip saved per item);
+  the link's round-trip time (:class:`~mavsearch.fly.link.RoundTrip`, measured
+  on these requests) bounds the nudges from below, so that half a second of
+  latency each way does not turn them into a storm of repeated counts, each
+  restarting the transfer.
 """
 
 from __future__ import annotations
@@ -138,6 +146,8 @@ class Upload:
     heard: int = 0  # messages that were part of this transfer (progress)
     last_seq: int | None = None  # the item asked for last
     pushed: set[int] = field(default_factory=set)  # items sent unasked by a nudge
+    error: bool = False  # a MAV_MISSION_ERROR not followed by a request yet
+    window: int = 2  # items sent for a first request: it and the one after it
 
     def nudge(self) -> list[Message]:
         """What to send again after a short silence (see the module docstring): the
@@ -162,6 +172,12 @@ class Upload:
         return addressed_to(msg, self.me)
 
     def handle(self, msg: Message) -> list[Message]:
+        """What to send at once for ``msg``: a request is answered with its item and,
+        the first time, the next item too (it is what the vehicle asks for next: a
+        round trip saved per item, which matters when a round trip is a good part of
+        a step).  (Sending the whole rest at once was tried under half a second of
+        jittered latency: reordered, most copies were ignored and uploads took
+        longer, docs/reliability.md.)"""
         kind = msg.get_type()
         if kind not in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             return []
@@ -173,11 +189,18 @@ class Upload:
         if not 0 <= seq < len(self.items):
             return []  # a request for an item we never announced
         self.heard += 1
-        if seq in self.served:
+        self.error = False  # the vehicle is in our transfer: any error was stale
+        first = seq not in self.served
+        if not first:
             self.repeated += 1
         self.served.add(seq)
         self.last_seq = seq
-        return [self.item_message(seq)]
+        out = [self.item_message(seq)]
+        if first:
+            for nxt in range(seq + 1, min(seq + self.window, len(self.items))):
+                self.pushed.add(nxt)
+                out.append(self.item_message(nxt))
+        return out
 
     def _ack(self, result: int) -> list[Message]:
         if result == mavlink.MAV_MISSION_ACCEPTED:
@@ -186,7 +209,12 @@ class Upload:
             # else: the late ACK of a previous upload, not ours
         elif result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
             self.heard += 1  # an item it did not ask for (a duplicate): it asks again
-        elif result in (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR):
+        elif result == mavlink.MAV_MISSION_ERROR:
+            # No transfer on the vehicle, or a stale answer to an item of ours that
+            # arrived after an earlier transfer ended (a slow link): the driver
+            # restarts only if no request follows within a round trip.
+            self.error = True
+        elif result == mavlink.MAV_MISSION_OPERATION_CANCELLED:
             self.outcome, self.why = RESTART, result_name(result)
         else:
             self.outcome, self.why = REJECTED, result_name(result)
@@ -240,31 +268,47 @@ async def upload_mission(
     resent = 0
     wake = asyncio.Event()
     up = Upload(items, target, me)
+    # When each thing that prompts a request (-1: MISSION_COUNT, s: item s) went out
+    # first, and how often: a request prompted by one sent once is a round-trip sample
+    # (Karn's rule: a repeat makes the sample ambiguous).
+    sent: dict[int, tuple[float, int]] = {}
+
+    def send(msg: Message) -> None:
+        key = -1 if msg.get_type() == "MISSION_COUNT" else int(msg.seq)
+        first, times = sent.get(key, (time.monotonic(), 0))
+        sent[key] = (first, times + 1)
+        link.send(msg)
 
     def on_message(msg: Message) -> None:
         heard, outcome = up.heard, up.outcome
+        fresh = msg.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and \
+            up.outcome is None and getattr(msg, "seq", -1) not in up.served
         for reply in up.handle(msg):
-            link.send(reply)  # at once, from the receive path
+            send(reply)  # at once, from the receive path
+        if fresh and up.heard != heard:
+            prompt = sent.get(int(msg.seq) - 1)
+            if prompt is not None and prompt[1] == 1:
+                link.round_trip.sample(time.monotonic() - prompt[0])
         if up.heard != heard or up.outcome != outcome:
             wake.set()
 
     link.listeners.append(on_message)
     try:
         for attempt in range(1, upload_retries + 2):
-            ended = up.why
             up = Upload(items, target, me)
-            if ended == "MAV_MISSION_ERROR":
-                # A vehicle busy with our previous try (PX4: "Busy") asks on by itself
-                # and the new try answers; only one that went idle needs the count.
-                await asyncio.sleep(RE_REQUEST_S if vehicle_s is None
-                                    else link.wall_for(RE_REQUEST_S, REPEAT_FLOOR_S))
+            sent.clear()
             if up.heard == 0 and up.outcome is None:
-                link.send(up.count())
+                send(up.count())
             silences, quiet = 0, 0.0
             while up.outcome is None:
                 patience = timeout_s if vehicle_s is None else link.wall_for(vehicle_s)
+                # A nudge never comes before a reply could: on a slow link (half a
+                # second each way) repeated counts would restart the transfer again
+                # and again, and repeated items only load it.
+                patience = max(patience, 2.0 * link.round_trip.timeout())
                 short = patience if vehicle_s is None else \
-                    min(link.wall_for(nudge_s, REPEAT_FLOOR_S), patience)
+                    min(max(link.wall_for(nudge_s, REPEAT_FLOOR_S),
+                            link.round_trip.timeout()), patience)
                 wake.clear()
                 heard = up.heard
                 began = time.monotonic()
@@ -273,10 +317,19 @@ async def upload_mission(
                     silences, quiet = 0, 0.0
                     continue
                 quiet += time.monotonic() - began
+                # A vehicle busy with our previous try (PX4: "Busy") asks on by itself;
+                # one that answered MAV_MISSION_ERROR and then asked nothing for a round
+                # trip (and its own re-request time) has no transfer: start again.
+                error_wait = max(RE_REQUEST_S if vehicle_s is None
+                                 else link.wall_for(RE_REQUEST_S, REPEAT_FLOOR_S),
+                                 link.round_trip.timeout())
+                if up.error and quiet >= error_wait:
+                    up.outcome, up.why = RESTART, result_name(mavlink.MAV_MISSION_ERROR)
+                    break
                 if quiet < patience:
                     for msg in up.nudge():
                         resent += 1
-                        link.send(msg)
+                        send(msg)
                     continue
                 quiet = 0.0
                 silences += 1
@@ -285,7 +338,7 @@ async def upload_mission(
                         f"mission upload: no answer to MISSION_COUNT ({len(items)} items) "
                         f"after {retries + 1} tries")
                 resent += 1
-                link.send(up.count())  # the vehicle re-requests items by itself
+                send(up.count())  # the vehicle re-requests items by itself
             resent += up.repeated
             if up.outcome == ACCEPTED:
                 return UploadResult(len(items), attempt, resent)

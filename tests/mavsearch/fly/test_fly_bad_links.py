@@ -48,16 +48,24 @@ kind = "link_corrupt"
 vehicle = {v}
 rate = 0.01
 """ for v in (1, 2, 3))
+    (tmp_path / "clean").mkdir()
+    clean, _ = flight_with(emulator_factory, tmp_path / "clean", "")
     summary, records = flight_with(emulator_factory, tmp_path, faults)
     f = summary["fly"]
+    print("coverage clean", clean["coverage"], "slow", summary["coverage"],
+          [(v["uploads"], v["plans_superseded"], v["upload_retries"], v["upload_failures"])
+           for v in f["vehicles"]])
     assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
     assert len(decisions(records)) >= 3 * STEPS - 3 and f["missed_frames"] <= 3
     assert not [e for v in (1, 2, 3) for e in link_events(records, v)]  # nobody lost
     assert sum(v["garbage"] for v in f["vehicles"]) > 0  # the corruption, counted
+    # No vehicle stalls: an upload here takes more than a step (a round trip is a
+    # fifth of one), so newer plans supersede older ones, but none fails, and
+    # the search covers nearly what it covers on clean links.
+    assert all(v["upload_failures"] == 0 for v in f["vehicles"]), f["vehicles"]
     for v in f["vehicles"]:
-        # An upload here takes about a step and a half (a round trip per item): newer
-        # plans supersede older ones, and the last few are still on their way.
         assert plans_resolved(records, v["vehicle"], STEPS, tail=6) == []
+    assert summary["coverage"] >= 0.75 * clean["coverage"]  # measured 84-95 %
 
 
 @pytest.mark.parametrize(("end_s", "steps"), [(120.0, STEPS), (200.0, 50)],

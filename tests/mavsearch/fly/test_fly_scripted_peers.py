@@ -128,7 +128,11 @@ async def duplicate_requests(c: Craft, p: UdpPeer) -> None:
 async def foreign_requests(c: Craft, p: UdpPeer) -> None:
     """Requests addressed to another ground station (254) are not ours to answer."""
     await mission_protocol.upload_mission(c.link, _plan())
-    assert p.peer.item_answers[5] == 1  # asked once by us; the foreign ask went unanswered
+    # Each item goes out when asked for and once pushed with the request before it
+    # (mission_protocol: a round trip saved per item); the foreign ask for item 5
+    # adds no answer of ours.
+    answers = p.peer.item_answers
+    assert answers[5] <= max(answers[s] for s in range(1, 5)) <= 2, answers
 
 
 async def nan_crash(c: Craft, p: UdpPeer) -> None:
