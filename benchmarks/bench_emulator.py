@@ -11,6 +11,7 @@ start-up (imports, sockets) is never in it, however loaded the machine is.
     python benchmarks/bench_emulator.py                 # both tables
     python benchmarks/bench_emulator.py --quick         # shorter runs
     python benchmarks/bench_emulator.py --fleets 100,250 --speeds none --markdown
+    python benchmarks/bench_emulator.py --in-process --fleets 100,250   # the step loop only
 
 Table 1: N vehicles at real time with PX4's default stream rates: CPU, and the
 heartbeats and all telemetry received against the nominal rates.
@@ -177,6 +178,63 @@ def run(vehicles: int, speed: float, seconds: float, scenario: Path | None = Non
     return Result(vehicles, speed, measured, cpu1 - cpu0, by_id)
 
 
+class _StepClock:
+    """Vehicle time that moves only when the benchmark says (Fleet.step's clock)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.speed = 1.0
+
+    def now(self) -> float:
+        return self.t
+
+
+def run_in_process(vehicles: int, seconds: float, tick_s: float = 0.02) -> float:
+    """CPU ms per vehicle-second of the fleet's own work, without the event loop's
+    timing: ``Fleet.step`` and the tick loop's look-ahead every ``tick_s`` of vehicle
+    time (50 ticks a second, as the tick loop at real time on an idle machine), real
+    sockets sending to ports nobody reads.  Deterministic in what it does, so a
+    loaded machine changes its CPU time less than the process benchmark's."""
+    import asyncio
+
+    from sim_autopilot import cli
+
+    sinks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(vehicles)]
+    for s in sinks:
+        s.bind(("127.0.0.1", 0))
+    args = cli.build_parser().parse_args(["--vehicles", str(vehicles)])
+    fleet, scenario = cli.build(args)
+    fleet.peers = [s.getsockname() for s in sinks]
+    clock = _StepClock()
+    fleet.clock = clock  # type: ignore[assignment]
+    cli.install_extensions(fleet, scenario, 0, **cli.control.extension_options(args))
+
+    async def go() -> float:
+        await fleet.start()
+        fleet._running = False  # the benchmark steps it
+        for v in fleet.vehicles:  # armed and taking off, then loitering
+            for m in (M.MAVLink_command_long_message(v.sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+                      M.MAVLink_command_long_message(v.sysid, 1, 22, 0, *[float("nan")] * 7)):
+                fleet._handle(v.sysid - 1, m, 0.0)
+        for _ in range(round(5.0 / tick_s)):  # 5 s of warm-up: the climb
+            clock.t += tick_s
+            fleet.step(clock.t)
+        c0 = time.process_time()
+        for _ in range(round(seconds / tick_s)):
+            clock.t += tick_s
+            fleet.step(clock.t)
+            fleet._sleep_wall(clock.t)
+        cpu = time.process_time() - c0
+        await fleet.stop()
+        return 1000.0 * cpu / (vehicles * seconds)
+
+    try:
+        return asyncio.run(go())
+    finally:
+        for s in sinks:
+            s.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="5 s windows instead of 15 s")
@@ -184,12 +242,26 @@ def main() -> None:
     ap.add_argument("--speeds", default="1,10,100,200,500,1000",
                     help="speeds for the paper's 4 vehicles ('none': skip)")
     ap.add_argument("--markdown", action="store_true", help="also print markdown rows")
+    ap.add_argument("--in-process", action="store_true",
+                    help="only the fleet's step loop in this process (run_in_process)")
     args = ap.parse_args()
     secs = 5.0 if args.quick else 15.0
     console = Console()
+    fleets = [int(n) for n in args.fleets.split(",") if n]
+    if args.in_process:
+        console.print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; "
+                      "CPU = this process's time.process_time()")
+        icols = ("vehicles", "CPU ms per vehicle-s", "CPU % of a core at real time")
+        irows = []
+        for n in fleets:
+            ms = run_in_process(n, secs)
+            irows.append((str(n), f"{ms:.3f}", f"{ms * n / 10:.1f}"))
+        console.print(rich_table("Fleet.step in process, 50 ticks per second", icols, irows))
+        if args.markdown:
+            print(markdown(icols, irows))
+        return
     console.print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; "
                   "CPU = user + system time of the emulator process")
-    fleets = [int(n) for n in args.fleets.split(",") if n]
     cols = ("vehicles", "speed", "CPU % of a core", "CPU ms per vehicle-s", "datagrams/s",
             "heartbeats delivered", "telemetry delivered")
     rows, results = [], []
