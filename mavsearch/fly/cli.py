@@ -12,7 +12,10 @@ refused fly's mission state); 2 bad input or an unreachable vehicle (the
 message names the connection string); 3 vehicles lost: every vehicle was lost
 and none came back within ``--lost-wait`` (report written); 4 interrupted by
 SIGINT, SIGTERM or SIGHUP (the vehicles told to loiter or return, report
-written); 128 + the signal's number when a second signal aborts at once
+written); 5 internal error: a task fly runs for the whole flight (the link
+watcher, the ground-station heartbeat) failed, a bug in fly, and the search
+stopped as on a signal (report written, the error in its notes and on
+stderr); 128 + the signal's number when a second signal aborts at once
 (flight.jsonl holds what was flown; ``mavsearch report DIR`` rebuilds the rest).
 """
 
@@ -33,12 +36,20 @@ from mavsearch.errors import UsageError
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.link import parse_vehicles
 from mavsearch.fly.radio import MODES
-from mavsearch.fly.runner import ALL_LOST, COMPLETED, FlyError, FlyOptions, Runner
+from mavsearch.fly.runner import (
+    ALL_LOST,
+    COMPLETED,
+    INTERNAL_ERROR,
+    FlyError,
+    FlyOptions,
+    Runner,
+)
 from mavsearch.resources import check_memory
 from mavsearch.scenario import Scenario, load_scenario
 from mavsearch.signing import load_key as load_signing_key
 
-EXIT_COMPLETED, EXIT_SETUP_FAILED, EXIT_BAD_INPUT, EXIT_VEHICLES_LOST, EXIT_INTERRUPTED = range(5)
+(EXIT_COMPLETED, EXIT_SETUP_FAILED, EXIT_BAD_INPUT, EXIT_VEHICLES_LOST, EXIT_INTERRUPTED,
+ EXIT_INTERNAL_ERROR) = range(6)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
@@ -57,6 +68,8 @@ def exit_status(summary: dict[str, Any]) -> int:
         return EXIT_COMPLETED
     if reason == ALL_LOST:
         return EXIT_VEHICLES_LOST
+    if reason == INTERNAL_ERROR:
+        return EXIT_INTERNAL_ERROR
     return EXIT_INTERRUPTED
 
 EXAMPLES = """\
@@ -295,7 +308,7 @@ def run(args: argparse.Namespace) -> int:
                          f"has {len(scenario.vehicles)} vehicles")
     show = not args.json and sys.stderr.isatty()
     try:
-        _runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
+        runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
     except FlyError as exc:
         print(f"mavsearch fly: error: {exc}", file=sys.stderr)
         return EXIT_SETUP_FAILED
@@ -303,7 +316,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"mavsearch fly: aborted by a second {exc}", file=sys.stderr)
         return exc.status
     show_summary(summary, args.json)
+    say_internal_error(runner, "fly")
     return exit_status(summary)
+
+
+def say_internal_error(runner: Runner, command: str) -> None:
+    """The one line a failed background task leaves on stderr (exit 5, the README)."""
+    if runner.internal_error is not None:
+        print(f"mavsearch {command}: internal error: {runner.internal_error}; the search "
+              "stopped (report written)", file=sys.stderr)
 
 
 def show_summary(summary: dict[str, Any], as_json: bool) -> None:

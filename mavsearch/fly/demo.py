@@ -35,6 +35,7 @@ from mavsearch.fly.cli import (
     exit_status,
     fly,
     options_from,
+    say_internal_error,
     show_summary,
 )
 from mavsearch.fly.link import parse_url
@@ -131,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         endpoints = [parse_url(f"udpin:127.0.0.1:{p}") for p in ports]
         options = options_from(args, scenario, endpoints, None)
         try:
-            _runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
+            runner, summary = asyncio.run(fly(options, args.out, show, args.web, args.tiles))
         except FlyError as exc:
             print(f"mavsearch demo: error: {exc}", file=sys.stderr)
             return EXIT_SETUP_FAILED
@@ -143,4 +144,5 @@ def run(args: argparse.Namespace) -> int:
                 raise UsageError(f"the emulator exited with status {proc.returncode}") from None
             raise exc
     show_summary(summary, args.json)
+    say_internal_error(runner, "demo")
     return exit_status(summary)

@@ -14,7 +14,7 @@ What the summary says agrees with the timeline: ``steps`` counts the steps of
 the swarm clock the search went through (gaps when no vehicle flew included),
 ``steps_flown`` those in which at least one vehicle flew, ``alive_end`` is the
 last timeline row's live count, and ``end_reason`` says why the search ended
-(completed, interrupted, all vehicles lost).  :mod:`mavsearch.fly.replay`
+(completed, interrupted, all vehicles lost, internal error).  :mod:`mavsearch.fly.replay`
 makes the same summary from flight.jsonl alone.
 """
 

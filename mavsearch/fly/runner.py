@@ -100,6 +100,7 @@ MODE_NOTES = 5  # per vehicle; further changes are events and counted, not notes
 
 # Why a search ended (FlyResult.end_reason); the exit status follows from it (fly/cli.py).
 COMPLETED, INTERRUPTED, ALL_LOST = "completed", "interrupted", "all vehicles lost"
+INTERNAL_ERROR = "internal error"  # a task fly needs for the whole flight failed (a bug)
 
 __all__ = ["FlyError", "FlyOptions", "FlyResult", "Runner", "StepRecord"]
 
@@ -379,19 +380,20 @@ class Runner:
             self.result.interrupted = True
         finally:
             await self._finish()
-        if self.internal_error is not None:
-            raise FlyError(f"internal error: {self.internal_error}")
         return self.result
 
     def _background(self, work: Coroutine[Any, Any, None], what: str) -> asyncio.Task[None]:
         """A task that runs for the whole flight; should it fail, the flight must not go
-        on without it (a dead link watcher would lose no vehicle ever again): it stops."""
+        on without it (a dead link watcher would lose no vehicle ever again): it stops as
+        on a stop signal (vehicles told to loiter or return, report written), and the
+        search ends as INTERNAL_ERROR (its own exit status, fly/cli.py)."""
         task = asyncio.create_task(work)
 
         def ended(t: asyncio.Task[None]) -> None:
             if t.cancelled() or t.exception() is None:
                 return
             self.internal_error = f"{what} failed: {t.exception()!r}"
+            self.result.end_reason = INTERNAL_ERROR  # before the search's own reason
             self.note(f"internal error: {self.internal_error}; stopping")
             self._stop.set()
 

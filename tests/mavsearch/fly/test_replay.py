@@ -18,6 +18,7 @@ from mavsearch.cli import main
 from mavsearch.errors import UsageError
 from mavsearch.fly.cli import (
     EXIT_COMPLETED,
+    EXIT_INTERNAL_ERROR,
     EXIT_INTERRUPTED,
     EXIT_VEHICLES_LOST,
     exit_status,
@@ -34,6 +35,7 @@ def test_exit_status_tells_a_script_how_the_search_ended() -> None:
     assert exit_status({"end_reason": "completed"}) == EXIT_COMPLETED == 0
     assert exit_status({"end_reason": "all vehicles lost"}) == EXIT_VEHICLES_LOST == 3
     assert exit_status({"end_reason": "interrupted"}) == EXIT_INTERRUPTED == 4
+    assert exit_status({"end_reason": "internal error"}) == EXIT_INTERNAL_ERROR == 5
     assert exit_status({"end_reason": KILLED}) != 0  # never 0 for a search not completed
 
 
