@@ -105,11 +105,12 @@ class TargetSpec:
     ``heading_deg`` is the true heading; for class 3 it may be omitted and is
     then drawn from the run's seed.  ``sigma0_m`` is the prior's initial
     standard deviation, ``sigma_e_m`` its spread rate (variance grows by
-    ``sigma_e_m**2`` per second, Eq. 18).
+    ``sigma_e_m**2`` per second, Eq. 18).  ``start`` is None only in
+    :meth:`Scenario.planner_view` for class 1 (nobody knows where it starts).
     """
 
     target_class: int
-    start: tuple[float, float]
+    start: tuple[float, float] | None
     speed_mps: float
     heading_deg: float | None
     sigma0_m: float
@@ -248,17 +249,19 @@ class Scenario:
         """The scenario as the agents are told it: without what only the world knows.
 
         Gone are the failure schedule (``faults``: an agent learns of a failure
-        only by hearing no more from the vehicle), a class-1 target's motion
-        (nothing is known of it, Eq. 16), a class-2 target's speed and heading
-        (only its start and spread are, Eq. 17-18) and a class-3 target's true
-        heading (start and speed only, Eq. 19-20).  Everything the priors,
-        the evidence decay and the objective read is kept as it is, so the
-        agents decide exactly as before; tests/test_layering.py holds the
-        drivers to building their agents from this view.
+        only by hearing no more from the vehicle), everything of a class-1
+        target but its class (nothing is known of it, the prior is uniform,
+        Eq. 16: no start, no motion, no spread), a class-2 target's speed and
+        heading (only its start and spread are, Eq. 17-18) and a class-3
+        target's true heading (start and speed only, Eq. 19-20).  Everything
+        the priors, the evidence decay and the objective read is kept as it
+        is, so the agents decide exactly as before; tests/test_layering.py
+        holds the drivers to building their agents from this view.
         """
         def told(t: TargetSpec) -> TargetSpec:
             if t.target_class == 1:
-                return replace(t, speed_mps=0.0, heading_deg=None)
+                return replace(t, start=None, speed_mps=0.0, heading_deg=None, sigma0_m=0.0,
+                               sigma_e_m=0.0)
             if t.target_class == 2:
                 return replace(t, speed_mps=0.0, heading_deg=None)
             if t.target_class == 3:

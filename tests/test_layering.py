@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mavsearch.scenario import load_scenario
+from mavsearch.scenario import TargetSpec, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 # Leaf modules import nothing of ours but other leaves; the world is a leaf package.
@@ -145,19 +145,32 @@ def test_leaf_modules_import_nothing_of_ours(leaf: str, path: Path) -> None:
 
 
 def test_the_planner_view_holds_none_of_the_truth() -> None:
-    """What the agents are told: no failure schedule, no class-1 motion, no class-2 motion,
-    no class-3 heading; class 4's heading and class 3's speed are the prior's."""
-    for name in ("paper-5.2-moving-targets", "paper-5.4-member-failure"):
+    """What the agents are told (docs/algorithm.md, "Prior maps"): no failure schedule;
+    of a class-1 target only its class (uniform prior, Eq. 16: no start, no motion); no
+    class-2 motion, no class-3 heading; class 4's heading and class 3's speed are the
+    prior's, and so are the starts and spreads of classes 2-4."""
+    class_1 = 0
+    for name in ("paper-5.2-moving-targets", "paper-5.4-member-failure",
+                 "bench-hard-6uav-30targets"):
         sc = load_scenario(REPO / "missions" / f"{name}.toml")
         view = sc.planner_view()
         assert view.faults == () and all(view.failure_time(i + 1) is None
                                          for i in range(len(view.vehicles)))
         for told, true in zip(view.targets, sc.targets, strict=True):
-            if told.target_class in (1, 2):
+            assert told.target_class == true.target_class
+            if told.target_class == 1:
+                class_1 += 1
+                assert true.start is not None
+                assert told == TargetSpec(1, None, 0.0, None, 0.0, 0.0)
+            else:
+                assert told.start == true.start and told.sigma0_m == true.sigma0_m
+                assert told.sigma_e_m == true.sigma_e_m
+            if told.target_class == 2:
                 assert told.speed_mps == 0.0 and told.heading_deg is None
             if told.target_class == 3:
                 assert told.heading_deg is None and told.speed_mps == true.speed_mps
             if told.target_class == 4:
                 assert told == true
+    assert class_1 > 0  # the missions above have class-1 targets to hide
     assert any(f.kind == "vehicle_failure" for f in
                load_scenario(REPO / "missions" / "paper-5.4-member-failure.toml").faults)

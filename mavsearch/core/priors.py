@@ -148,6 +148,7 @@ class PriorModel:
         """Target j's density at t as an equal-weight Gaussian mixture: (k, 2) centres in
         metres and the common sigma (not for class 1)."""
         tgt = self.targets[j]
+        assert tgt.start is not None  # classes 2-4: the prior's start (Eq. 17-21)
         c = self.area.cell_m
         x0 = np.array([tgt.start[0] * c, tgt.start[1] * c])
         # Eq. 18 with SPEC's fix: variance sigma0² + sigma_e²·t.

@@ -70,6 +70,7 @@ class UndetectedMass:
         diff = np.zeros(n)  # Wiener spread per sqrt(s), metres
         for j, t in enumerate(tracked):
             sl = slice(j * PARTICLES, (j + 1) * PARTICLES)
+            assert t.start is not None  # classes 2-4: the prior's start (Eq. 17-21)
             start = np.array(t.start, dtype=float) * self.cell_m
             pos[sl] = start + rng.normal(size=(PARTICLES, 2)) * t.sigma0_m
             diff[sl] = t.sigma_e_m
