@@ -56,6 +56,26 @@ ROTORCRAFT = {
 }
 
 
+# How long fly holds a parameter (HeldParam.scope): restored once the vehicle is up, or
+# when fly ends (at the latest, for both: a take-off that failed gives it back then).
+TAKEOFF, FLIGHT = "take-off", "flight"
+
+
+@dataclass(frozen=True)
+class HeldParam:
+    """A parameter fly sets to its own ``value`` for a while and then gives back the
+    vehicle's own value: for the take-off (:data:`TAKEOFF`) or the whole flight
+    (:data:`FLIGHT`).  ``stopping``: set only when the vehicle's value is one of these
+    (None: always, even when its value went unread; then nothing is restored)."""
+
+    name: str
+    value: float
+    scope: str
+    param_type: int = mavlink.MAV_PARAM_TYPE_REAL32
+    stopping: frozenset[float] | None = None
+    why: str = ""  # said when it is set
+
+
 @dataclass(frozen=True)
 class SpeedParams:
     """Where a vehicle keeps its speeds: the limit a mission must stay under and the
@@ -82,18 +102,14 @@ class Autopilot:
     completed_mission_stays_stopped: bool = False  # ArduPilot: restart after each upload
     stream_params: tuple[str, ...] = ()  # position stream rate (Hz), when asking is refused
     supports_loiter_radius: bool = False  # NAV_LOITER_RAD (PX4's name)
-    # Parameters held for the take-off only (restored after the climb), e.g. PX4's
-    # COM_DISARM_PRFLT: it disarms 10 s of its time after arming without a take-off, 2 s
-    # of wall time at x5, less than a loaded SITL takes to answer the take-off command.
-    takeoff_params: tuple[tuple[str, float], ...] = ()
     # Streams the vehicle sends unasked that fly never reads: stopped on fly's link.
     unread_streams: tuple[int, ...] = ()
 
     params_bytewise: bool = False  # integer parameters' bytes in PARAM_*'s float (PX4)
 
-    def flight_params(self) -> tuple[tuple[str, int, frozenset[float], float], ...]:
-        """Parameters held for the whole flight (restored when fly ends): (name, its
-        MAV_PARAM_TYPE, the values that would stop the search, the value fly sets instead)."""
+    def held_params(self) -> tuple[HeldParam, ...]:
+        """What fly sets for the take-off or the whole flight and gives back after
+        (:func:`mavsearch.fly.launch.hold_params`)."""
         return ()
 
     @property
@@ -169,7 +185,6 @@ class Px4(Autopilot):
     name: str = "PX4"
     supports_loiter_radius: bool = True
     params_bytewise: bool = True
-    takeoff_params: tuple[tuple[str, float], ...] = (("COM_DISARM_PRFLT", 60.0),)
     unread_streams: tuple[int, ...] = PX4_ONBOARD_UNREAD  # stopped on fly's link
 
     @property
@@ -193,13 +208,20 @@ class Px4(Autopilot):
                                takeoff_alt=("MIS_TAKEOFF_ALT",))
         return SpeedParams(("FW_AIRSPD_MAX",), 1.0, (), 1.0, takeoff_alt=("MIS_TAKEOFF_ALT",))
 
-    def flight_params(self) -> tuple[tuple[str, int, frozenset[float], float], ...]:
-        # PX4 fixed-wing rejects a mission without a take-off and/or landing item when
-        # MIS_TKO_LAND_REQ is 1-3 ("Mission rejected: Landing waypoint/pattern required",
-        # then MISSION_START DENIED "No valid mission"; seen on SIH airplanes). The search's
-        # rolling missions never land: the operator lands the vehicle after the search.
-        return (("MIS_TKO_LAND_REQ", mavlink.MAV_PARAM_TYPE_INT32, frozenset({1.0, 2.0, 3.0}),
-                 0.0),)
+    def held_params(self) -> tuple[HeldParam, ...]:
+        return (
+            # COM_DISARM_PRFLT: PX4 disarms 10 s of its time after arming without a take-off,
+            # 2 s of wall time at x5, less than a loaded SITL takes to answer the take-off.
+            HeldParam("COM_DISARM_PRFLT", 60.0, TAKEOFF),
+            # PX4 fixed-wing rejects a mission without a take-off and/or landing item when
+            # MIS_TKO_LAND_REQ is 1-3 ("Mission rejected: Landing waypoint/pattern
+            # required", then MISSION_START DENIED "No valid mission"; seen on SIH
+            # airplanes). The search's rolling missions never land: the operator lands the
+            # vehicle after the search.
+            HeldParam("MIS_TKO_LAND_REQ", 0.0, FLIGHT, mavlink.MAV_PARAM_TYPE_INT32,
+                      frozenset({1.0, 2.0, 3.0}),
+                      why="its missions have no take-off or landing item"),
+        )
 
     def start_mission(self) -> Alternatives:
         # MAVSDK's way first (DO_SET_MODE 1, 4, 4 = AUTO.MISSION), MAVProxy users' way second.

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from mavsearch.core.agent import Agent, Decision
-from mavsearch.fly.autopilots import Autopilot
+from mavsearch.fly.autopilots import Autopilot, HeldParam
 from mavsearch.fly.handshake import Expectations
 from mavsearch.fly.link import AUTOPILOT_COMPID, Message, VehicleLink, tunnel_message
 from mavsearch.protocol import (
@@ -65,7 +65,8 @@ class Craft:
     uploads_skipped: int = 0  # plans its confirmed mission already flew (dispatch.py)
     plans_superseded: int = 0  # plans replaced by a newer one before they were sent
     refused_outside: int = 0  # missions not sent: a waypoint outside the area's margin
-    held_params: list[tuple[str, int, float]] = field(default_factory=list)  # restored at end
+    # Parameters fly set, with the vehicle's own values: given back when their scope ends.
+    held_params: list[tuple[HeldParam, float]] = field(default_factory=list)
     lost_count: int = 0
     rejoined_count: int = 0
     lost_since_step: int | None = None

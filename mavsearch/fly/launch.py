@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from mavsearch.fly import commands
-from mavsearch.fly.autopilots import ROTORCRAFT
+from mavsearch.fly.autopilots import FLIGHT, ROTORCRAFT, TAKEOFF
 from mavsearch.fly.craft import READY, Craft, Position
 from mavsearch.fly.dispatch import fly_mission
 from mavsearch.fly.flightlog import FlightLog
@@ -252,29 +252,56 @@ async def arm_when_ready(craft: Craft, ready: Readiness, say: Callable[[str], No
 
 # ---------------------------------------------------------------------- take-off
 
+RESTORE_WAIT_S = 30.0  # wall seconds to give one held parameter back (a loaded SITL)
 READY_LIMIT_S = 180.0  # vehicle seconds to become ready (ArduPilot's EKF takes 20-60 s)
 CLIMB_MPS = 0.5  # slowest climb a take-off limit allows for (PX4 MPC_TKO_SPEED 1.5)
 
 
-async def hold_flight_params(craft: Craft, say: Callable[[str], None], log: FlightLog) -> None:
-    """Set what would stop the search for the flight (the dialect's ``flight_params``),
-    saying so and writing it in the flight log (a change to the vehicle's settings); the
-    vehicle's own value goes into ``craft.held_params``, restored at the end."""
+async def hold_params(craft: Craft, scope: str, say: Callable[[str], None],
+                      log: FlightLog) -> None:
+    """Set the dialect's held parameters of ``scope`` (TAKEOFF or FLIGHT); each one set
+    whose own value is known goes into ``craft.held_params`` with it, to be given back by
+    :func:`restore_params` when its scope ends (fly's end restores whatever is left).
+    What the operator should know of is said and written in the flight log (a change
+    to the vehicle's settings)."""
     link, exp, bytewise = craft.link, craft.expectations, craft.dialect.params_bytewise
-    for name, param_type, stopping, value in craft.dialect.flight_params():
-        if any(n == name for n, _, _ in craft.held_params):
-            continue  # a relaunch: held since the first launch
-        old = await commands.param_get(link, exp, name, timeout_s=1.0, bytewise=bytewise)
-        if old is None or old not in stopping:
+    for p in craft.dialect.held_params():
+        if p.scope != scope or any(h.name == p.name for h, _ in craft.held_params):
+            continue  # a relaunch: a flight's parameter is held since the first launch
+        # Set even when the read went unanswered (a loaded SITL) where nothing stops us.
+        old = await commands.param_get(link, exp, p.name, timeout_s=1.0, bytewise=bytewise)
+        if p.stopping is not None and (old is None or old not in p.stopping):
             continue
         with contextlib.suppress(HandshakeTimeout):
-            await commands.param_set(link, exp, name, value, param_type=param_type,
+            await commands.param_set(link, exp, p.name, p.value, param_type=p.param_type,
                                      bytewise=bytewise, retries=2)
-            craft.held_params.append((name, param_type, old))
-            text = (f"vehicle {craft.number}: {name} {old:g} -> {value:g} for the search "
-                    "(its missions have no take-off or landing item), restored at the end")
-            log.write("note", text=text)
-            say(text)
+            if old is not None:
+                craft.held_params.append((p, old))
+            if p.why:  # what the operator should know of (a take-off's is routine)
+                what, until = ("take-off", "once airborne") if scope == TAKEOFF else (
+                    "search", "at the end")
+                was = "unread" if old is None else f"{old:g}"
+                text = (f"vehicle {craft.number}: {p.name} {was} -> {p.value:g} for the "
+                        f"{what} ({p.why}), restored {until}")
+                log.write("note", text=text)
+                say(text)
+
+
+async def restore_params(craft: Craft, scopes: tuple[str, ...],
+                         timeout_s: float) -> list[str]:
+    """Give the vehicle its own values back for the held parameters of ``scopes``; returns
+    what could not be restored ("NAME (its own value V)"), which stays held."""
+    link, exp, bytewise = craft.link, craft.expectations, craft.dialect.params_bytewise
+    failed = []
+    for p, old in [h for h in craft.held_params if h[0].scope in scopes]:
+        try:
+            await asyncio.wait_for(commands.param_set(
+                link, exp, p.name, old, param_type=p.param_type, bytewise=bytewise,
+                retries=2), timeout_s)
+            craft.held_params.remove((p, old))
+        except (HandshakeTimeout, TimeoutError):
+            failed.append(f"{p.name} (its own value {old:g})")
+    return failed
 
 
 async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, log: FlightLog,
@@ -296,7 +323,7 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
     link.listeners.append(ready.feed)
     try:
         await fit_speed(craft, spec, log)
-        await hold_flight_params(craft, say, log)
+        await hold_params(craft, FLIGHT, say, log)
         if d.supports_loiter_radius:
             with contextlib.suppress(HandshakeTimeout):
                 # A tight holding circle (PX4 fixed-wing loiter radius), best effort.
@@ -312,18 +339,10 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
                  loiter_unlimited(*hold, spec.altitude_m)]
         climb_s = spec.altitude_m / CLIMB_MPS + 30.0
         airborne = pos.rel_alt_m >= 0.5 * spec.altitude_m
-        held: list[tuple[str, float]] = []
         if not airborne:
             for cmd in d.before_arm():
                 await commands.send_command(link, exp, cmd)
-            for name, value in d.takeoff_params:
-                # Set even when the read went unanswered (a loaded SITL); restored only
-                # when the vehicle's own value is known.
-                old = await commands.param_get(link, exp, name, timeout_s=1.0)
-                with contextlib.suppress(HandshakeTimeout):
-                    await commands.param_set(link, exp, name, value, retries=2)
-                    if old is not None:
-                        held.append((name, old))
+            await hold_params(craft, TAKEOFF, say, log)
             takeoff = d.takeoff(pos.alt_amsl_m - pos.rel_alt_m, spec.altitude_m)
             told = False
             if d.takeoff_before_arm:
@@ -341,9 +360,10 @@ async def launch(craft: Craft, spec: VehicleSpec, cell_m: float, geo: GridGeo, l
                         and craft.position.rel_alt_m >= 0.8 * spec.altitude_m,
                         f"vehicle {craft.number} did not reach its altitude", craft, climb_s,
                         timeout_s)
-            for name, value in held:  # airborne: the vehicle's own setting again
-                with contextlib.suppress(HandshakeTimeout):
-                    await commands.param_set(link, exp, name, value, retries=2)
+            # Airborne: the take-off's parameters are the vehicle's own again.
+            for what in await restore_params(craft, (TAKEOFF,), RESTORE_WAIT_S):
+                say(f"vehicle {craft.number}: {what} not restored after the take-off; "
+                    "tried again at the end")
         if airborne or not d.takeoff_by_mission:
             await fly_mission(craft, items, start=True)
         reach = 0.5 * cell_m + 1.5 * r

@@ -55,7 +55,7 @@ import numpy as np
 from mavsearch.core.grid import UavState
 from mavsearch.errors import UsageError
 from mavsearch.fly import commands, recovery
-from mavsearch.fly.autopilots import dialect_for
+from mavsearch.fly.autopilots import FLIGHT, TAKEOFF, dialect_for
 from mavsearch.fly.clock import SwarmClock
 from mavsearch.fly.craft import (
     DONE,
@@ -69,7 +69,15 @@ from mavsearch.fly.craft import (
 from mavsearch.fly.dispatch import Dispatcher
 from mavsearch.fly.flightlog import FlightLog, encode_map, map_every
 from mavsearch.fly.handshake import HandshakeTimeout
-from mavsearch.fly.launch import FlyError, area_anchored_at, await_fix, launch, near_null, run_in
+from mavsearch.fly.launch import (
+    FlyError,
+    area_anchored_at,
+    await_fix,
+    launch,
+    near_null,
+    restore_params,
+    run_in,
+)
 from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
 from mavsearch.fly.radio import EXCHANGES  # registers the mesh exchange
 from mavsearch.geo import GridGeo, distance_m, footprint_cells
@@ -1028,7 +1036,7 @@ class Runner:
         told_exit = bool(self.crafts and self.launched and not self.aborted)
         for c in self.crafts:
             if c.held_params and (not told_exit or c.status in (LOST, FAILED)):
-                held = ", ".join(f"{n} (its own value {v:g})" for n, _, v in c.held_params)
+                held = ", ".join(f"{p.name} (its own value {v:g})" for p, v in c.held_params)
                 self.note(f"vehicle {c.number}: {held} not restored")
             if c.status not in (LOST, FAILED):
                 c.status = DONE
@@ -1058,13 +1066,9 @@ class Runner:
             told = True
         except (HandshakeTimeout, commands.CommandFailed, TimeoutError):
             told = False
-        for name, param_type, value in c.held_params:  # the vehicle's own setting again
-            try:
-                await asyncio.wait_for(commands.param_set(
-                    c.link, c.expectations, name, value, param_type=param_type,
-                    bytewise=c.dialect.params_bytewise, retries=2), EXIT_WAIT_S)
-            except (HandshakeTimeout, TimeoutError):
-                self.note(f"vehicle {c.number}: {name} not restored to {value:g}")
+        # Fly ends: every parameter still held (the flight's, a failed take-off's) goes back.
+        for what in await restore_params(c, (TAKEOFF, FLIGHT), EXIT_WAIT_S):
+            self.note(f"vehicle {c.number}: {what} not restored")
         return told
 
 

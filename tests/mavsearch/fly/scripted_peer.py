@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -92,7 +93,10 @@ class ScriptedPeer:
     item_answers: dict[int, int] = field(default_factory=dict)  # seq -> answers received
     commands: list[M.MAVLink_message] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=lambda: {
-        "WPNAV_SPEED": 1000.0, "MPC_XY_VEL_MAX": 12.0})
+        "WPNAV_SPEED": 1000.0, "MPC_XY_VEL_MAX": 12.0, "COM_DISARM_PRFLT": 10.0,
+        "MIS_TKO_LAND_REQ": 2.0})
+    # Integer parameters, their bytes in PARAM_*'s float as PX4 sends them (bytewise).
+    int_params: frozenset[str] = frozenset({"MIS_TKO_LAND_REQ"})
     sent_current: list[int] = field(default_factory=list)
     _up: dict[str, object] | None = None
     _last: dict[str, float] = field(default_factory=dict)
@@ -129,6 +133,8 @@ class ScriptedPeer:
         if kind == "PARAM_SET":
             name = msg.param_id.rstrip("\x00")
             value = float(msg.param_value)
+            if name in self.int_params and not self.b.ardupilot:
+                value = float(struct.unpack("<i", struct.pack("<f", value))[0])
             if name == "WPNAV_SPEED":
                 value = min(value, self.b.wpnav_max_cms)
             self.params[name] = value
@@ -143,8 +149,12 @@ class ScriptedPeer:
         return []
 
     def _param(self, name: str) -> M.MAVLink_message:
-        return M.MAVLink_param_value_message(name.encode(), self.params[name],
-                                             M.MAV_PARAM_TYPE_REAL32, len(self.params), 0)
+        value, kind = self.params[name], M.MAV_PARAM_TYPE_REAL32
+        if name in self.int_params:
+            kind = M.MAV_PARAM_TYPE_INT32
+            if not self.b.ardupilot:
+                value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return M.MAVLink_param_value_message(name.encode(), value, kind, len(self.params), 0)
 
     def _ack(self, command: int, result: int) -> M.MAVLink_message:
         return M.MAVLink_command_ack_message(command, result, 0, 0, 255, 190)

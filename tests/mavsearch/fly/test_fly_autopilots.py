@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import math
 
-from mavsearch.fly.autopilots import ArduPilot, Autopilot, Px4, dialect_for, px4_custom_mode
+from mavsearch.fly.autopilots import (
+    FLIGHT,
+    TAKEOFF,
+    ArduPilot,
+    Autopilot,
+    Px4,
+    dialect_for,
+    px4_custom_mode,
+)
 from mavsearch.fly.commands import param_from_wire, param_to_wire
 from mavsearch.fly.link import mavlink
 from sim_autopilot.params import decode, encode
@@ -74,10 +82,14 @@ def test_integer_parameters_go_bytewise_to_px4_and_cast_to_ardupilot() -> None:
 def test_px4_holds_the_mission_landing_requirement_for_the_flight() -> None:
     px4 = dialect_for(mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_FIXED_WING)
     assert px4.params_bytewise
-    [(name, _, stopping, value)] = px4.flight_params()
+    [held] = [p for p in px4.held_params() if p.scope == FLIGHT]
     # rc.fw_defaults sets 2 (landing required): "Mission rejected: Landing waypoint/pattern
     # required" on a rolling search mission, then MISSION_START DENIED "No valid mission".
-    assert name == "MIS_TKO_LAND_REQ" and 2.0 in stopping and 0.0 not in stopping
-    assert value == 0.0
+    assert held.name == "MIS_TKO_LAND_REQ" and held.stopping is not None
+    assert 2.0 in held.stopping and 0.0 not in held.stopping
+    assert held.value == 0.0 and held.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    # Only for the take-off: PX4 disarms 10 s after arming without taking off.
+    assert [(p.name, p.value) for p in px4.held_params() if p.scope == TAKEOFF] == [
+        ("COM_DISARM_PRFLT", 60.0)]
     ardupilot = dialect_for(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_FIXED_WING)
-    assert not ardupilot.params_bytewise and ardupilot.flight_params() == ()
+    assert not ardupilot.params_bytewise and ardupilot.held_params() == ()

@@ -18,10 +18,17 @@ from scripted_peer import ARDUPILOT, HOME, Behaviour, UdpPeer
 
 from mavsearch.core.agent import Agent
 from mavsearch.fly import commands, dispatch, mission_protocol
-from mavsearch.fly.autopilots import dialect_for
+from mavsearch.fly.autopilots import FLIGHT, TAKEOFF, dialect_for
 from mavsearch.fly.craft import Craft
 from mavsearch.fly.flightlog import FlightLog
-from mavsearch.fly.launch import FlyError, arm_when_ready, await_fix, fit_speed
+from mavsearch.fly.launch import (
+    FlyError,
+    arm_when_ready,
+    await_fix,
+    fit_speed,
+    hold_params,
+    restore_params,
+)
 from mavsearch.fly.link import VehicleLink, mavlink, parse_url
 from mavsearch.fly.readiness import Readiness
 from mavsearch.geo import distance_m
@@ -265,6 +272,28 @@ async def wpnav_capped(c: Craft, p: UdpPeer) -> None:
     assert p.peer.params["WPNAV_SPEED"] == 2000.0
 
 
+async def held_for_their_scope(c: Craft, p: UdpPeer) -> None:
+    """PX4: COM_DISARM_PRFLT is held for the take-off, MIS_TKO_LAND_REQ (an integer, sent
+    bytewise) for the whole flight; each goes back to the vehicle's own value when its
+    scope ends, the take-off's first, and a relaunch holds nothing twice."""
+    said: list[str] = []
+    log = FlightLog(None)
+    await hold_params(c, FLIGHT, said.append, log)
+    await hold_params(c, TAKEOFF, said.append, log)
+    assert (p.peer.params["MIS_TKO_LAND_REQ"], p.peer.params["COM_DISARM_PRFLT"]) == (0.0, 60.0)
+    assert [(h.name, h.scope, v) for h, v in c.held_params] == [
+        ("MIS_TKO_LAND_REQ", FLIGHT, 2.0), ("COM_DISARM_PRFLT", TAKEOFF, 10.0)]
+    assert said == ["vehicle 1: MIS_TKO_LAND_REQ 2 -> 0 for the search (its missions have "
+                    "no take-off or landing item), restored at the end"]
+    assert log.records == 1  # and written in the flight log
+    assert await restore_params(c, (TAKEOFF,), 10.0) == []  # airborne
+    assert (p.peer.params["MIS_TKO_LAND_REQ"], p.peer.params["COM_DISARM_PRFLT"]) == (0.0, 10.0)
+    await hold_params(c, FLIGHT, said.append, log)  # a relaunch: held since the first launch
+    assert [h.name for h, _ in c.held_params] == ["MIS_TKO_LAND_REQ"] and len(said) == 1
+    assert await restore_params(c, (TAKEOFF, FLIGHT), 10.0) == []  # fly ends
+    assert p.peer.params["MIS_TKO_LAND_REQ"] == 2.0 and c.held_params == []
+
+
 async def absent_rc(c: Craft, p: UdpPeer) -> None:
     """PX4 SITL: RC receiver enabled but neither present nor healthy, the pre-arm bit
     healthy but not present: nothing blocks, fly arms at once."""
@@ -357,6 +386,7 @@ ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] =
     (not_startable, {"start_after_ack_s": 1.0}),
     (do_item_at_once, {"do_item_at_once": True}),
     (speed_refused, {}),
+    (held_for_their_scope, {}),
     (wpnav_capped, AP_COPTER),
     (absent_rc, {"sys_status": (SENSOR_GPS, SENSOR_GPS | SENSOR_RC, SENSOR_GPS | PREARM)}),
     (terrain_unhealthy, {**AP_PLANE, "sys_status": (SENSOR_GPS | TERRAIN | PREARM,
