@@ -30,7 +30,7 @@ that is itself a term), by wrapping them with a timer:
     frontier  the 'unsearched' tie-break's distances (Agent._frontier_at)
     update    Agent.observe (Bayesian update, Eq. 22-23)
     share     Agent.share and Agent.fuse (Eq. 25)
-    sensor    World.observe (the world's sensor)
+    sensor    World.observe / observe_all (the world's sensor)
     driver    the rest of simulate (state bookkeeping, coverage, separation)
 """
 
@@ -131,7 +131,9 @@ def _instrument() -> _Terms:
     terms.wrap(agent.Agent, "observe", "update")
     terms.wrap(agent.Agent, "share", "share")
     terms.wrap(agent.Agent, "fuse", "share")
-    terms.wrap(world.World, "observe", "sensor")
+    for name in ("observe", "observe_all"):  # one UAV at a time / every UAV of a step
+        if hasattr(world.World, name):
+            terms.wrap(world.World, name, "sensor")
     return terms
 
 

@@ -104,3 +104,21 @@ def footprint_cells(x: int, y: int, radius: int, width: int, height: int) -> np.
     out[:, 0] = np.repeat(np.arange(x0, x1, dtype=np.int64), ny)  # x slowest
     out[:, 1] = np.tile(np.arange(y0, y1, dtype=np.int64), nx)
     return out
+
+
+def footprints(centres: np.ndarray, radius: int, width: int,
+               height: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`footprint_cells` of many sensors at once, without a loop over them.
+
+    ``centres`` (n, 2) cells; returns ``cells`` (n, s, 2) with s = (2r+1)², each
+    row the whole square in row-major order (x slowest), and ``inside`` (n, s):
+    ``cells[i][inside[i]]`` is ``footprint_cells(*centres[i], ...)``, cell for cell.
+    """
+    c = np.asarray(centres, dtype=np.int64).reshape(-1, 2)
+    d = np.arange(-radius, radius + 1, dtype=np.int64)
+    dx, dy = np.meshgrid(d, d, indexing="ij")
+    offsets = np.stack([dx.ravel(), dy.ravel()], axis=1)  # (s, 2), x slowest
+    cells = c[:, None, :] + offsets[None, :, :]
+    inside = ((cells[..., 0] >= 0) & (cells[..., 0] < width)
+              & (cells[..., 1] >= 0) & (cells[..., 1] < height))
+    return cells, inside

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 
 from mavsearch.core.agent import POLICIES
-from mavsearch.geo import footprint_cells
+from mavsearch.geo import footprints
 from mavsearch.report.result import RunResult, TargetTracks
 from mavsearch.report.run import map_of, summary_of, timeline_of, tracks_of, write_outputs
 from mavsearch.scenario import Scenario
@@ -56,14 +56,13 @@ def simulate(
     radius = scenario.sensor.footprint_radius
     for k in range(scenario.steps):
         alive = world.vehicles_alive(k * scenario.step_s)
-        cells = engine.cells()
+        live = alive.nonzero()[0]
+        # Every live UAV's footprint and sensor reading at once (the world's sensor).
+        fp, inside = footprints(engine.cells()[live], radius, area.width, area.height)
         readings = {}
-        for i in alive.nonzero()[0]:
-            fp = footprint_cells(int(cells[i, 0]), int(cells[i, 1]), radius,
-                                 area.width, area.height)
-            obs = world.observe(int(i) + 1, k, fp)
-            seen = fp[obs.target_cells]
-            readings[int(i)] = Reading(fp, obs.detected, tuple(
+        for i, obs in zip(live, world.observe_all(live + 1, k, fp, inside), strict=True):
+            seen = obs.cells[obs.target_cells]
+            readings[int(i)] = Reading(obs.cells, obs.detected, tuple(
                 (int(t), int(x), int(y)) for t, (x, y) in zip(obs.target_ids, seen, strict=True)))
         engine.step(k, alive, readings)
         if progress is not None:

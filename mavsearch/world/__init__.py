@@ -20,7 +20,7 @@ import numpy as np
 
 from mavsearch.scenario import Scenario
 from mavsearch.world.failures import alive_at
-from mavsearch.world.sensor import Observation, observe
+from mavsearch.world.sensor import Observation, observe, observe_all
 from mavsearch.world.targets import TargetTruth
 
 __all__ = ["Observation", "TargetTruth", "World", "alive_at"]
@@ -57,6 +57,12 @@ class World:
     def observe(self, vehicle: int, step: int, cells: np.ndarray) -> Observation:
         """Sensor reading of 1-based ``vehicle`` over ``cells`` (m, 2) at decision step ``step``."""
         return observe(self.truth, self.scenario.sensor, self.seed, vehicle, step, cells)
+
+    def observe_all(self, vehicles: np.ndarray, step: int, cells: np.ndarray,
+                    inside: np.ndarray) -> list[Observation]:
+        """Every listed 1-based vehicle's reading at once (:func:`sensor.observe_all`)."""
+        return observe_all(self.truth, self.scenario.sensor, self.seed, vehicles, step, cells,
+                           inside)
 
     def vehicles_alive(self, t_s: float) -> np.ndarray:
         """(N,) bool: which vehicles the failure schedule leaves alive at mission time t."""

@@ -7,6 +7,11 @@ then every target in it counts as detected; an empty cell reports a false
 alarm with probability ``pf``.  This is the sensor the planner's Bayesian
 update assumes (Eq. 22).  The answer depends on the arguments only, whatever
 was asked before.
+
+``observe_all`` is the same sensor for every vehicle of a step at once: the
+targets are matched against all footprints in one array operation; only the
+draws stay per vehicle (each vehicle's own stream, as above), so each of its
+answers is bit for bit what ``observe`` gives that vehicle.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 from mavsearch.scenario import SensorSpec
 from mavsearch.world.targets import TargetTruth
 
-__all__ = ["Observation", "observe"]
+__all__ = ["Observation", "observe", "observe_all"]
 
 
 @dataclass(frozen=True)
@@ -52,22 +57,44 @@ class Observation:
 def observe(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicle: int, step: int,
             cells: np.ndarray) -> Observation:
     """Sensor reading of 1-based ``vehicle`` over ``cells`` (m, 2) at decision step ``step``."""
-    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-    rng = np.random.default_rng([int(seed), 1, int(step), int(vehicle)])
-    u = rng.random(len(cells))
+    cells = np.asarray(cells, dtype=np.int64).reshape(1, -1, 2)
+    inside = np.ones(cells.shape[:2], dtype=bool)
+    return observe_all(truth, sensor, seed, np.array([vehicle]), step, cells, inside)[0]
+
+
+def observe_all(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicles: np.ndarray,
+                step: int, cells: np.ndarray, inside: np.ndarray) -> list[Observation]:
+    """Readings of 1-based ``vehicles`` (n,) at step ``step``: vehicle i looks at
+    ``cells[i][inside[i]]`` (``cells`` (n, s, 2), ``inside`` (n, s) bool, the form of
+    :func:`mavsearch.geo.footprints`)."""
+    vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
+    cells = np.asarray(cells, dtype=np.int64).reshape(len(vehicles), -1, 2)
+    inside = np.asarray(inside, dtype=bool).reshape(cells.shape[:2])
+    # Each vehicle's own stream, one uniform per cell it looks at, in order (module doc).
+    u = np.ones(inside.shape)
+    for i, v in enumerate(vehicles):
+        rng = np.random.default_rng([int(seed), 1, int(step), int(v)])
+        u[i, inside[i]] = rng.random(int(inside[i].sum()))
     tcell, alive = truth.target_cells(step)
     ids = np.flatnonzero(alive)
-    # hit[c, j]: live target ids[j] is in cells[c]; m and n are small (footprint x targets).
-    hit = np.all(cells[:, None, :] == tcell[ids][None, :, :], axis=2)
-    occupied = hit.any(axis=1)
-    detected = np.where(occupied, u < sensor.pd, u < sensor.pf)
-    c_idx, j_idx = np.nonzero(hit & detected[:, None])
-    return Observation(
-        vehicle=int(vehicle),
-        step=int(step),
-        cells=cells,
-        detected=detected,
-        false_alarm=detected & ~occupied,
-        target_ids=ids[j_idx],
-        target_cells=c_idx,
-    )
+    # hit[i, c, j]: live target ids[j] is in cells[i, c]; (n, s, targets), all at once.
+    hit = np.all(cells[:, :, None, :] == tcell[ids][None, None, :, :], axis=3)
+    hit &= inside[:, :, None]
+    occupied = hit.any(axis=2)
+    detected = np.where(occupied, u < sensor.pd, u < sensor.pf) & inside
+    seen = hit & detected[:, :, None]
+    out = []
+    for i, v in enumerate(vehicles):
+        keep = inside[i]
+        c_idx, j_idx = np.nonzero(seen[i][keep])
+        det = detected[i][keep]
+        out.append(Observation(
+            vehicle=int(v),
+            step=int(step),
+            cells=cells[i][keep],
+            detected=det,
+            false_alarm=det & ~occupied[i][keep],
+            target_ids=ids[j_idx],
+            target_cells=c_idx,
+        ))
+    return out

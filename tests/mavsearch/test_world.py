@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mavsearch.geo import footprint_cells
+from mavsearch.geo import footprint_cells, footprints
 from mavsearch.scenario import Scenario, parse_scenario
 from mavsearch.world import World
 
@@ -159,3 +159,47 @@ def test_footprint_is_clipped_to_the_grid() -> None:
     cells = footprint_cells(0, 2, 1, 4, 3)
     assert sorted(map(tuple, cells.tolist())) == [(0, 1), (0, 2), (1, 1), (1, 2)]
     assert len(footprint_cells(2, 1, 5, 4, 3)) == 12
+
+
+def _observe_one_by_one(w: World, vehicle: int, step: int, cells: np.ndarray) -> tuple:
+    """The sensor for one vehicle as it was written before observe_all (the reference)."""
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    rng = np.random.default_rng([w.seed, 1, int(step), int(vehicle)])
+    u = rng.random(len(cells))
+    tcell, alive = w.truth.target_cells(step)
+    ids = np.flatnonzero(alive)
+    hit = np.all(cells[:, None, :] == tcell[ids][None, :, :], axis=2)
+    occupied = hit.any(axis=1)
+    detected = np.where(occupied, u < w.scenario.sensor.pd, u < w.scenario.sensor.pf)
+    c_idx, j_idx = np.nonzero(hit & detected[:, None])
+    return cells, detected, detected & ~occupied, ids[j_idx], c_idx
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3])
+def test_every_vehicle_at_once_is_each_vehicle_alone_bit_for_bit(radius: int) -> None:
+    """observe_all over many vehicles (some at the edges, footprints clipped, several on one
+    cell with targets) equals the one-vehicle sensor, array for array."""
+    sc = make([{"class": 1, "start": [0.5, 0.5]}, {"class": 1, "start": [20.5, 15.5]},
+               {"class": 2, "start": [20.5, 15.5], "sigma0_m": 100.0, "sigma_e_m": 20.0},
+               {"class": 3, "start": [39.5, 29.5], "speed_mps": 1.0}], pd=0.7, pf=0.2)
+    w = World(sc, 11)
+    rng = np.random.default_rng(0)
+    centres = np.concatenate([[[0, 0], [39, 29], [20, 15], [20, 15], [0, 29]],
+                              np.stack([rng.integers(0, 40, 20), rng.integers(0, 30, 20)], 1)])
+    vehicles = np.arange(1, len(centres) + 1)
+    for step in (0, 1, 7, 49):
+        cells, inside = footprints(centres, radius, 40, 30)
+        got = w.observe_all(vehicles, step, cells, inside)
+        for i, v in enumerate(vehicles):
+            fp = footprint_cells(int(centres[i, 0]), int(centres[i, 1]), radius, 40, 30)
+            want = _observe_one_by_one(w, int(v), step, fp)
+            obs = got[i]
+            assert obs.vehicle == v and obs.step == step
+            for a, b in zip((obs.cells, obs.detected, obs.false_alarm, obs.target_ids,
+                             obs.target_cells), want, strict=True):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+            # World.observe, the one the emulator's camera asks, is the same sensor.
+            one = w.observe(int(v), step, fp)
+            assert np.array_equal(one.detected, obs.detected)
+            assert np.array_equal(one.target_ids, obs.target_ids)
+    assert any(len(o.target_ids) for o in got)  # targets were seen: the hit path ran
