@@ -188,3 +188,20 @@ def normalise(values, mask, floors):
             for r in range(n):
                 out[r, c] = (values[r, c] - lo) / span
     return out
+
+
+@_jit
+def existence(lead, mx, my, rows, maps, which):
+    w, h = lead.shape
+    out = np.empty((w, h))
+    nt = rows.shape[0]
+    for i in range(w):
+        for j in range(h):
+            v = lead[i, j]
+            for t in range(nt):
+                # one component: the outer product's term; else its (W, H) map
+                m = mx[rows[t], i] * my[rows[t], j] if which[t] < 0 else maps[which[t], i, j]
+                m = min(max(m, 0.0), 1.0)
+                v = v * (1.0 - m)
+            out[i, j] = 1.0 - v
+    return out

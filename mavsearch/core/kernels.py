@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_mass", "enabled", "evaluate_free", "normalise", "set_enabled", "warm"]
+__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "normalise", "set_enabled",
+           "warm"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -58,10 +59,7 @@ def axis_mass(edges: np.ndarray, mu: np.ndarray, scale: np.ndarray) -> np.ndarra
     :func:`mavsearch.core.priors._axis_mass` with its saturation mask; call only
     when :func:`enabled`.
     """
-    # One array type per argument (contiguous, writable), so numba loads one compiled form.
-    return _STATE["kernels"]["axis_mass"](np.ascontiguousarray(edges, dtype=float),
-                                          np.ascontiguousarray(mu, dtype=float),
-                                          np.array(scale, dtype=float))
+    return _STATE["kernels"]["axis_mass"](edges, mu, scale)
 
 
 def evaluate_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray,
@@ -79,6 +77,14 @@ def normalise(values: np.ndarray, mask: np.ndarray, floors: np.ndarray) -> np.nd
     return _STATE["kernels"]["normalise"](values, mask, floors)
 
 
+def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
+              maps: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Eq. 15's ``1 - lead * prod_t (1 - clip(m_t, 0, 1))`` per cell, targets in order:
+    target t's mass is ``mx[rows[t]] (outer) my[rows[t]]`` when ``which[t] < 0`` (one
+    component), else ``maps[which[t]]``; call only when :func:`enabled`."""
+    return _STATE["kernels"]["existence"](lead, mx, my, rows, maps, which)
+
+
 def warm() -> float:
     """Import numba and load (or compile) every kernel for the argument types the planner
     passes, so that a run's own time does not include it; returns the seconds of CPU it
@@ -91,7 +97,8 @@ def warm() -> float:
     from mavsearch.core.grid import footprint_offsets, viable_states
     from mavsearch.core.solvers import sequence_table
 
-    axis_mass(np.arange(3.0), np.zeros(1), np.ones(1))
+    for k in (1, 2):  # the priors pass a column of the centres (contiguous when k = 1)
+        axis_mass(np.arange(3.0), np.zeros((k, 2))[:, 0], np.ones(k))
     viable = viable_states(4, 4, 1)
     viable.setflags(write=False)  # as the agents' shared table
     table = sequence_table(1, 1)  # read-only, as the horizon solver's
@@ -99,7 +106,9 @@ def warm() -> float:
     evaluate_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5)
     evaluate_free(1, 1, 0, np.array(table), p, p.copy(), viable, footprint_offsets(0), 0.5)
     terms = np.zeros((3, 4))
-    normalise(terms[:, :3], np.ones(3, dtype=bool), np.zeros(3))
+    for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
+        normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
+    existence(p, p, p, np.zeros(1, dtype=np.int64), p[None], np.zeros(1, dtype=np.int64))
     return time.process_time() - t0
 
 
@@ -107,4 +116,4 @@ def _build() -> dict[str, Callable[..., Any]]:
     from mavsearch.core import _compiled  # imports numba (ImportError without it)
 
     return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
-            "normalise": _compiled.normalise}
+            "normalise": _compiled.normalise, "existence": _compiled.existence}

@@ -60,7 +60,7 @@ def _axis_mass(edges: np.ndarray, mu: np.ndarray, sigma: float | np.ndarray) -> 
     """
     scale = sigma * _SQRT2
     if kernels.enabled():
-        return kernels.axis_mass(edges, mu, np.broadcast_to(scale, mu.shape))
+        return kernels.axis_mass(edges, mu, scale if np.ndim(scale) else np.full(len(mu), scale))
     z = (edges[None, :] - mu[:, None]) / (scale[:, None] if np.ndim(scale) else scale)
     if z.size < _ERF_MASK_MIN:
         return 0.5 * np.diff(erf(z), axis=1)
@@ -136,6 +136,15 @@ class PriorModel:
         # Eq. 16: density 1/(W*H) per cell-area over the whole area.
         self._uniform = np.full(self.shape, 1.0 / (area.width * area.height))
         self._ex, self._ey = _edges(area)
+        # Each target's start in metres (read-only; its mixture's centres start from it).
+        # (None for class 1: the planner knows no start of it.)
+        self._x0: list[np.ndarray | None] = [
+            None if t.start is None else np.array([t.start[0] * area.cell_m,
+                                                   t.start[1] * area.cell_m])
+            for t in self.targets]
+        for x0 in self._x0:
+            if x0 is not None:
+                x0.setflags(write=False)
         self._cache: dict[float, np.ndarray] = {}
         # The product of Eq. 15 over the leading targets whose mass does not depend
         # on t (class 1): the same factors, multiplied in the same order, once.
@@ -148,9 +157,8 @@ class PriorModel:
         """Target j's density at t as an equal-weight Gaussian mixture: (k, 2) centres in
         metres and the common sigma (not for class 1)."""
         tgt = self.targets[j]
-        assert tgt.start is not None  # classes 2-4: the prior's start (Eq. 17-21)
-        c = self.area.cell_m
-        x0 = np.array([tgt.start[0] * c, tgt.start[1] * c])
+        x0 = self._x0[j]
+        assert x0 is not None  # classes 2-4: the prior's start (Eq. 17-21)
         # Eq. 18 with SPEC's fix: variance sigma0² + sigma_e²·t.
         sigma = math.sqrt(tgt.sigma0_m**2 + tgt.sigma_e_m**2 * max(t_s, 0.0))
         if tgt.target_class == 2:
@@ -219,6 +227,43 @@ class PriorModel:
             self._lead_miss = miss
         return self._lead_miss.copy()
 
+    def _compiled_existence(self, t_s: float) -> np.ndarray | None:
+        """:meth:`existence` with the per-cell product in one compiled loop
+        (:func:`kernels.existence`): the same factors, multiplied in the same order.
+        The rings' matrix products stay numpy's (BLAS); None without a leading class-1
+        run to start from (the numpy path then)."""
+        if self._lead == 0:
+            return None
+        js = range(self._lead, len(self.targets))
+        comps = [(j, *self._components(j, t_s)) for j in js
+                 if self.targets[j].target_class != 1]
+        if not comps:
+            return None
+        centres = np.concatenate([cen for _, cen, _ in comps])
+        sigmas = np.concatenate([np.full(len(cen), sg) for _, cen, sg in comps])
+        mx = _axis_mass(self._ex, centres[:, 0], sigmas)
+        my = _axis_mass(self._ey, centres[:, 1], sigmas)
+        rows = np.zeros(len(js), dtype=np.int64)
+        which = np.full(len(js), -1, dtype=np.int64)
+        maps: list[np.ndarray] = []
+        row_of = {}
+        a = 0
+        for j, cen, _ in comps:
+            row_of[j] = (a, len(cen))
+            a += len(cen)
+        for t, j in enumerate(js):
+            if j not in row_of:  # class 1 after the leading ones: its uniform map
+                which[t] = len(maps)
+                maps.append(self._uniform)
+                continue
+            a, k = row_of[j]
+            rows[t] = a
+            if k > 1:
+                which[t] = len(maps)
+                maps.append(_mixture(mx[a:a + k], my[a:a + k]))
+        stack = np.stack(maps) if maps else np.zeros((1, *self.shape))
+        return kernels.existence(self._leading_miss(), mx, my, rows, stack, which)
+
     def existence(self, t_s: float) -> np.ndarray:
         """(W, H) prior probability that a cell holds at least one target (Eq. 15)."""
         key = float(t_s)
@@ -229,6 +274,14 @@ class PriorModel:
             # 1 - prod_j (1 - m_j), multiplied in target order (what np.prod over
             # the stacked masses does) without stacking n full maps.
             big = self.shape[0] * self.shape[1] >= _BLAS_LIMIT_MIN
+            with _one_blas_thread() if big else contextlib.nullcontext():
+                p = self._compiled_existence(t_s) if kernels.enabled() else None
+            if p is not None:
+                p.setflags(write=False)
+                if len(self._cache) > 64:
+                    self._cache.clear()
+                self._cache[key] = p
+                return p
             with _one_blas_thread() if big else contextlib.nullcontext():
                 first = max(self._lead, 1)
                 ms = self.target_masses(range(first, len(self.targets)), t_s)
