@@ -259,6 +259,8 @@ def headline(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) 
             ("§5.2, 4 UAVs, 600 steps", paper, trees)]
     if len(trees) == 1:
         runs.pop(1)
+    if args.paper_only:
+        runs = runs[-1:]
     rows = []
     for label, spec, these in runs:
         for rep in range(args.repeat):
@@ -396,6 +398,7 @@ def main() -> int:
                     help="instruction counts (valgrind) of short runs, per tree")
     ap.add_argument("--ir-steps", type=int, default=20, help="steps counted by --instructions")
     ap.add_argument("--ir-paper-only", action="store_true", help="--instructions on §5.2 only")
+    ap.add_argument("--paper-only", action="store_true", help="--headline on §5.2 only")
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
     if args.one:
