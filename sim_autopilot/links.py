@@ -223,6 +223,7 @@ class LinkCounters:
     bad_signature: int = 0  # signed, but not with our key
     stale: int = 0  # right key, timestamp replayed or too old
     unknown: int = 0  # a well-formed message our dialect does not know
+    other_target: int = 0  # addressed to another system (the vehicle ignores it)
     dropped_dead: int = 0  # datagrams either way after the vehicle died
 
     def as_dict(self) -> dict[str, int]:
@@ -409,6 +410,8 @@ class Link:
         if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
             self.counters.garbage += 1
         self.counters.delivered_messages += len(out)
+        self.counters.other_target += sum(
+            getattr(m, "target_system", 0) not in (0, self.sysid) for m in out)
         if source is not None and out and (
             self.signing_key is None or any(m.get_signed() for m in out)
         ):

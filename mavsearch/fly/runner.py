@@ -1083,7 +1083,8 @@ def vehicle_facts(c: Craft) -> dict[str, object]:
         "mode_changes": c.mode_changes, "foreign_mode_changes": c.foreign_mode_changes,
         "lost": c.lost_count, "rejoined": c.rejoined_count, "relaunched": c.relaunches,
         "reboots": c.boots, "garbage": c.link.counters.garbage, "dropped": c.dropped,
-        "skipped_unused": c.link.counters.skipped, "stale_frames": c.stale_frames,
+        "skipped_unused": c.link.counters.skipped, "foreign": c.link.counters.foreign,
+        "stale_frames": c.stale_frames,
         "last_heard_vehicle_s": c.last_heard_vehicle_s,
         "last_heard_mission_s": None if c.last_heard_vehicle_s is None or c.mission_t0_s is None
         else round(max(c.last_heard_vehicle_s - c.mission_t0_s, 0.0), 1),

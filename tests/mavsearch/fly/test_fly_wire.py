@@ -150,3 +150,109 @@ def test_a_second_ground_station_on_a_vehicles_port_neither_stops_nor_blinds_the
     assert any(r["mode"] == "AUTO.MISSION" and r["step"] >= left for r in changes), changes
     dec = decisions(records)
     assert sum((k, 2) in dec for k in range(left, STEPS)) >= STEPS - left - 2
+
+
+class Stranger(threading.Thread):
+    """Odd but well-formed traffic on the wire once the search runs, from another
+    address: to each of fly's ports MAVLink 1 heartbeats of system 77 and MAVLink 2
+    positions of system 78; to each vehicle's port a MAVLink 1 request for its home
+    position (answered), DO_SET_MODE AUTO.LAND for system 9 (not these vehicles),
+    and on vehicle 1's radio a map snapshot of another scenario's 40 x 30 grid."""
+
+    def __init__(self, emu: Any, proc: subprocess.Popen[str], out: Path) -> None:
+        super().__init__(daemon=True)
+        self.emu, self.proc, self.out = emu, proc, out
+        self.v1_homes = 0  # HOME_POSITIONs answering our MAVLink 1 requests
+        self.sent = 0
+
+    def run(self) -> None:
+        import socket
+
+        import numpy as np
+        from pymavlink.dialects.v10 import common as V1
+        from pymavlink.dialects.v20 import common as M
+
+        from mavsearch.core.agent import SharedState
+        from mavsearch.protocol import RADIO_TX, TUNNEL_PAYLOAD_MAX, chunk_message
+
+        if not searching(self.out, self.proc):
+            return
+        v1_77 = V1.MAVLink(None, srcSystem=77, srcComponent=1)
+        v1_gcs = V1.MAVLink(None, srcSystem=201, srcComponent=190)
+        v2_78 = M.MAVLink(None, srcSystem=78, srcComponent=1)
+        v2_gcs = M.MAVLink(None, srcSystem=201, srcComponent=190)
+        counts = np.zeros((40, 30), dtype=np.uint16)
+        counts[5, 5] = 3
+        foreign = SharedState(index=1, step=3, cell=(5, 5), counts=counts, heading=0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.settimeout(0.05)
+            end = time.monotonic() + 8.0
+            while time.monotonic() < end and self.proc.poll() is None:
+                for i, (gcs, veh) in enumerate(zip(self.emu.gcs_ports, self.emu.vehicle_ports,
+                                                   strict=True)):
+                    for data in (
+                        v1_77.heartbeat_encode(2, 12, 0x81, 0, 4).pack(v1_77),
+                        v2_78.global_position_int_encode(1000, 0, 0, 0, 0, 0, 0, 0, 0)
+                        .pack(v2_78),
+                    ):
+                        s.sendto(data, ("127.0.0.1", gcs))
+                    for data in (
+                        v1_gcs.command_long_encode(i + 1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                   M.MAVLINK_MSG_ID_HOME_POSITION,
+                                                   0, 0, 0, 0, 0, 0).pack(v1_gcs),
+                        v2_gcs.command_long_encode(9, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6,
+                                                   0, 0, 0, 0).pack(v2_gcs),
+                    ):
+                        s.sendto(data, ("127.0.0.1", veh))
+                    self.sent += 4
+                for chunk in chunk_message(foreign.step, foreign.to_bytes()):
+                    payload = list(chunk) + [0] * (TUNNEL_PAYLOAD_MAX - len(chunk))
+                    s.sendto(v2_gcs.tunnel_encode(1, 1, RADIO_TX, len(chunk), payload)
+                             .pack(v2_gcs), ("127.0.0.1", self.emu.vehicle_ports[0]))
+                # What comes back to us (we are a ground station the vehicles serve now:
+                # their telemetry never pauses, so read for a tenth of a second).
+                drain = time.monotonic() + 0.1
+                while time.monotonic() < drain:
+                    try:
+                        data = s.recv(65535)
+                    except (TimeoutError, OSError):
+                        break
+                    for msg in v2_gcs.parse_buffer(data) or []:
+                        if msg.get_type() == "HOME_POSITION":
+                            self.v1_homes += 1
+                time.sleep(0.1)
+
+
+@pytest.mark.xdist_group("fast-clock-flights")
+def test_mavlink1_frames_other_systems_and_another_scenarios_map_are_counted_not_flown(
+        emulator_factory: Any, control: Any, tmp_path: Path) -> None:
+    scen = variant(tmp_path, steps=STEPS)
+    n = len(load_scenario(scen).vehicles)
+    emu = emulator_factory("--control-port", "0", vehicles=n, speed=SPEED, scenario=scen)
+    out = tmp_path / "out"
+    proc = start_fly(emu, scen, out)
+    stranger = Stranger(emu, proc, out)
+    stranger.start()
+    try:
+        summary, records = finish(proc, out)
+    finally:
+        stranger.join(timeout=60)
+    counters = control(emu, cmd="counters")["links"]
+    f = summary["fly"]
+    print("stranger sent", stranger.sent, "homes", stranger.v1_homes, "radio garbage",
+          f["radio_garbage"], [(v["foreign"], v["garbage"]) for v in f["vehicles"]],
+          {v: c["other_target"] for v, c in counters.items()})
+    assert stranger.sent > 100
+    # The flight went on as if nothing came: every decision, nobody lost, no landing.
+    assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
+    assert len(decisions(records)) >= n * STEPS - 3
+    assert not [r for r in records if r["kind"] == "link" and r.get("event") == "lost"]
+    assert not [r for r in records if r["kind"] == "link" and r.get("event") == "mode"
+                and not r["ours"]]
+    # fly: other systems' frames (MAVLink 1 and 2) counted on every link ...
+    assert all(v["foreign"] > 0 for v in f["vehicles"]), f["vehicles"]
+    # ... and another scenario's map, broadcast by vehicle 1's radio, refused.
+    assert f["radio_garbage"] > 0
+    # The emulator: MAVLink 1 requests answered, commands for system 9 counted, not obeyed.
+    assert stranger.v1_homes > 0
+    assert all(c["other_target"] > 0 for c in counters.values()), counters
