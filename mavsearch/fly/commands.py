@@ -6,8 +6,11 @@ only where the command defines it ("yaw unchanged"); the caller says whether
 its autopilot tolerates even that (ArduPilot SITL traps floating-point
 exceptions, so a NaN kills it: docs/architecture.md, "Real autopilots").
 
-Sending: each try waits :data:`COMMAND_WALL_S` of wall time and
-:data:`COMMAND_VEHICLE_S` of the vehicle's; a retry bumps ``confirmation``;
+Sending: each try waits :data:`COMMAND_VEHICLE_S` of the vehicle's time (at
+least 0.2 wall s; while its clock stands still, :data:`COMMAND_WALL_S` wall
+seconds at most: handshake.request), so the set-up's patience does not depend
+on the speed-up; a late ACK still counts during the next try; a retry bumps
+``confirmation``;
 COMMAND_ACK IN_PROGRESS extends the wait instead of re-sending; replies
 addressed to another ground station are not ours.  Every failure names the
 command (its MAV_CMD name).  During the search (``vehicle_s``) each try waits
@@ -28,8 +31,9 @@ from mavsearch.fly.handshake import Expectations, HandshakeTimeout, addressed_to
 from mavsearch.fly.link import AUTOPILOT_COMPID, REPEAT_FLOOR_S, VehicleLink, mavlink
 
 IN_PROGRESS_LIMIT = 60  # IN_PROGRESS acks that may extend one command's wait
-# Patience per try: this much wall time, and this much of the vehicle's own time (a
-# loaded SITL answers after 2-10 s of wall time, its clock running slow meanwhile).
+# Patience per try: this much of the vehicle's own time (a loaded SITL answers after
+# 2-10 s of wall time, its clock running slow meanwhile), and this much wall time while
+# its clock stands still.
 COMMAND_WALL_S = 3.0
 COMMAND_VEHICLE_S = 3.0
 

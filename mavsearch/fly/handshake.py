@@ -98,6 +98,7 @@ async def request(
     vehicle_clock: Callable[[], float] | None = None,
     vehicle_s: float = 0.0,
     cap_s: float = 30.0,
+    floor_s: float = 0.2,
     what: str = "",
 ) -> Message:
     """Send (``send(attempt)``, attempt = 0, 1, ...) and await the matching reply.
@@ -107,10 +108,13 @@ async def request(
     ``types``/``fields`` that satisfies ``progress`` (e.g. COMMAND_ACK
     IN_PROGRESS) means the request arrived: from then on a silence extends
     the wait instead of re-sending, at most ``progress_limit`` times.
-    Each attempt waits ``timeout_s`` of wall time and, with ``vehicle_clock``,
-    also until ``vehicle_s`` of the vehicle's time has passed (a loaded vehicle
-    whose clock runs slow gets longer; one whose clock stands still, no longer),
-    at most ``cap_s`` wall seconds.
+    Each attempt waits ``timeout_s`` of wall time; with ``vehicle_clock`` it waits
+    ``vehicle_s`` of the vehicle's time instead (so the result does not depend on
+    the speed-up: a loaded vehicle whose clock runs slow gets longer, a fast one
+    shorter), at least ``floor_s`` wall seconds against scheduling noise, and
+    ``timeout_s`` wall seconds at most while its clock stands still (silent, or
+    a lockstep simulator stopped), at most ``cap_s`` wall seconds in all.  The
+    reply is awaited across attempts, so a late one is never lost.
     Raises :class:`HandshakeTimeout` after ``1 + retries`` silent attempts,
     naming ``what`` was asked.
     """
@@ -124,18 +128,20 @@ async def request(
         return predicate is None or bool(predicate(msg))
 
     async def wait_once() -> bool:
-        began, v0 = time.monotonic(), vehicle_clock() if vehicle_clock else 0.0
-        done, _ = await asyncio.wait({fut}, timeout=timeout_s)
         if vehicle_clock is None:
+            done, _ = await asyncio.wait({fut}, timeout=timeout_s)
             return bool(done)
+        began, v0 = time.monotonic(), vehicle_clock()
+        await asyncio.wait({fut}, timeout=min(floor_s, timeout_s))
         mark, moved = vehicle_clock(), time.monotonic()
-        while not done and vehicle_clock() - v0 < vehicle_s and time.monotonic() - began < cap_s:
+        while not fut.done() and vehicle_clock() - v0 < vehicle_s and \
+                time.monotonic() - began < cap_s:
             if vehicle_clock() != mark:
                 mark, moved = vehicle_clock(), time.monotonic()
             elif time.monotonic() - moved > timeout_s:
                 break  # a silent vehicle: its clock stands still, nothing to wait for
-            done, _ = await asyncio.wait({fut}, timeout=0.05)
-        return bool(done)
+            await asyncio.wait({fut}, timeout=0.05)
+        return fut.done()
 
     fut = expectations.expect(types, fields, check)
     wall0 = time.monotonic()

@@ -61,6 +61,7 @@ class Behaviour:
     ack_delay_s: float = 0.0  # every COMMAND_ACK this many wall seconds late (a loaded SITL)
     silent: frozenset[int] = frozenset()  # commands it never acknowledges
     lost_acks: frozenset[int] = frozenset()  # commands it carries out, their ACK lost
+    unanswered_first: int = 0  # the first this many commands get no ACK (lost on the way)
     home_after_s: float | None = None  # ArduPilot: positions near 0, 0 and no home before this
     camera_heartbeat: bool = False  # a camera component (100) on its system, disarmed, mode 0
 
@@ -123,6 +124,8 @@ class ScriptedPeer:
                 self.crashed = True  # SIGFPE in is_equal<float,float>
                 return []
             self.commands.append(msg)
+            if len(self.commands) <= self.b.unanswered_first:
+                return []
             return self._command(msg, now)
         if kind == "MISSION_COUNT":
             return self._count(msg, now)

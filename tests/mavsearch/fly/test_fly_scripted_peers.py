@@ -317,9 +317,20 @@ async def terrain_unhealthy(c: Craft, p: UdpPeer) -> None:
 
 
 async def slow_acks(c: Craft, p: UdpPeer) -> None:
-    """A loaded SITL answers commands after seconds of wall time: fly waits for it."""
+    """A loaded SITL answers commands late (here 10 s of its time, three of our tries):
+    the late ACK counts, whichever try it answers."""
     await commands.send_command(c.link, c.expectations, c.dialect.arm())
     assert p.peer.armed
+
+
+async def lost_first_acks(c: Craft, p: UdpPeer) -> None:
+    """The first two ACKs lost: a try waits COMMAND_VEHICLE_S of the vehicle's time, not
+    wall seconds, so the set-up's patience does not depend on the speed-up (here 10x:
+    about 6 s of its time; with 3 wall seconds a try it was over 60)."""
+    t0 = c.link.vehicle_time_s
+    await commands.send_command(c.link, c.expectations, c.dialect.arm())
+    assert p.peer.armed and len(p.peer.commands) == 3
+    assert c.link.vehicle_time_s - t0 < 45.0  # generous: a loaded machine
 
 
 async def unanswered_named(c: Craft, p: UdpPeer) -> None:
@@ -392,7 +403,8 @@ ROWS: list[tuple[Callable[[Craft, UdpPeer], Awaitable[None]], dict[str, Any]]] =
     (terrain_unhealthy, {**AP_PLANE, "sys_status": (SENSOR_GPS | TERRAIN | PREARM,
                                                     SENSOR_GPS | TERRAIN | PREARM,
                                                     SENSOR_GPS | PREARM)}),
-    (slow_acks, {"ack_delay_s": 4.0}),
+    (slow_acks, {"ack_delay_s": 1.0}),
+    (lost_first_acks, {"unanswered_first": 2}),
     (unanswered_named, {"silent": frozenset({M.MAV_CMD_NAV_TAKEOFF})}),
     (before_home, {**AP_COPTER, "home_after_s": 20.0}),
     (camera_component, {**AP_COPTER, "camera_heartbeat": True}),
