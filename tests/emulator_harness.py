@@ -162,7 +162,9 @@ class Gcs:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             wait = min(retry_s, deadline - time.monotonic())
-            msg = self.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], wait)
+            # Only what is addressed to us: the vehicle answers other stations too.
+            msg = self.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], wait,
+                            lambda m: m.target_system in (0, GCS_SYSID))
             if msg is None:
                 self.send(count if last is None else last)
                 continue

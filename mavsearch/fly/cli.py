@@ -183,8 +183,13 @@ async def fly(options: FlyOptions, out: str | None, show: bool, web: str | None 
     (vehicles told to loiter or return, report written); a second one raises
     :class:`Aborted` at once, with flight.jsonl flushed and nothing else written.
     With ``web`` ([HOST:]PORT) the browser map shows the flight (mavsearch.web.live)."""
+    from mavsearch.core import kernels
     from mavsearch.fly.report import fly_summary, write_fly_outputs
 
+    # The planner's compiled kernels load (or compile) now, before any vehicle is
+    # connected: in the first step they cost a second or more of wall time, which is
+    # many steps of vehicle time at a high speed-up.
+    kernels.warm()
     log = FlightLog(Path(out) / "flight.jsonl" if out else None)
     live_cm: Any = contextlib.nullcontext()
     view = None
