@@ -114,7 +114,7 @@ class StreamSchedule:
             if s.next_due <= now:  # beyond the burst the backlog is dropped
                 s.next_due = now + s.interval_s
             heapq.heappush(heap, (s.next_due, order, mid))
-        self.next_due = heap[0][0] if heap else math.inf
+        self._settle()
         if len(due) > 1:
             due.sort()
         out: list[int] = []
@@ -125,6 +125,17 @@ class StreamSchedule:
                 out.extend([mid] * n)
         return out
 
+    def _settle(self) -> None:
+        """Drop stale entries on top (they would only wake the vehicle for nothing)."""
+        heap, streams = self._heap, self._streams
+        while heap:
+            t, _, mid = heap[0]
+            s = streams[mid]
+            if t == s.next_due and s.interval_s > 0:
+                break
+            heapq.heappop(heap)
+        self.next_due = heap[0][0] if heap else math.inf
+
     def set_interval(self, msg_id: int, interval_s: float, now: float) -> None:
         """<= 0 disables; the next one is sent at once."""
         s = self._streams.get(msg_id)
@@ -132,6 +143,8 @@ class StreamSchedule:
             s = self._streams[msg_id] = _Stream(interval_s, now)
             self._order[msg_id] = len(self._order)
         s.interval_s = interval_s
+        if interval_s <= 0:
+            self._settle()
         self.send_now(msg_id, now)
 
     def send_now(self, msg_id: int, now: float) -> None:

@@ -621,3 +621,62 @@ def test_mission_start_param1_picks_the_first_item_as_px4(first: float, expected
     cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack_of(cmd(v, M.MAV_CMD_MISSION_START, first, NAN), M.MAV_CMD_MISSION_START) == 0
     assert v.mission.current == expected  # 0 restarts (MAVProxy's MISSION_START 0 0)
+
+
+# ---------------------------------------------------------------- when a vehicle is advanced
+
+
+def test_a_vehicle_is_due_for_a_stream_a_handled_message_or_its_longest_idle() -> None:
+    from sim_autopilot.vehicle import MAX_IDLE_S
+
+    v = make()
+    v.advance(0.0)  # every stream sent at boot
+    first = min(1.0 / hz for hz in v.dialect.default_rates().values())  # ATTITUDE, 15 Hz
+    assert not v.due(first / 2)  # nothing due between
+    assert v.due(first)
+    v.advance(first)
+    assert not v.due(first + 0.01)
+    cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=first + 0.01)  # a handled message
+    assert v.due(first + 0.01)
+    v.advance(first + 0.01)
+    for mid in v.dialect.default_rates():  # every stream off: only the idle bound is left
+        v.set_interval(mid, -1.0, first + 0.01)
+    v.advance(first + 0.02)
+    assert not v.due(first + 0.02 + MAX_IDLE_S / 2)
+    assert v.due(first + 0.02 + MAX_IDLE_S)
+
+
+def test_the_fleet_advances_only_due_vehicles_and_all_at_a_camera_frame() -> None:
+    import asyncio
+
+    from sim_autopilot import cli
+
+    class Clock:
+        t = 0.0
+        speed = 1.0
+
+        def now(self) -> float:
+            return self.t
+
+    async def go() -> tuple[list[float], list[float], list[float]]:
+        args = cli.build_parser().parse_args(["--vehicles", "3", "--gcs-port-base", "9",
+                                              "--port-step", "1"])
+        fleet, scenario = cli.build(args)
+        clock = Clock()
+        fleet.clock = clock  # type: ignore[assignment]
+        ext = cli.install_extensions(fleet, scenario, 0, **cli.control.extension_options(args))
+        t0 = fleet.vehicles[0].boot  # all booted together, on the process clock
+        ticks = []
+        for t in (1.0, 1.01, 1.02, 2.0):
+            if t == 1.02:  # a frame falls due: every vehicle is where it is at that time
+                cam = ext.cameras[2]
+                cam.running, cam.start_s, cam.next_frame, cam.interval_s = True, t0 + t, 0, 10.0
+            clock.t = t0 + t
+            fleet.step(t0 + t)
+            ticks.append([round(v.last_tick - t0, 6) for v in fleet.vehicles])
+        return ticks[1], ticks[2], ticks[3]
+
+    idle, framed, later = asyncio.run(go())
+    assert idle == [1.0, 1.0, 1.0]  # at 1.01 nothing was due: nobody moved
+    assert framed == [1.02, 1.02, 1.02]
+    assert later == [2.0, 2.0, 2.0]
