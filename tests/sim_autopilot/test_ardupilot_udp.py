@@ -167,8 +167,10 @@ def test_copter_guided_takeoff_mission_and_a_completed_mission(emulator_factory:
     assert ack.type == M.MAV_MISSION_ACCEPTED
     assert cmd(g, 176, 1, 3).result == M.MAV_RESULT_ACCEPTED
     assert g.wait("MISSION_CURRENT", cond=lambda m: m.seq >= 1) is not None
-    fast = g.wait("VFR_HUD", 60.0, lambda m: m.groundspeed > 9.9)
-    assert fast is not None and fast.groundspeed == pytest.approx(10.0, abs=0.05)
+    # It reaches WPNAV_SPEED's 10 m/s (not the item's 3): a sample within 0.05 of it
+    # (the first above 9.9 may still be accelerating).
+    fast = g.wait("VFR_HUD", 60.0, lambda m: abs(m.groundspeed - 10.0) <= 0.05)
+    assert fast is not None
     assert g.wait("MISSION_ITEM_REACHED", 120.0, lambda m: m.seq == 3) is not None
     done = g.wait("MISSION_CURRENT", cond=lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
     assert done is not None and mode_of(g) == 3  # complete, still AUTO, holding
