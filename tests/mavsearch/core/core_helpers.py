@@ -5,6 +5,8 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+import numpy as np
+
 from mavsearch.scenario import Scenario, parse_scenario
 
 BASE: dict[str, Any] = {
@@ -34,3 +36,27 @@ def make_scenario(**sections: Any) -> Scenario:
         else:
             data[key] = value
     return parse_scenario(data, source="core-test")
+
+
+def wide_evidence_scenario(steps: int) -> Scenario:
+    """30 x 24 cells, evidence shared, footprint radius 1, four UAVs, one failing at
+    100 s: the shapes the small missions do not reach (identity tests of fast paths)."""
+    return make_scenario(
+        area={"width": 30, "height": 24},
+        time={"step_s": 5.0, "steps": steps},
+        planner={"algorithm": "improved", "share_evidence": True},
+        sensor={"footprint_radius": 1},
+        vehicles=[{"start": [2 + 6 * i, 1], "heading_deg": 90, "speed_mps": 29.0}
+                  for i in range(4)],
+        faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 100.0}],
+    )
+
+
+def assert_same_run(fast: Any, slow: Any) -> None:
+    """Two simulate results are the same run, every array bit for bit."""
+    for field in ("tracks", "alive", "coverage_curve", "exchanges", "range_m", "observations"):
+        assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
+    assert fast.captures == slow.captures
+    assert fast.modes == slow.modes
+    assert (fast.min_separation_m, fast.close_out_of_range) == \
+        (slow.min_separation_m, slow.close_out_of_range)

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from core_helpers import make_scenario
+from core_helpers import assert_same_run, make_scenario, wide_evidence_scenario
 from scipy.special import erf
 
 from mavsearch.core.agent import Agent
@@ -201,15 +201,7 @@ def test_the_prior_is_the_product_over_every_target(name: str) -> None:
 def _runs() -> list[tuple[str, object, int, str]]:
     demo = load_scenario("demo")
     paper = load_scenario("paper-5.2-moving-targets")
-    wide = make_scenario(
-        area={"width": 30, "height": 24},
-        time={"step_s": 5.0, "steps": 40},
-        planner={"algorithm": "improved", "share_evidence": True},
-        sensor={"footprint_radius": 1},
-        vehicles=[{"start": [2 + 6 * i, 1], "heading_deg": 90, "speed_mps": 29.0}
-                  for i in range(4)],
-        faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 100.0}],
-    )
+    wide = wide_evidence_scenario(40)
     return [("demo", demo, 0, "horizon"), ("demo", demo, 1, "horizon"),
             ("demo", demo, 2, "greedy"), ("demo-40", dataclasses.replace(demo, steps=40), 0, "de"),
             ("paper-5.2", dataclasses.replace(paper, steps=80), 1, "horizon"),
@@ -226,9 +218,4 @@ def test_whole_runs_equal_the_whole_map_paths(monkeypatch: pytest.MonkeyPatch, n
     monkeypatch.setattr(engine, "Agent", ReferenceAgent)  # the one place agents are made
     slow = simulate(scenario, seed, policy)  # type: ignore[arg-type]
     assert ReferenceAgent.made - made == len(scenario.vehicles)  # type: ignore[attr-defined]
-    for field in ("tracks", "alive", "coverage_curve", "exchanges", "range_m", "observations"):
-        assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
-    assert fast.captures == slow.captures
-    assert fast.modes == slow.modes
-    assert (fast.min_separation_m, fast.close_out_of_range) == \
-        (slow.min_separation_m, slow.close_out_of_range)
+    assert_same_run(fast, slow)

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from core_helpers import make_scenario
+from core_helpers import assert_same_run, wide_evidence_scenario
 
 from mavsearch.core import kernels
 from mavsearch.core.grid import UavState, footprint_offsets, viable_states
@@ -85,15 +85,7 @@ def test_the_objective_of_a_uav_alone_is_the_same_with_the_kernel(radius: int, q
 def _runs() -> list[tuple[str, object, int, str]]:
     paper = load_scenario("paper-5.2-moving-targets")
     hard = load_scenario("bench-hard-6uav-30targets")
-    wide = make_scenario(
-        area={"width": 30, "height": 24},
-        time={"step_s": 5.0, "steps": 60},
-        planner={"algorithm": "improved", "share_evidence": True},
-        sensor={"footprint_radius": 1},
-        vehicles=[{"start": [2 + 6 * i, 1], "heading_deg": 90, "speed_mps": 29.0}
-                  for i in range(4)],
-        faults=[{"kind": "vehicle_failure", "vehicle": 2, "at_s": 100.0}],
-    )
+    wide = wide_evidence_scenario(60)
     demo = load_scenario("demo")
     paper = dataclasses.replace(paper, steps=200)
     return [("paper-5.2", paper, 0, "horizon"), ("paper-5.2", paper, 3, "horizon"),
@@ -108,12 +100,7 @@ def _runs() -> list[tuple[str, object, int, str]]:
 def test_whole_runs_are_the_same_with_the_kernels(name: str, scenario: object, seed: int,
                                                   policy: str) -> None:
     fast, slow = _both(lambda: simulate(scenario, seed, policy))  # type: ignore[arg-type]
-    for field in ("tracks", "alive", "coverage_curve", "exchanges", "range_m", "observations"):
-        assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
-    assert fast.captures == slow.captures
-    assert fast.modes == slow.modes
-    assert (fast.min_separation_m, fast.close_out_of_range) == \
-        (slow.min_separation_m, slow.close_out_of_range)
+    assert_same_run(fast, slow)
 
 
 def test_without_numba_the_numpy_paths_run(numpy_path: None) -> None:
