@@ -205,6 +205,20 @@ class Gcs:
         return out
 
 
+def fly_against(emu: Any, scenario: Path, out: Path, *args: str,
+                timeout: float = 150.0) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """``mavsearch fly --json`` on every vehicle of a running emulator, as a user runs it;
+    it must exit 0.  Its summary (stdout) and flight.jsonl's records."""
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
+         "--json", "--out", str(out), *args],
+        cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+    return json.loads(proc.stdout), records
+
+
 def control(emu: Any, *, check: bool = True, **request: Any) -> dict[str, Any]:
     """One request to the emulator's UDP JSON control port; with ``check`` it must be ok."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

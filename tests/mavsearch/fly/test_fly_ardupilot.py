@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from emulator_harness import control
+from emulator_harness import control, fly_against
 
 REPO = Path(__file__).resolve().parents[3]
 STEPS = 8
@@ -69,14 +69,8 @@ def test_demo_flies_on_strict_px4_vehicles(emulator_factory: Any, tmp_path: Path
     emu = emulator_factory("--px4-strict", "--vehicle-type", vehicle_type, vehicles=3,
                            speed=10.0, scenario=scen)
     out = tmp_path / "out"
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scen),
-         "--json", "--out", str(out)],
-        cwd=REPO, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["steps"] == STEPS
-    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    summary, records = fly_against(emu, scen, out, timeout=240)
+    assert summary["steps"] == STEPS
     decided = {(r["step"], r["vehicle"]) for r in records if r["kind"] == "decision"}
     assert len(decided) == 3 * STEPS
     if vehicle_type == "fixed-wing":  # it would refuse every mission without a landing

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from emulator_harness import fly_against
 from test_fly_loss import SPEED, fly, plans_resolved
 from test_fly_missions import decisions, variant
 
@@ -150,23 +151,6 @@ at_s = 102.5
     assert [r["vehicle"] for r in lost] == [2] and 20 <= lost[0]["step"] <= 26
 
 
-def _fly_on(emu: Any, scen: Path, out: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    import json
-    import subprocess
-    import sys
-
-    from test_fly_missions import REPO
-
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scen),
-         "--json", "--out", str(out)],
-        cwd=REPO, capture_output=True, text=True, timeout=150)
-    assert proc.returncode == 0, proc.stderr
-    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
-    return json.loads(proc.stdout), records
-
-
 @pytest.mark.xdist_group("fast-clock-flights")
 def test_duplicated_and_reordered_datagrams_on_every_link(emulator_factory: Any,
                                                           control: Any, tmp_path: Path) -> None:
@@ -177,7 +161,7 @@ def test_duplicated_and_reordered_datagrams_on_every_link(emulator_factory: Any,
         # A third of all datagrams twice; 0-0.4 s of latency reorders them.
         control(emu, cmd="duplicate", vehicle=v, rate=0.33)
         control(emu, cmd="latency", vehicle=v, ms=200, jitter_ms=200)
-    summary, records = _fly_on(emu, scen, tmp_path / "out")
+    summary, records = fly_against(emu, scen, tmp_path / "out")
     f = summary["fly"]
     assert summary["end_reason"] == "completed" and summary["steps"] == STEPS
     assert len(decisions(records)) >= 3 * STEPS - 3 and f["missed_frames"] <= 3

@@ -11,14 +11,12 @@ the retries reported.
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
-from test_fly_missions import DEMO, REPO, variant
+from emulator_harness import fly_against
+from test_fly_missions import DEMO, variant
 
 from mavsearch.scenario import load_scenario
 
@@ -32,14 +30,7 @@ def fly(emulator_factory: Any, scenario: Path, out: Path,
         *args: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     n = len(load_scenario(scenario).vehicles)
     emu = emulator_factory(vehicles=n, speed=SPEED, scenario=scenario)
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
-         "--json", "--out", str(out), *args],
-        cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
-    return json.loads(proc.stdout), records
+    return fly_against(emu, scenario, out, *args, timeout=600)
 
 LOSS = "".join(f"""
 [[faults]]

@@ -9,15 +9,13 @@ same scenario and seed.
 from __future__ import annotations
 
 import csv
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from emulator_harness import fly_against
 
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
@@ -39,18 +37,12 @@ def variant(tmp: Path, *, steps: int | None = None, faults: str = "") -> Path:
 
 
 def fly(emulator_factory: Any, scenario: Path, out: Path, *args: str,
-        emu_args: tuple[str, ...] = ()) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        emu_args: tuple[str, ...] = (), timeout: float = 150.0,
+        ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """An emulator with the scenario's vehicles at ``SPEED``, flown by ``mavsearch fly``."""
     n = len(load_scenario(scenario).vehicles)
     emu = emulator_factory(*emu_args, vehicles=n, speed=SPEED, scenario=scenario)
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
-         "--json", "--out", str(out), *args],
-        cwd=REPO, capture_output=True, text=True, timeout=150)
-    assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout)
-    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
-    return summary, records
+    return fly_against(emu, scenario, out, *args, timeout=timeout)
 
 
 def timeline(out: Path) -> list[dict[str, str]]:
