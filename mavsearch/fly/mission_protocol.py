@@ -297,8 +297,7 @@ async def upload_mission(
         for attempt in range(1, upload_retries + 2):
             up = Upload(items, target, me)
             sent.clear()
-            if up.heard == 0 and up.outcome is None:
-                send(up.count())
+            send(up.count())
             silences, quiet = 0, 0.0
             while up.outcome is None:
                 patience = timeout_s if vehicle_s is None else link.wall_for(vehicle_s)

@@ -91,6 +91,9 @@ EXIT_WAIT_S = 30.0  # wall seconds for each way of loitering/returning at the en
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: say so
 BEHIND_LOST_STEPS = 3  # frames missed in a row by a vehicle whose clock is behind: lost
+# A vehicle silent this many steps of wall time ends the wait for its frame, and does
+# not fly the step without one (heard within it, it does).
+SILENT_STEPS = 0.5
 LINK_FLOOR_WALL_S = 1.0  # a link is never lost after less wall time than this
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
 LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
@@ -755,7 +758,7 @@ class Runner:
             # Vehicle time went by: a vehicle whose frame k is in is half a step past it.
             flew_on = any(past_k(c) for c in searching if k in c.frames)
             silent = first_in is not None and flew_on and all(
-                c.link.silent_for() > 0.5 * step_wall for c in waiting)
+                c.link.silent_for() > SILENT_STEPS * step_wall for c in waiting)
             stalled = now > overall and (any(past_k(c, 2.0) for c in searching)
                                          or now > start + ALL_SILENT_WALL_S)
             if not waiting or stalled or self._stop.is_set() or silent:
@@ -790,7 +793,7 @@ class Runner:
         t0 = c.mission_t0_s
         if c.status != SEARCHING or not c.armed or t0 is None:
             return False
-        if c.link.silent_for() >= 0.5 * step_s / self.speed_factor:
+        if c.link.silent_for() >= SILENT_STEPS * step_s / self.speed_factor:
             return False
         return c.link.vehicle_time_s - t0 <= (k + 1) * step_s
 
