@@ -25,6 +25,7 @@ _SAT = float(ERF_SATURATED)
 _DX = DX.copy()
 _DY = DY.copy()
 _jit = numba.njit(cache=True, nogil=True)
+_INSERTION_MAX = 32  # footprint cells per sequence up to which evaluate_free sorts by insertion
 
 
 @_jit
@@ -125,7 +126,8 @@ def evaluate_free(x0, y0, h0, seqs, p, psi, viable, offsets, eta):
     end = np.empty((n, 2), dtype=np.int64)
     pf = p.ravel()
     sf = psi.ravel()
-    flat = np.empty(m, dtype=np.int64)
+    fs = np.empty(m, dtype=np.int64)  # a row's footprint cells, sorted
+    small = m <= _INSERTION_MAX
     pv = np.empty(m)
     sv = np.empty(m)
     pvsv = np.empty(m)
@@ -149,10 +151,19 @@ def evaluate_free(x0, y0, h0, seqs, p, psi, viable, offsets, eta):
             for o in range(f):
                 fx = x + offsets[o, 0]
                 fy = y + offsets[o, 1]
-                flat[t * f + o] = fx * h + fy if (0 <= fx < w and 0 <= fy < h) else -1
+                v = fx * h + fy if (0 <= fx < w and 0 <= fy < h) else -1
+                i = t * f + o
+                if small:
+                    # Sorted as it grows (insertion, in place): for the few cells of
+                    # small footprints np.sort's call and copy cost more than the sort.
+                    while i > 0 and fs[i - 1] > v:
+                        fs[i] = fs[i - 1]
+                        i -= 1
+                fs[i] = v
         end[r, 0] = x
         end[r, 1] = y
-        fs = np.sort(flat)
+        if not small:
+            fs.sort()  # in place; integers, so the same order as np.sort's
         for i in range(m):
             keep = fs[i] >= 0 and (i == 0 or fs[i] != fs[i - 1])
             if keep:
@@ -188,6 +199,19 @@ def normalise(values, mask, floors):
             for r in range(n):
                 out[r, c] = (values[r, c] - lo) / span
     return out
+
+
+@_jit
+def solve_free(x0, y0, h0, seqs, p, psi, viable, offsets, eta, floors):
+    # evaluate_free, relax and normalise of a UAV that hears nobody in one call: every
+    # safety tier is 0, so the legal rows are those in the area and viable throughout.
+    terms, _, viable_steps, end = evaluate_free(x0, y0, h0, seqs, p, psi, viable, offsets,
+                                                eta)
+    legal = viable_steps == seqs.shape[1]
+    k = floors.shape[0]
+    # normalise() needs a legal row (the numpy path returns zeros without one).
+    norm = normalise(terms[:, :k], legal, floors) if legal.any() else np.zeros((len(legal), k))
+    return norm, legal, end
 
 
 @_jit

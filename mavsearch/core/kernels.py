@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "normalise", "set_enabled",
-           "warm"]
+           "solve_free", "warm"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -77,6 +77,17 @@ def normalise(values: np.ndarray, mask: np.ndarray, floors: np.ndarray) -> np.nd
     return _STATE["kernels"]["normalise"](values, mask, floors)
 
 
+def solve_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray, psi: np.ndarray,
+               viable: np.ndarray, offsets: np.ndarray, eta: float,
+               floors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`evaluate_free`, :meth:`HorizonProblem.relax` and the normalisation of
+    :meth:`HorizonProblem.scores` (Eq. 6 / 10 before the weights) in one call:
+    (normalised J1..Jk (n, k), legal (n,), end (n, 2)), ``k = len(floors)``; zeros where
+    no row is legal.  Call only when :func:`enabled`."""
+    return _STATE["kernels"]["solve_free"](x0, y0, h0, seqs, p, psi, viable, offsets, eta,
+                                           floors)
+
+
 def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
               maps: np.ndarray, which: np.ndarray) -> np.ndarray:
     """Eq. 15's ``1 - lead * prod_t (1 - clip(m_t, 0, 1))`` per cell, targets in order:
@@ -105,6 +116,8 @@ def warm() -> float:
     p = np.zeros((4, 4))
     evaluate_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5)
     evaluate_free(1, 1, 0, np.array(table), p, p.copy(), viable, footprint_offsets(0), 0.5)
+    for k in (3, 4):
+        solve_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5, np.zeros(k))
     terms = np.zeros((3, 4))
     for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
         normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
@@ -116,4 +129,5 @@ def _build() -> dict[str, Callable[..., Any]]:
     from mavsearch.core import _compiled  # imports numba (ImportError without it)
 
     return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
-            "normalise": _compiled.normalise, "existence": _compiled.existence}
+            "normalise": _compiled.normalise, "existence": _compiled.existence,
+            "solve_free": _compiled.solve_free}

@@ -302,6 +302,27 @@ class HorizonProblem:
             s = s + self.terminal[np.clip(ev.end[:, 0], 0, w - 1), np.clip(ev.end[:, 1], 0, h - 1)]
         return np.where(ev.legal, s, -np.inf)
 
+    def free_scores(self, seqs: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``scores(relax(evaluate(seqs)))`` and the rows' end cells (n, 2) for a UAV that
+        hears nobody, the objective, legality and normalisation in one compiled call
+        (:func:`kernels.solve_free`; Eq. 6-10), the same numbers.  None where that does
+        not apply (neighbours, a look-ahead, no viability table, no kernels) or no row
+        is legal: then the whole :class:`Evaluation` is needed (the fallback rule)."""
+        if len(self.neighbours) or self.viable is None or self.terminal is not None \
+                or not kernels.enabled():
+            return None
+        seqs = np.asarray(seqs, dtype=np.int64).reshape(len(seqs), -1)
+        k = len(self.weights)
+        s = self.state
+        norm, legal, end = kernels.solve_free(
+            s.x, s.y, s.heading, seqs, self.p, self.psi, self.viable, self.offsets,
+            float(self.eta), np.asarray(self.span_floors, dtype=float)[:k])
+        # The weighted sum stays numpy's (BLAS), as in scores().
+        scores = np.where(legal, norm @ np.asarray(self.weights, dtype=float), -np.inf)
+        if not np.isfinite(scores).any():
+            return None
+        return scores, end
+
     def best_index(self, ev: Evaluation, scores: np.ndarray) -> int:
         """The argmax of ``scores``, ties broken by ``tie_break``.
 
@@ -309,13 +330,17 @@ class HorizonProblem:
         unsearched: the sequence ending nearest an unsearched cell, then as
         random; random: uniform among the tied rows with the agent's seeded rng.
         """
+        return self.best_at(ev.end, scores)
+
+    def best_at(self, end: np.ndarray, scores: np.ndarray) -> int:
+        """:meth:`best_index` from the rows' end cells (n, 2) only."""
         ties = np.flatnonzero(scores >= scores.max() - TIE_TOLERANCE)
         if self.tie_break == "order" or len(ties) == 1:
             return int(ties[0])
         if self.tie_break == "unsearched":
             w, h = self.p.shape
-            ex = np.clip(ev.end[ties, 0], 0, w - 1)
-            ey = np.clip(ev.end[ties, 1], 0, h - 1)
+            ex = np.clip(end[ties, 0], 0, w - 1)
+            ey = np.clip(end[ties, 1], 0, h - 1)
             f = (self.frontier[ex, ey] if self.frontier is not None else
                  self.frontier_at(ex, ey) if self.frontier_at is not None else None)
             if f is not None:

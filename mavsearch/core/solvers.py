@@ -82,6 +82,11 @@ def _evaluate_chunked(problem: HorizonProblem, table: np.ndarray) -> Evaluation:
 def exhaustive(problem: HorizonProblem, m: int, q: int) -> Solution:
     """Evaluate every sequence; exact argmax of Eq. 10 / 14 over the normalised objective."""
     table = sequence_table(m, q)
+    free = problem.free_scores(table)  # a UAV that hears nobody: one compiled call
+    if free is not None:
+        scores, end = free
+        i = problem.best_at(end, scores)
+        return Solution(tuple(int(u) for u in table[i]), float(scores[i]), False, len(table))
     ev = problem.relax(_evaluate_chunked(problem, table))
     scores = problem.scores(ev)
     i, fb = _pick(problem, ev, scores)
