@@ -103,8 +103,9 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link-timeout", type=argtypes.number(0.0, 3600.0, lo_open=True,
                                                                unit="seconds"),
                         default=3.0, metavar="S",
-                        help="seconds of vehicle time in heartbeat silence before a vehicle is "
-                             "lost (default 3; never less than 1 wall second)")
+                        help="a vehicle whose news is this many seconds of vehicle time behind "
+                             "the swarm's (silent, or heard late) is lost (default 3; never "
+                             "less than 1 wall second)")
     parser.add_argument("--lost-wait", type=argtypes.number(0.0, 86400.0, unit="seconds"),
                         default=120.0, metavar="S",
                         help="every vehicle lost: seconds of vehicle time to wait for one to "

@@ -8,9 +8,8 @@ the offset from the least delayed sample (a message is only ever late, never
 early, so the upper envelope is the clock and the rest is queueing); the swarm
 clock is the first vehicle's, and :meth:`SwarmClock.to_vehicle` /
 :meth:`SwarmClock.to_swarm` carry a time between it and any vehicle's own.
-:meth:`SwarmClock.lag` says how far a vehicle's clock is behind the swarm's
-(docs/architecture.md, "Real autopilots": a vehicle that falls behind is
-reported and, past a limit, treated as lost).
+(Whether a vehicle is behind the swarm is the loss rule's, in vehicle time:
+:mod:`mavsearch.fly.runner`.)
 """
 
 from __future__ import annotations
@@ -80,8 +79,3 @@ class SwarmClock:
 
     def to_swarm(self, i: int, vehicle_t: float, wall: float) -> float:
         return vehicle_t - self.to_vehicle(i, 0.0, wall)
-
-    def lag(self, i: int, since_s: float, wall: float) -> float:
-        """Vehicle seconds by which vehicle ``i`` fell behind the swarm since the offsets
-        were ``since_s`` (what :meth:`to_vehicle` gave at the start): drift, not boot time."""
-        return since_s - self.to_vehicle(i, 0.0, wall)

@@ -72,6 +72,7 @@ class Craft:
     lost_since_step: int | None = None
     lost_wall: float = 0.0  # monotonic time it was marked lost
     lost_vehicle_s: float = 0.0  # its clock (last message) when it was marked lost
+    in_time_wall: float = 0.0  # monotonic time of its last news not behind the swarm's
     boots: int = 0  # reboots seen (its boot clock went backwards)
     boots_handled: int = 0  # of those, relaunched (or given up on) by the runner
     relaunches: int = 0

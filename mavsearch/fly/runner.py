@@ -21,9 +21,16 @@ Before the search, every vehicle gets fly's own mission state (camera stopped,
 mission cleared: :func:`mavsearch.fly.recovery.establish`), so flying an
 emulator that is still running the last search flies a search of its own.
 
-Links: a vehicle silent for ``link_timeout_s`` of vehicle time (at least
-``LINK_FLOOR_WALL_S`` wall seconds) is lost; its agent stops deciding and
-nobody waits for it.  Heard again armed, it is re-synchronised (its agent
+Links: one rule, in vehicle time (:meth:`Runner._behind_s`, :meth:`Runner._over_limit`):
+a searching vehicle whose news (its last message, on its own clock, counted from
+the cameras' start) is more than ``link_timeout_s`` behind the swarm's, for at
+least ``LINK_FLOOR_WALL_S`` wall seconds, is lost, whether it fell silent
+(``SILENT``) or is heard but late (``LATE``: its clock or its link behind); the
+swarm's news is the freshest other searching vehicle's, and with every link
+silent the wall at the measured speed (after ``ALL_SILENT_WALL_S``) or, once the
+vehicle speaks again, the jump of its own clock with the frames inside it missing
+(found on its return).  Its agent stops deciding and nobody waits for it.  Heard
+again armed and in time, it is re-synchronised (its agent
 re-anchored on its reported cell) and rejoins with the next frame; heard again
 after a reboot (its boot clock went backwards) or disarmed, it is relaunched
 (:func:`mavsearch.fly.recovery.relaunch`) or reported failed.  When no vehicle
@@ -90,11 +97,16 @@ from mavsearch.swarm.exchange import Exchange
 EXIT_WAIT_S = 30.0  # wall seconds for each way of loitering/returning at the end (loaded SITL)
 REANCHOR_FACTOR = 2.0  # farther than this many area diagonals from its start: re-anchor
 NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: say so
-BEHIND_LOST_STEPS = 3  # frames missed in a row by a vehicle whose clock is behind: lost
 # A vehicle silent this many steps of wall time ends the wait for its frame, and does
 # not fly the step without one (heard within it, it does).
 SILENT_STEPS = 0.5
-LINK_FLOOR_WALL_S = 1.0  # a link is never lost after less wall time than this
+LINK_FLOOR_WALL_S = 1.0  # a vehicle is never lost after less wall time than this behind
+# Why a vehicle was lost (the ``reason`` of its ``lost`` link event; the rule is one).
+SILENT = "silent"  # nothing heard from it for most of the time it was behind
+LATE = "late"  # heard, but what it says is old on the swarm's clock (its clock or link late)
+# When the rule found it (``found``): while it was behind, or once it spoke again (every
+# link silent: no clock said time went by until its own did).
+FOUND_LIVE, FOUND_ON_RETURN = "while behind", "on its return"
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
 LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
 # Wall seconds a silence must last before it counts when no other vehicle is heard either:
@@ -219,8 +231,10 @@ class Runner:
         self.k = -1
         self.mission_t0: float | None = None  # swarm time of frame 0
         self.swarm = SwarmClock.of(len(sc.vehicles))  # one clock for the whole swarm
-        self._missed_behind: dict[int, int] = {}  # craft index -> frames missed in a row
-        self._clock_start: list[float] = [0.0] * len(sc.vehicles)  # offsets at camera start
+        # Each vehicle's own clock at one wall instant, the cameras' start: the news it
+        # sent since is comparable across vehicles (boot times cancel out, and so do the
+        # cameras' own start offsets, which a base taken from its first frame would keep).
+        self._clock_base: list[float] = [0.0] * len(sc.vehicles)
         self._wall0 = time.monotonic()
         self._tasks: list[asyncio.Task[None]] = []
         self.internal_error: str | None = None  # a background task failed (_background)
@@ -297,7 +311,7 @@ class Runner:
             if last is None or t < last[0] or craft.status != SEARCHING or \
                     craft.mission_t0_s is None:
                 return
-            if t - last[0] > self.opt.link_timeout_s and wall - last[1] > LINK_FLOOR_WALL_S:
+            if self._over_limit(t - last[0], wall - last[1]):
                 craft.silence = (last[0], t)
         return feed
 
@@ -318,42 +332,11 @@ class Runner:
         missing = [n for n in inside if n not in c.frames]
         if not missing:
             return
-        c.lost_count += 1
-        c.lost_since_step = missing[0]
-        c.lost_wall = time.monotonic()
-        c.lost_vehicle_s = last_s
-        self.event("lost", c, mission_s=round(last_s - t0, 2),
-                   silent_vehicle_s=round(back_s - last_s, 2), found="on its return",
-                   frames_missing=len(missing))
+        # Its news stopped at last_s while its own clock (and so the swarm's) ran on to
+        # back_s: the one rule, applied once it could be measured.
+        self._lose(c, SILENT, FOUND_ON_RETURN, behind_s=back_s - last_s, last_s=last_s,
+                   since_step=missing[0], frames_missing=len(missing))
         self._resync(c, heard_s=back_s)
-
-    def _check_behind(self, k: int, frames: dict[int, CameraFrame]) -> None:
-        """A searching vehicle whose clock fell more than half a step behind the swarm's
-        (separate autopilot processes drift apart) misses its frames: reported, and
-        after BEHIND_LOST_STEPS such frames in a row treated as lost.  A frame missed
-        with the clocks together (a loaded machine) is only counted, as before."""
-        if not frames:
-            return
-        half = 0.5 * self.scenario.step_s
-        for c in self.crafts:
-            # Drift since the cameras started together (boot-time offsets cancel out).
-            lag = self.swarm.lag(c.index, self._clock_start[c.index], time.monotonic())
-            if c.status != SEARCHING or c.index in frames or lag <= half:
-                self._missed_behind.pop(c.index, None)
-                continue
-            n = self._missed_behind.get(c.index, 0) + 1
-            self._missed_behind[c.index] = n
-            if n == 1:
-                self.event("behind", c, lag_s=round(lag, 2))
-            if n >= BEHIND_LOST_STEPS:
-                c.status = LOST
-                c.lost_count += 1
-                c.lost_since_step = k
-                c.lost_wall = time.monotonic()
-                self._missed_behind.pop(c.index, None)
-                self.event("lost", c, behind_steps=n, lag_s=round(lag, 2))
-                self.note(f"vehicle {c.number} ({c.link.url}): its clock is {lag:.1f} s behind "
-                          f"the swarm's and it missed {n} frames in a row: treated as lost")
 
     def vehicle_timeout(self, vehicle_s: float, floor_wall_s: float = LINK_FLOOR_WALL_S) -> float:
         """Wall seconds standing for ``vehicle_s`` of vehicle time, at least the floor."""
@@ -581,8 +564,11 @@ class Runner:
         # Retried in vehicle time; a lost ACK followed by frames is a started camera.
         results = await asyncio.gather(*(recovery.start_camera(c, step_s) for c in self.crafts),
                                        return_exceptions=True)
-        self._clock_start = [self.swarm.to_vehicle(c.index, 0.0, time.monotonic())
-                             for c in self.crafts]
+        now = time.monotonic()
+        self._clock_base = [self.swarm.clocks[c.index].at(now) if self.swarm.clocks[c.index].known
+                            else c.link.vehicle_time_s for c in self.crafts]
+        for c in self.crafts:
+            c.in_time_wall = now  # how long it has been behind runs from the search's start
         # fly takes frames only over MAVLink: a vehicle without our camera (a
         # third-party autopilot) gets it as a payload (sim-autopilot --attach).
         refused = [c for c, res in zip(self.crafts, results, strict=True)
@@ -627,14 +613,13 @@ class Runner:
             if self._stop.is_set():  # stopped while gathering: step k is not flown
                 self.result.interrupted = True
                 break
-            self._check_behind(k, frames)
             t_s = k * sc.step_s
             self._last_step = (time.monotonic(), t_s)
             for c in self.crafts:
                 f = frames.get(c.index)
                 if c.status == LOST and f is not None and c.armed and \
-                        f.time_boot_ms / 1000.0 > c.lost_vehicle_s:
-                    self._resync(c)  # a frame newer than the loss: it is back
+                        f.time_boot_ms / 1000.0 > c.lost_vehicle_s and self._in_time(c):
+                    self._resync(c)  # a frame newer than the loss, in time: it is back
                 elif c.status == SEARCHING and f is not None:
                     self._judge_silence(c, f)
             # Who flew step k is who sent frame k: a vehicle given up on since (fly ran
@@ -822,8 +807,9 @@ class Runner:
     # ------------------------------------------------------------------ links
 
     async def _watch_links(self) -> None:
-        """Lost after link_timeout_s of vehicle time in silence; heard again: rejoined if
-        armed and on the same boot, else relaunched (module docstring)."""
+        """The one loss rule, applied as it happens (module docstring): lost when its news
+        is link_timeout_s of vehicle time behind the swarm's; heard again in time: rejoined
+        if armed and on the same boot, else relaunched."""
         last = time.monotonic()
         while True:
             await asyncio.sleep(0.05)
@@ -851,33 +837,62 @@ class Runner:
                     continue
                 silent = c.link.silent_for()
                 behind = self._behind_s(c, timeout)
-                if c.status == SEARCHING and silent > timeout and \
-                        behind > self.opt.link_timeout_s:
-                    c.status = LOST
-                    c.lost_count += 1
-                    c.lost_since_step = self.k
-                    c.lost_wall = time.monotonic()
-                    c.lost_vehicle_s = c.link.vehicle_time_s
-                    self.event("lost", c, silent_s=round(silent, 2),
-                               behind_vehicle_s=round(behind, 1),
-                               mission_s=self._mission_s(c, c.lost_vehicle_s))
-                elif c.status == LOST and heard_since_lost and \
-                        c.link.vehicle_time_s > c.lost_vehicle_s:
-                    self._resync(c)  # newer than anything before we gave it up: it is back
+                if behind <= self.opt.link_timeout_s:
+                    # In time as of its last message: how long it is behind runs from there.
+                    c.in_time_wall = max(c.in_time_wall, now - silent)
+                    if c.status == LOST and heard_since_lost and \
+                            c.link.vehicle_time_s > c.lost_vehicle_s:
+                        self._resync(c)  # newer than anything before we gave it up: back
+                elif c.status == SEARCHING and self._over_limit(behind, now - c.in_time_wall):
+                    # Silent for most of the time it has been behind, or heard but late.
+                    reason = SILENT if silent > 0.5 * (now - c.in_time_wall) else LATE
+                    self._lose(c, reason, FOUND_LIVE, behind_s=behind,
+                               last_s=c.link.vehicle_time_s, since_step=self.k,
+                               silent_s=round(silent, 2))
+
+    def _over_limit(self, behind_s: float, behind_wall_s: float) -> bool:
+        """The loss rule's threshold: news more than ``link_timeout_s`` of vehicle time
+        behind the swarm's, for more than LINK_FLOOR_WALL_S of wall time (a very fast
+        emulator is not judged on scheduling noise)."""
+        return behind_s > self.opt.link_timeout_s and behind_wall_s > LINK_FLOOR_WALL_S
+
+    def _lose(self, c: Craft, reason: str, found: str, *, behind_s: float, last_s: float,
+              since_step: int, **facts: object) -> None:
+        """Lost by the one rule: its news (``last_s``, its clock) ``behind_s`` vehicle
+        seconds behind the swarm's; ``reason`` SILENT or LATE, ``found`` when."""
+        c.status = LOST
+        c.lost_count += 1
+        c.lost_since_step = since_step
+        c.lost_wall = time.monotonic()
+        c.lost_vehicle_s = last_s
+        self.event("lost", c, reason=reason, found=found, behind_vehicle_s=round(behind_s, 1),
+                   mission_s=self._mission_s(c, last_s), **facts)
+        if reason == LATE:
+            self.note(f"vehicle {c.number} ({c.link.url}) is heard, but {behind_s:.1f} s of "
+                      "vehicle time behind the swarm (its clock or its link is late): "
+                      "treated as lost")
+
+    def _in_time(self, c: Craft) -> bool:
+        """Its news is no more than link_timeout_s of vehicle time behind the swarm's."""
+        timeout = self.vehicle_timeout(self.opt.link_timeout_s)
+        return self._behind_s(c, timeout) <= self.opt.link_timeout_s
 
     def _behind_s(self, c: Craft, timeout_wall: float) -> float:
-        """Vehicle seconds the craft's last message is behind the swarm: behind the
-        freshest other searching vehicle's clock (so a ground station that reads late
-        reads everyone late, and judges no one), or, with no one else heard within
-        ``timeout_wall``, its wall-clock silence at the measured speed once it has
-        lasted :data:`ALL_SILENT_WALL_S` (before that, no clock says time went by)."""
+        """Vehicle seconds the craft's news is behind the swarm's: behind the freshest
+        other searching vehicle's heard within ``timeout_wall`` (so a ground station
+        that reads late reads everyone late, and judges no one), or, with no one else
+        heard, its wall-clock silence at the measured speed once it has lasted
+        :data:`ALL_SILENT_WALL_S` (before that, no clock says time went by)."""
         others = [o for o in self.crafts if o is not c and o.status == SEARCHING
-                  and o.mission_t0_s is not None and o.link.silent_for() <= timeout_wall]
-        if not others or c.mission_t0_s is None:
+                  and o.link.silent_for() <= timeout_wall]
+        if not others:
             silent = c.link.silent_for()
             return silent * self.speed_factor if silent >= ALL_SILENT_WALL_S else 0.0
-        swarm = max(o.link.vehicle_time_s - o.mission_t0_s for o in others)
-        return swarm - (c.link.vehicle_time_s - c.mission_t0_s)
+        return max(self._news_s(o) for o in others) - self._news_s(c)
+
+    def _news_s(self, c: Craft) -> float:
+        """Vehicle seconds from the cameras' start to ``c``'s last message, on its clock."""
+        return c.link.vehicle_time_s - self._clock_base[c.index]
 
     def pause_dispatch(self, c: Craft) -> None:
         """No more plans to this craft, and the upload in flight abandoned (a relaunch
@@ -893,7 +908,11 @@ class Runner:
             self._serving[c.index] = asyncio.create_task(self._dispatcher.serve(c))
 
     def rejoin(self, c: Craft, first_step: int) -> None:
-        """A relaunched craft searches again from the step of its first frame."""
+        """A relaunched craft searches again from the step of its first frame.  Its clock
+        restarted with its reboot: its news is taken to be in time now, with the swarm's."""
+        others = [self._news_s(o) for o in self.crafts if o is not c and o.status == SEARCHING]
+        self._clock_base[c.index] = c.link.vehicle_time_s - (max(others) if others
+                                                             else self.mission_now())
         self._resync(c, event=False)
         self.resume_dispatch(c)
 
@@ -901,6 +920,7 @@ class Runner:
         """Searching again, re-anchored on its reported cell; ``heard_s``: its clock when
         it was first heard again (default: its last message)."""
         c.status = SEARCHING
+        c.in_time_wall = time.monotonic()
         c.rejoined_count += 1
         pos = c.position
         if pos is not None:

@@ -1,4 +1,4 @@
-"""The swarm clock: offsets and rates of separate vehicle clocks, and lag."""
+"""The swarm clock: offsets and rates of separate vehicle clocks."""
 
 from __future__ import annotations
 
@@ -21,9 +21,6 @@ def test_offsets_and_rates_carry_times_between_vehicle_clocks() -> None:
     on_2 = swarm.to_vehicle(1, swarm.now(wall), wall)
     assert on_2 == pytest.approx(4.5 * 2.45 + 3.0)
     assert swarm.to_swarm(1, on_2, wall) == pytest.approx(swarm.now(wall))
-    # Vehicle 2 falls behind by 0.5 s of vehicle time per wall second.
-    start = swarm.to_vehicle(1, 0.0, 100.0)
-    assert swarm.lag(1, start, 102.0) == pytest.approx(1.0)
 
 
 def test_a_reboot_restarts_the_fit() -> None:

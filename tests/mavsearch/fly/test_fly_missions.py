@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from emulator_harness import fly_against
+from emulator_harness import control as emu_control
+from emulator_harness import fly_against, start_emulator
 
 from mavsearch.scenario import load_scenario
 from mavsearch.simulate import simulate
@@ -185,23 +187,102 @@ def test_member_failures_survivors_go_on(emulator_factory: Any, tmp_path: Path) 
     assert cov[-1] > cov[41]  # coverage still rises with one UAV left
 
 
-def test_link_cut_vehicle_is_lost_then_rejoins(emulator_factory: Any, tmp_path: Path) -> None:
-    faults = ("[[faults]]\nkind = \"link_cut\"\nvehicle = 2\nstart_s = 100.0\nend_s = 160.0\n")
-    scen = variant(tmp_path, steps=60, faults=faults)
-    summary, records = fly(emulator_factory, scen, tmp_path / "out", "--link-timeout", "0.5")
+# One flight for every way of being lost (the one rule of mavsearch/fly/runner.py):
+# vehicle 2's link cut (silent) and vehicle 3 heard 8 s late (its downlink delayed),
+# both from 100 s (step 20), back at 160 s and 180 s; and vehicle 1, whose commands
+# reach it 0.7 s of its time late from the start, so its camera starts 0.7 s after
+# the others': in time all along (lateness counts from each clock at one wall
+# instant, the cameras' start, not from each vehicle's first frame).
+LOST_AND_BACK = ("[[faults]]\nkind = \"link_cut\"\nvehicle = 2\nstart_s = 100.0\n"
+                 "end_s = 160.0\n\n"
+                 "[[faults]]\nkind = \"link_latency\"\nvehicle = 3\ndirection = \"up\"\n"
+                 "latency_ms = 8000.0\nstart_s = 100.0\nend_s = 180.0\n")
+LINK_TIMEOUT_S = 0.5
+CAMERA_LATE_MS = 700
+
+
+@pytest.fixture(scope="module")
+def lost_and_back(tmp_path_factory: pytest.TempPathFactory) -> Iterator[
+        tuple[dict[str, Any], list[dict[str, Any]]]]:
+    """The flight the three tests below read (module scope: flown once)."""
+    tmp = tmp_path_factory.mktemp("lost_and_back")
+    scen = variant(tmp, steps=60, faults=LOST_AND_BACK)
+    emu = start_emulator("--control-port", "0", vehicles=3, speed=SPEED, scenario=scen)
+    try:
+        emu_control(emu, cmd="latency", vehicle=1, ms=CAMERA_LATE_MS, direction="down")
+        yield fly_against(emu, scen, tmp / "out", "--link-timeout", str(LINK_TIMEOUT_S))
+    finally:
+        code = emu.stop()
+    assert code == 0, f"emulator exit code {code}"
+
+
+def _lost_and_back_events(records: list[dict[str, Any]], vehicle: int) -> list[dict[str, Any]]:
+    return [r for r in records if r["kind"] == "link" and r.get("vehicle") == vehicle
+            and r["event"] in ("lost", "rejoined")]
+
+
+@pytest.mark.xdist_group("lost-and-back")  # the module fixture's flight, flown once
+def test_link_cut_vehicle_is_lost_then_rejoins(
+        lost_and_back: tuple[dict[str, Any], list[dict[str, Any]]]) -> None:
+    summary, records = lost_and_back
     assert summary["steps"] == 60
-    events = [(r["event"], r["step"]) for r in records if r["kind"] == "link"
-              and r.get("vehicle") == 2 and r["event"] in ("lost", "rejoined")]
-    assert [e for e, _ in events][:2] == ["lost", "rejoined"]
-    lost_at, back_at = events[0][1], events[1][1]
+    events = _lost_and_back_events(records, 2)
+    assert [e["event"] for e in events][:2] == ["lost", "rejoined"]
+    lost, back = events[0], events[1]
+    lost_at, back_at = lost["step"], back["step"]
     assert 19 <= lost_at <= 33 and lost_at < back_at <= 45
+    # Silent: last heard at the cut, on its own clock; heard again after it.
+    assert lost["reason"] == "silent" and 100.0 - 3.0 <= lost["mission_s"] <= 100.5
+    assert back["mission_s"] >= 160.0 - 0.5
     assert summary["failures"] == [] and summary["alive_end"] == 3
     dec = decisions(records)
     assert not any((k, 2) in dec for k in range(lost_at + 1, back_at))
     assert any((k, 2) in dec for k in range(back_at, 60))  # it searches again
     v2 = summary["fly"]["vehicles"][1]
     assert v2["lost"] == 1 and v2["rejoined"] == 1
+    assert not any("vehicle 2" in n and "behind the swarm" in n
+                   for n in summary["fly"]["notes"])  # silent, not late
     # Back, it is the same vehicle, and the swarm still on the mesh.
     assert summary["fly"]["radio"] == "mesh"
     modes = {r["mode"] for r in records if r["kind"] == "exchange"}
     assert modes == {"mesh"}
+
+
+@pytest.mark.xdist_group("lost-and-back")
+def test_a_vehicle_heard_late_is_lost_by_the_same_rule_then_rejoins(
+        lost_and_back: tuple[dict[str, Any], list[dict[str, Any]]]) -> None:
+    """Vehicle 3 keeps talking, but 8 s of its time late (latency on its downlink, in
+    vehicle time: the same at every speed-up): its news is behind the swarm's by more than
+    --link-timeout, so it is lost as a silent one is, and back when it is in time again."""
+    summary, records = lost_and_back
+    assert summary["steps"] == 60 and summary["end_reason"] == "completed"
+    events = _lost_and_back_events(records, 3)
+    assert [e["event"] for e in events][:2] == ["lost", "rejoined"]
+    lost, back = events[0], events[1]
+    # Far behind (8 s against the link timeout), yet heard all along: late, not silent.
+    assert lost["reason"] == "late" and lost["behind_vehicle_s"] > 4.0 > LINK_TIMEOUT_S
+    assert 20 <= lost["step"] < back["step"] <= 46
+    assert any("vehicle 3" in n and "behind the swarm" in n for n in summary["fly"]["notes"])
+    dec = decisions(records)
+    # (Lost, its late frames still count for the steps they are in time for, as any
+    # lost vehicle's: who flew step k is who sent frame k.)
+    assert any((k, 3) in dec for k in range(back["step"], 60))  # it searches again
+    v3 = summary["fly"]["vehicles"][2]
+    assert v3["lost"] == 1 and v3["rejoined"] == 1
+    assert summary["failures"] == [] and summary["alive_end"] == 3
+
+
+@pytest.mark.xdist_group("lost-and-back")
+def test_a_camera_started_late_is_not_a_vehicle_behind(
+        lost_and_back: tuple[dict[str, Any], list[dict[str, Any]]]) -> None:
+    """Vehicle 1's camera started 0.7 s of its time after the others' (its commands are
+    delayed): counted from its first frame its news would read 0.7 s behind, more than
+    the 0.5 s link timeout, from step 0.  Counted from its clock at the cameras' start,
+    it is in time: never lost, and it never waited for the others' losses."""
+    summary, records = lost_and_back
+    assert not _lost_and_back_events(records, 1)
+    assert summary["fly"]["vehicles"][0]["lost"] == 0
+    # Nobody lost before the faults began at step 20.
+    assert all(e["step"] >= 19 for v in (2, 3) for e in _lost_and_back_events(records, v))
+    dec = decisions(records)
+    assert sum((k, 1) in dec for k in range(60)) >= 60 - 2  # a starved machine: a frame or two
