@@ -229,3 +229,34 @@ def existence(lead, mx, my, rows, maps, which):
                 v = v * (1.0 - m)
             out[i, j] = 1.0 - v
     return out
+
+
+@_jit
+def observe_cells(counts, llr, marked, cells, det, log_hit, log_miss, track, count_max,
+                  llr_max):
+    # BeliefMaps.observe's update after the decay: the additions in the cells' order
+    # (np.add.at's), saturating counts (n increments saturate as one of n), then the
+    # clip of every cell seen, after all its additions (clipping twice changes nothing).
+    w, h = counts.shape
+    m = cells.shape[0]
+    seen = np.empty(m, dtype=np.int64)  # the rows inside the grid
+    new = np.empty(m, dtype=np.int64)
+    n = 0
+    nn = 0
+    for i in range(m):
+        x, y = cells[i, 0], cells[i, 1]
+        if not (0 <= x < w and 0 <= y < h):
+            continue
+        seen[n] = i
+        n += 1
+        llr[x, y] += log_hit if det[i] else log_miss
+        counts[x, y] = min(np.int64(counts[x, y]) + 1, count_max)
+        c = x * h + y
+        if track and not marked[c]:
+            marked[c] = True
+            new[nn] = c
+            nn += 1
+    for j in range(n):
+        x, y = cells[seen[j], 0], cells[seen[j], 1]
+        llr[x, y] = min(max(llr[x, y], -llr_max), llr_max)
+    return new[:nn]

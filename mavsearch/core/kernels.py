@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "normalise", "set_enabled",
-           "solve_free", "warm"]
+__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "normalise",
+           "observe_cells", "set_enabled", "solve_free", "warm"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -88,6 +88,18 @@ def solve_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray, psi: 
                                            floors)
 
 
+def observe_cells(counts: np.ndarray, llr: np.ndarray, marked: np.ndarray, cells: np.ndarray,
+                  detected: np.ndarray, log_hit: float, log_miss: float, track: bool,
+                  count_max: int, llr_max: float) -> np.ndarray:
+    """:meth:`BeliefMaps.observe` after the decay (Eq. 22-23, the Bayesian update in
+    log-odds), in place on ``counts`` (W, H) uint16 and ``llr`` (W, H): cells outside
+    the grid dropped, duplicates counted n times, ``marked`` (W*H,) set where a cell is
+    seen first when ``track``; returns those newly marked cells' flat indices.  Call
+    only when :func:`enabled`."""
+    return _STATE["kernels"]["observe_cells"](counts, llr, marked, cells, detected, log_hit,
+                                              log_miss, track, count_max, llr_max)
+
+
 def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
               maps: np.ndarray, which: np.ndarray) -> np.ndarray:
     """Eq. 15's ``1 - lead * prod_t (1 - clip(m_t, 0, 1))`` per cell, targets in order:
@@ -118,6 +130,10 @@ def warm() -> float:
     evaluate_free(1, 1, 0, np.array(table), p, p.copy(), viable, footprint_offsets(0), 0.5)
     for k in (3, 4):
         solve_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5, np.zeros(k))
+    for track in (True, False):
+        observe_cells(np.zeros((4, 4), dtype=np.uint16), p.copy(), np.zeros(16, dtype=bool),
+                      np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=bool), 1.0, -1.0,
+                      track, 65535, 60.0)
     terms = np.zeros((3, 4))
     for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
         normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
@@ -130,4 +146,4 @@ def _build() -> dict[str, Callable[..., Any]]:
 
     return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
             "normalise": _compiled.normalise, "existence": _compiled.existence,
-            "solve_free": _compiled.solve_free}
+            "solve_free": _compiled.solve_free, "observe_cells": _compiled.observe_cells}

@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from mavsearch.core import kernels
 from mavsearch.scenario import Scenario
 
 __all__ = ["BeliefMaps", "bayes_update", "evidence_tau", "fuse_evidence", "posterior"]
@@ -157,6 +158,20 @@ class BeliefMaps:
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
         det = np.asarray(detected, dtype=bool).reshape(-1)
         if len(cells) == 0:
+            return
+        if kernels.enabled():
+            # The same update in one compiled loop (a step's few cells, a dozen numpy
+            # calls fewer); the whole-map clip after a fusion as below.
+            new = kernels.observe_cells(self.counts, self.llr, self._marked, cells, det,
+                                        self.log_hit, self.log_miss,
+                                        self._nonzero is not None, int(COUNT_MAX), LLR_MAX)
+            if len(new) and self._nonzero is not None:
+                self._nonzero = np.concatenate([self._nonzero, new])
+                if len(self._nonzero) > self._marked.size // 8:
+                    self._nonzero = None
+            if self._unclipped:
+                np.clip(self.llr, -LLR_MAX, LLR_MAX, out=self.llr)
+                self._unclipped = False
             return
         w, h = self.shape
         ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)

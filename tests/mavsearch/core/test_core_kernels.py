@@ -122,3 +122,33 @@ def test_normalise_is_the_same_with_the_kernel() -> None:
         floors = np.where(rng.random(k) < 0.5, 0.0, 10.0 ** rng.integers(-9, 1, k))
         fast, slow = _both(lambda v=values[:, :k], m=mask, f=floors: normalise(v, m, None, f))
         assert np.array_equal(fast, slow)
+
+
+def test_the_bayesian_update_is_the_same_with_the_kernel() -> None:
+    """Footprints inside, across and outside the border, cells seen twice, evidence near
+    and past the clip (a fused neighbour's), counts near saturation, the decay's list of
+    touched cells growing until it gives way to the whole map."""
+    from mavsearch.core.maps import COUNT_MAX, LLR_MAX, BeliefMaps
+
+    def run() -> list[np.ndarray]:
+        rng = np.random.default_rng(11)
+        maps = BeliefMaps(23, 17, 0.5, 0.9, 0.05, 300.0)
+        maps.counts[3, 4] = COUNT_MAX - 1
+        out = []
+        for k in range(60):
+            m = int(rng.integers(1, 12))
+            cells = rng.integers(-2, 25, (m, 2))
+            if k % 7 == 0:
+                cells[-1] = cells[0]  # a cell twice
+            if k % 9 == 0:
+                cells[0] = (3, 4)
+            if k == 30:  # a neighbour's evidence beyond the clip
+                maps.fuse(maps.counts.copy(), np.full(maps.shape, 1.5 * LLR_MAX), 10.0 * k)
+            maps.observe(10.0 * k, cells, rng.random(m) < 0.5)
+            nz = (np.zeros(0, dtype=np.int64) if maps._nonzero is None
+                  else np.sort(maps._nonzero))
+            out += [maps.counts.copy(), maps.llr.copy(), maps._marked.copy(), nz]
+        return out
+
+    fast, slow = _both(run)
+    assert all(np.array_equal(a, b) for a, b in zip(fast, slow, strict=True))
