@@ -260,3 +260,31 @@ def observe_cells(counts, llr, marked, cells, det, log_hit, log_miss, track, cou
         x, y = cells[seen[j], 0], cells[seen[j], 1]
         llr[x, y] = min(max(llr[x, y], -llr_max), llr_max)
     return new[:nn]
+
+
+@_jit
+def legal_ties(s, legal, tol):
+    # np.where(legal, s, -inf), then the rows within tol of its max (numpy's max: NaN
+    # wins, and then nothing ties) and whether any score is finite.
+    n = s.shape[0]
+    scores = np.empty(n)
+    best = -np.inf
+    nan = False
+    finite = False
+    for i in range(n):
+        v = s[i] if legal[i] else -np.inf
+        scores[i] = v
+        if v != v:
+            nan = True
+        else:
+            finite = finite or (v > -np.inf and v < np.inf)
+            best = max(best, v)
+    ties = np.empty(n, dtype=np.int64)
+    nt = 0
+    if not nan:
+        thr = best - tol
+        for i in range(n):
+            if scores[i] >= thr:
+                ties[nt] = i
+                nt += 1
+    return scores, ties[:nt], finite

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "normalise",
+__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "legal_ties", "normalise",
            "observe_cells", "set_enabled", "solve_free", "warm"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
@@ -100,6 +100,14 @@ def observe_cells(counts: np.ndarray, llr: np.ndarray, marked: np.ndarray, cells
                                               log_miss, track, count_max, llr_max)
 
 
+def legal_ties(s: np.ndarray, legal: np.ndarray,
+               tol: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(``np.where(legal, s, -inf)``, the indices of its rows within ``tol`` of its
+    maximum, whether any is finite): :meth:`HorizonProblem.best_index`'s ties in one
+    call.  Call only when :func:`enabled`."""
+    return _STATE["kernels"]["legal_ties"](s, legal, tol)
+
+
 def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
               maps: np.ndarray, which: np.ndarray) -> np.ndarray:
     """Eq. 15's ``1 - lead * prod_t (1 - clip(m_t, 0, 1))`` per cell, targets in order:
@@ -134,6 +142,7 @@ def warm() -> float:
         observe_cells(np.zeros((4, 4), dtype=np.uint16), p.copy(), np.zeros(16, dtype=bool),
                       np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=bool), 1.0, -1.0,
                       track, 65535, 60.0)
+    legal_ties(np.zeros(3), np.ones(3, dtype=bool), 1e-9)
     terms = np.zeros((3, 4))
     for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
         normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
@@ -146,4 +155,5 @@ def _build() -> dict[str, Callable[..., Any]]:
 
     return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
             "normalise": _compiled.normalise, "existence": _compiled.existence,
-            "solve_free": _compiled.solve_free, "observe_cells": _compiled.observe_cells}
+            "solve_free": _compiled.solve_free, "observe_cells": _compiled.observe_cells,
+            "legal_ties": _compiled.legal_ties}

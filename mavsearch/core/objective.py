@@ -302,12 +302,14 @@ class HorizonProblem:
             s = s + self.terminal[np.clip(ev.end[:, 0], 0, w - 1), np.clip(ev.end[:, 1], 0, h - 1)]
         return np.where(ev.legal, s, -np.inf)
 
-    def free_scores(self, seqs: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """``scores(relax(evaluate(seqs)))`` and the rows' end cells (n, 2) for a UAV that
-        hears nobody, the objective, legality and normalisation in one compiled call
-        (:func:`kernels.solve_free`; Eq. 6-10), the same numbers.  None where that does
-        not apply (neighbours, a look-ahead, no viability table, no kernels) or no row
-        is legal: then the whole :class:`Evaluation` is needed (the fallback rule)."""
+    def free_scores(self, seqs: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``scores(relax(evaluate(seqs)))``, the rows' end cells (n, 2) and the tied best
+        rows for a UAV that hears nobody: the objective, legality and normalisation in one
+        compiled call (:func:`kernels.solve_free`; Eq. 6-10), the ties in another, the
+        same numbers.  None where that does not apply (neighbours, a look-ahead, no
+        viability table, no kernels) or no row is legal: then the whole
+        :class:`Evaluation` is needed (the fallback rule)."""
         if len(self.neighbours) or self.viable is None or self.terminal is not None \
                 or not kernels.enabled():
             return None
@@ -318,10 +320,11 @@ class HorizonProblem:
             s.x, s.y, s.heading, seqs, self.p, self.psi, self.viable, self.offsets,
             float(self.eta), np.asarray(self.span_floors, dtype=float)[:k])
         # The weighted sum stays numpy's (BLAS), as in scores().
-        scores = np.where(legal, norm @ np.asarray(self.weights, dtype=float), -np.inf)
-        if not np.isfinite(scores).any():
+        scores, ties, finite = kernels.legal_ties(norm @ np.asarray(self.weights, dtype=float),
+                                                  legal, TIE_TOLERANCE)
+        if not finite:
             return None
-        return scores, end
+        return scores, end, ties
 
     def best_index(self, ev: Evaluation, scores: np.ndarray) -> int:
         """The argmax of ``scores``, ties broken by ``tie_break``.
@@ -332,9 +335,12 @@ class HorizonProblem:
         """
         return self.best_at(ev.end, scores)
 
-    def best_at(self, end: np.ndarray, scores: np.ndarray) -> int:
-        """:meth:`best_index` from the rows' end cells (n, 2) only."""
-        ties = np.flatnonzero(scores >= scores.max() - TIE_TOLERANCE)
+    def best_at(self, end: np.ndarray, scores: np.ndarray,
+                ties: np.ndarray | None = None) -> int:
+        """:meth:`best_index` from the rows' end cells (n, 2) only; ``ties``: the rows
+        within the tolerance of the best, when known (:meth:`free_scores`)."""
+        if ties is None:
+            ties = np.flatnonzero(scores >= scores.max() - TIE_TOLERANCE)
         if self.tie_break == "order" or len(ties) == 1:
             return int(ties[0])
         if self.tie_break == "unsearched":

@@ -84,8 +84,8 @@ def exhaustive(problem: HorizonProblem, m: int, q: int) -> Solution:
     table = sequence_table(m, q)
     free = problem.free_scores(table)  # a UAV that hears nobody: one compiled call
     if free is not None:
-        scores, end = free
-        i = problem.best_at(end, scores)
+        scores, end, ties = free
+        i = problem.best_at(end, scores, ties)
         return Solution(tuple(int(u) for u in table[i]), float(scores[i]), False, len(table))
     ev = problem.relax(_evaluate_chunked(problem, table))
     scores = problem.scores(ev)

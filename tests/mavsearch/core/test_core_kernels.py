@@ -152,3 +152,27 @@ def test_the_bayesian_update_is_the_same_with_the_kernel() -> None:
 
     fast, slow = _both(run)
     assert all(np.array_equal(a, b) for a, b in zip(fast, slow, strict=True))
+
+
+def test_the_ties_are_the_same_with_the_kernel() -> None:
+    """Scores with exact and near ties (within and just beyond the tolerance), illegal
+    rows, none legal, a NaN: the masked scores, the tied rows, whether any is finite."""
+    from mavsearch.core.objective import TIE_TOLERANCE
+
+    rng = np.random.default_rng(5)
+    old = kernels.set_enabled(True)
+    try:
+        for _ in range(300):
+            n = int(rng.integers(1, 40))
+            s = np.round(rng.random(n), int(rng.integers(1, 3)))
+            s[rng.random(n) < 0.2] += rng.choice([0.5, 1.5, -0.5]) * TIE_TOLERANCE
+            if rng.random() < 0.05:
+                s[rng.integers(n)] = np.nan
+            legal = rng.random(n) < rng.random()
+            scores, ties, finite = kernels.legal_ties(s, legal, TIE_TOLERANCE)
+            want = np.where(legal, s, -np.inf)
+            assert np.array_equal(scores, want, equal_nan=True)
+            assert finite == bool(np.isfinite(want).any())
+            assert np.array_equal(ties, np.flatnonzero(want >= want.max() - TIE_TOLERANCE))
+    finally:
+        kernels.set_enabled(old)
