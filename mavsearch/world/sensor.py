@@ -70,30 +70,46 @@ def observe_all(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicles: np.
     vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
     cells = np.asarray(cells, dtype=np.int64).reshape(len(vehicles), -1, 2)
     inside = np.asarray(inside, dtype=bool).reshape(cells.shape[:2])
+    # Every footprint inside the area (the common case): no masks to apply, per
+    # vehicle or per cell; the same numbers, a few calls fewer per vehicle.
+    whole = bool(inside.all())
     # Each vehicle's own stream, one uniform per cell it looks at, in order (module doc).
-    u = np.ones(inside.shape)
-    for i, v in enumerate(vehicles):
-        rng = np.random.default_rng([int(seed), 1, int(step), int(v)])
-        u[i, inside[i]] = rng.random(int(inside[i].sum()))
+    u = np.empty(inside.shape) if whole else np.ones(inside.shape)
+    for i, v in enumerate(vehicles.tolist()):
+        rng = np.random.default_rng([int(seed), 1, int(step), v])
+        if whole:
+            rng.random(out=u[i])
+        else:
+            u[i, inside[i]] = rng.random(int(inside[i].sum()))
     tcell, alive = truth.target_cells(step)
     ids = np.flatnonzero(alive)
     # hit[i, c, j]: live target ids[j] is in cells[i, c]; (n, s, targets), all at once.
     hit = np.all(cells[:, :, None, :] == tcell[ids][None, None, :, :], axis=3)
-    hit &= inside[:, :, None]
+    if not whole:
+        hit &= inside[:, :, None]
     occupied = hit.any(axis=2)
-    detected = np.where(occupied, u < sensor.pd, u < sensor.pf) & inside
+    detected = np.where(occupied, u < sensor.pd, u < sensor.pf)
+    if not whole:
+        detected &= inside
+    false_alarm = detected & ~occupied
     seen = hit & detected[:, :, None]
+    # Most steps see no target: nonzero's empty answer (its dtype) without a call per vehicle.
+    none = np.zeros(0, dtype=np.intp) if not seen.any() else None
     out = []
-    for i, v in enumerate(vehicles):
-        keep = inside[i]
-        c_idx, j_idx = np.nonzero(seen[i][keep])
-        det = detected[i][keep]
+    for i, v in enumerate(vehicles.tolist()):
+        if whole:
+            c_idx, j_idx = (none, none) if none is not None else np.nonzero(seen[i])
+            vc, det, fa = cells[i].copy(), detected[i].copy(), false_alarm[i].copy()
+        else:
+            keep = inside[i]
+            c_idx, j_idx = np.nonzero(seen[i][keep])
+            vc, det, fa = cells[i][keep], detected[i][keep], false_alarm[i][keep]
         out.append(Observation(
-            vehicle=int(v),
+            vehicle=v,
             step=int(step),
-            cells=cells[i][keep],
+            cells=vc,
             detected=det,
-            false_alarm=det & ~occupied[i][keep],
+            false_alarm=fa,
             target_ids=ids[j_idx],
             target_cells=c_idx,
         ))
