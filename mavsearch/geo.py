@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from pyproj import Geod, Transformer
@@ -106,6 +107,16 @@ def footprint_cells(x: int, y: int, radius: int, width: int, height: int) -> np.
     return out
 
 
+@lru_cache(maxsize=16)
+def _square(radius: int) -> np.ndarray:
+    """(s, 2) the offsets of a (2r+1)² footprint, x slowest (read-only, made once per r)."""
+    d = np.arange(-radius, radius + 1, dtype=np.int64)
+    dx, dy = np.meshgrid(d, d, indexing="ij")
+    out = np.stack([dx.ravel(), dy.ravel()], axis=1)
+    out.setflags(write=False)
+    return out
+
+
 def footprints(centres: np.ndarray, radius: int, width: int,
                height: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`footprint_cells` of many sensors at once, without a loop over them.
@@ -115,10 +126,7 @@ def footprints(centres: np.ndarray, radius: int, width: int,
     ``cells[i][inside[i]]`` is ``footprint_cells(*centres[i], ...)``, cell for cell.
     """
     c = np.asarray(centres, dtype=np.int64).reshape(-1, 2)
-    d = np.arange(-radius, radius + 1, dtype=np.int64)
-    dx, dy = np.meshgrid(d, d, indexing="ij")
-    offsets = np.stack([dx.ravel(), dy.ravel()], axis=1)  # (s, 2), x slowest
-    cells = c[:, None, :] + offsets[None, :, :]
+    cells = c[:, None, :] + _square(radius)[None, :, :]
     inside = ((cells[..., 0] >= 0) & (cells[..., 0] < width)
               & (cells[..., 1] >= 0) & (cells[..., 1] < height))
     return cells, inside

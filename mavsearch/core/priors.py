@@ -145,6 +145,12 @@ class PriorModel:
         for x0 in self._x0:
             if x0 is not None:
                 x0.setflags(write=False)
+        # Class 4's unit vector of its known heading (Eq. 21), made once per target.
+        self._dir: list[np.ndarray | None] = [
+            None if t.target_class != 4 else
+            np.array([math.cos(math.radians(t.heading_deg or 0.0)),
+                      math.sin(math.radians(t.heading_deg or 0.0))])
+            for t in self.targets]
         self._cache: dict[float, np.ndarray] = {}
         # The product of Eq. 15 over the leading targets whose mass does not depend
         # on t (class 1): the same factors, multiplied in the same order, once.
@@ -166,8 +172,7 @@ class PriorModel:
         r = tgt.speed_mps * max(t_s, 0.0)
         if tgt.target_class == 4:
             # Eq. 21: the Gaussian translated along the known heading.
-            th = math.radians(tgt.heading_deg or 0.0)
-            return (x0 + r * np.array([math.cos(th), math.sin(th)]))[None, :], sigma
+            return (x0 + r * self._dir[j])[None, :], sigma  # type: ignore[operator]
         # Class 3, Eq. 19-20: heading unknown, uniform over the ring of radius v·t.
         if r == 0.0:
             return x0[None, :], sigma
@@ -240,7 +245,8 @@ class PriorModel:
         if not comps:
             return None
         centres = np.concatenate([cen for _, cen, _ in comps])
-        sigmas = np.concatenate([np.full(len(cen), sg) for _, cen, sg in comps])
+        # Each component's sigma, target by target (the values np.full would give).
+        sigmas = np.repeat([sg for _, _, sg in comps], [len(cen) for _, cen, _ in comps])
         mx = _axis_mass(self._ex, centres[:, 0], sigmas)
         my = _axis_mass(self._ey, centres[:, 1], sigmas)
         rows = np.zeros(len(js), dtype=np.int64)
