@@ -76,6 +76,10 @@ HELLO_PERIOD_S = 1.0  # udpout: GCS heartbeat until the vehicle answers
 MAX_PENDING_BYTES = 1 << 20  # TCP write backlog beyond which messages are dropped
 UDP_RCVBUF_BYTES = 1 << 20
 RATE_SPAN_S = 1.0  # wall seconds between two samples of a link's clock rate
+# ... and for the first estimate: a fast clock (200x) has connected, taken off and flown
+# its run-in within the first second, all with protocol waits in its time (wall_for),
+# which at the unmeasured rate of 1 were 200 times too long.
+RATE_FIRST_SPAN_S = 0.05
 WALL_FLOOR_S = 0.05  # a wait in vehicle time is never shorter (scheduling noise) ...
 REPEAT_FLOOR_S = 0.005  # ... unless what it repeats is harmless twice (a nudge, a query)
 _SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink signing epoch
@@ -439,6 +443,7 @@ class VehicleLink:
     # (1 until measured): protocol patience is vehicle time (wall_for).
     rate: float = 1.0
     _rate_ref: tuple[float, float] | None = None
+    _rate_known: bool = False  # measured at least once (RATE_FIRST_SPAN_S)
     # Monotonic time we last sent a command that changes its mode (MODE_COMMANDS, SET_MODE).
     mode_command_wall: float = -math.inf
     # Measured on mission transfers (a request after the item that prompted it).
@@ -544,7 +549,12 @@ class VehicleLink:
         elif wall - ref[0] >= RATE_SPAN_S:
             if t > ref[1]:
                 self.rate = (t - ref[1]) / (wall - ref[0])
+                self._rate_known = True
             self._rate_ref = (wall, t)
+        elif not self._rate_known and t > ref[1] and wall - ref[0] >= RATE_FIRST_SPAN_S:
+            # A first estimate; the reference stays, so the next one spans the full second.
+            self.rate = (t - ref[1]) / (wall - ref[0])
+            self._rate_known = True
 
     def vehicle_now(self) -> float:
         """The vehicle's clock now: its last time_boot_ms run on at the measured rate."""

@@ -110,7 +110,15 @@ async def start_camera(craft: Craft, step_s: float, *, tries: int = CAMERA_START
             while not fut.done() and len(craft.frames) == since:
                 if link.vehicle_now() >= end and time.monotonic() >= floor:
                     break
-                await asyncio.sleep(min(link.wall_for(wait_s) / 10, 0.05))
+                # Woken by the ACK or a frame at once: frame 0 is step 0, and at 200x
+                # a millisecond of polling is a fifth of a second of the step.
+                craft.new_frame.clear()
+                frame = asyncio.ensure_future(craft.new_frame.wait())
+                try:
+                    await asyncio.wait({fut, frame}, timeout=min(link.wall_for(wait_s) / 10,
+                                                                 0.05))
+                finally:
+                    frame.cancel()
         finally:
             if not fut.done():
                 fut.cancel()
