@@ -288,3 +288,24 @@ def legal_ties(s, legal, tol):
                 ties[nt] = i
                 nt += 1
     return scores, ties[:nt], finite
+
+
+@_jit
+def window_maps(p, psi, old, new, prior, llr, r, psiw):
+    # Agent._horizon_maps's writes: the last window back to NaN, then posterior()'s
+    # arithmetic after its exp (num / (num + (1 - prior)), the prior where L is 0)
+    # and psi in the new one.
+    for i in range(old[0], old[1]):
+        for j in range(old[2], old[3]):
+            p[i, j] = np.nan
+            psi[i, j] = np.nan
+    x0, y0 = new[0], new[2]
+    for i in range(new[1] - x0):
+        for j in range(new[3] - y0):
+            pr = prior[x0 + i, y0 + j]
+            if llr[i, j] == 0.0:
+                p[x0 + i, y0 + j] = pr
+            else:
+                num = pr * r[i, j]
+                p[x0 + i, y0 + j] = num / (num + (1.0 - pr))
+            psi[x0 + i, y0 + j] = psiw[i, j]

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import distance_transform_edt, gaussian_filter
 
-from mavsearch.core import solvers
+from mavsearch.core import kernels, solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
 from mavsearch.core.maps import BeliefMaps
 from mavsearch.core.objective import HorizonProblem, reach_cells
@@ -163,6 +163,7 @@ class Agent:
         self._p_buf: np.ndarray | None = None
         self._psi_buf: np.ndarray | None = None
         self._window: tuple[slice, slice] | None = None
+        self._box = np.zeros(4, dtype=np.int64)  # the same window as x0, x1, y0, y1
 
     # -- maps -------------------------------------------------------------
 
@@ -310,16 +311,30 @@ class Agent:
             self._p_buf = np.full((w, h), np.nan)
             self._psi_buf = np.full((w, h), np.nan)
         p, psi = self._p_buf, self._psi_buf
-        if self._window is not None:
-            p[self._window] = np.nan
-            psi[self._window] = np.nan
         reach = self.q + self.scenario.sensor.footprint_radius
         x, y = self.state.x, self.state.y
         win = (slice(max(x - reach, 0), min(x + reach + 1, w)),
                slice(max(y - reach, 0), min(y + reach + 1, h)))
-        self._window = win
         t = self.time_of(step)
-        p[win] = self.maps.p_window(self.priors.existence(t), t, *win)
+        prior = self.priors.existence(t)
+        if kernels.enabled():
+            # The NaN of the last window and the posterior's arithmetic after its exp in
+            # one compiled call; exp and power stay numpy's (their SIMD code).
+            box = np.array([win[0].start, win[0].stop, win[1].start, win[1].stop],
+                           dtype=np.int64)
+            llr = self.maps.llr_window(t, *win)
+            kernels.window_maps(p, psi, self._box, box, prior, llr, np.exp(llr),
+                                self.maps.psi_window(*win))
+            self._box = box
+            self._window = win
+            return p, psi
+        if self._window is not None:
+            p[self._window] = np.nan
+            psi[self._window] = np.nan
+        self._window = win
+        self._box = np.array([win[0].start, win[0].stop, win[1].start, win[1].stop],
+                             dtype=np.int64)
+        p[win] = self.maps.p_window(prior, t, *win)
         psi[win] = self.maps.psi_window(*win)
         return p, psi
 

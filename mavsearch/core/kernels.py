@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "legal_ties", "normalise",
-           "observe_cells", "set_enabled", "solve_free", "warm"]
+           "observe_cells", "set_enabled", "solve_free", "warm", "window_maps"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -108,6 +108,15 @@ def legal_ties(s: np.ndarray, legal: np.ndarray,
     return _STATE["kernels"]["legal_ties"](s, legal, tol)
 
 
+def window_maps(p: np.ndarray, psi: np.ndarray, old: np.ndarray, new: np.ndarray,
+                prior: np.ndarray, llr: np.ndarray, r: np.ndarray, psiw: np.ndarray) -> None:
+    """In place on the (W, H) buffers ``p`` and ``psi``: NaN over the window ``old``
+    (x0, x1, y0, y1), then over ``new`` p from the prior and the window's evidence ``llr``
+    with ``r = exp(llr)`` (:func:`mavsearch.core.maps.posterior` after its exp; Eq. 22)
+    and ``psiw``.  Call only when :func:`enabled`."""
+    _STATE["kernels"]["window_maps"](p, psi, old, new, prior, llr, r, psiw)
+
+
 def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
               maps: np.ndarray, which: np.ndarray) -> np.ndarray:
     """Eq. 15's ``1 - lead * prod_t (1 - clip(m_t, 0, 1))`` per cell, targets in order:
@@ -143,6 +152,11 @@ def warm() -> float:
                       np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=bool), 1.0, -1.0,
                       track, 65535, 60.0)
     legal_ties(np.zeros(3), np.ones(3, dtype=bool), 1e-9)
+    box = np.array([0, 2, 0, 2], dtype=np.int64)
+    ro = p.copy()
+    ro.setflags(write=False)  # the prior is read-only
+    for llr in (p[:2, :2], p[:2, :2].copy()):  # a view of the evidence, or a decayed copy
+        window_maps(p.copy(), p.copy(), box, box, ro, llr, llr.copy(), llr.copy())
     terms = np.zeros((3, 4))
     for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
         normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
@@ -156,4 +170,4 @@ def _build() -> dict[str, Callable[..., Any]]:
     return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
             "normalise": _compiled.normalise, "existence": _compiled.existence,
             "solve_free": _compiled.solve_free, "observe_cells": _compiled.observe_cells,
-            "legal_ties": _compiled.legal_ties}
+            "legal_ties": _compiled.legal_ties, "window_maps": _compiled.window_maps}

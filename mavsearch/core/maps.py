@@ -204,11 +204,15 @@ class BeliefMaps:
         """``psi()[xs, ys]``, computing only that window (the same values, bit for bit)."""
         return np.power(self.eta, self.counts[xs, ys].astype(float))
 
-    def p_window(self, prior: np.ndarray, t_s: float, xs: slice, ys: slice) -> np.ndarray:
-        """``p(prior, t_s)[xs, ys]``, computing only that window (the same values)."""
+    def llr_window(self, t_s: float, xs: slice, ys: slice) -> np.ndarray:
+        """The evidence decayed to t in the window only (a view when it has not decayed)."""
         factor = self._decay_factor(t_s - self.t_s)
         llr = self.llr[xs, ys]
-        return posterior(prior[xs, ys], llr if factor == 1.0 else llr * factor)
+        return llr if factor == 1.0 else llr * factor
+
+    def p_window(self, prior: np.ndarray, t_s: float, xs: slice, ys: slice) -> np.ndarray:
+        """``p(prior, t_s)[xs, ys]``, computing only that window (the same values)."""
+        return posterior(prior[xs, ys], self.llr_window(t_s, xs, ys))
 
     def p(self, prior: np.ndarray, t_s: float) -> np.ndarray:
         """Target map at time t: the prior for t corrected by the evidence decayed to t.
