@@ -123,8 +123,9 @@ class Agent:
 
     def __init__(self, index: int, scenario: Scenario, policy: str = "horizon",
                  seed: int = 0) -> None:
-        if policy not in POLICIES:
-            raise ValueError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+        if policy not in POLICY_TABLE:
+            raise ValueError(f"unknown policy {policy!r}; "
+                             f"choose one of {', '.join(POLICY_TABLE)}")
         if not 0 <= index < len(scenario.vehicles):
             raise ValueError(f"agent index {index} outside 0..{len(scenario.vehicles) - 1}")
         self.index = index
@@ -133,11 +134,12 @@ class Agent:
         v = scenario.vehicles[index]
         self.state = UavState(v.start[0], v.start[1], v.heading)
         self.m = v.max_turn_steps
-        self.q = 1 if POLICY_TABLE[policy].one_step else scenario.planner.horizon
+        kind = POLICY_TABLE[policy]
+        self.q = 1 if kind.one_step else scenario.planner.horizon
         # The exhaustive solver is exact but grows as (2m+1)^q: past
         # MAX_EXHAUSTIVE sequences the horizon policy solves with DE instead.
         self.solver = policy
-        if policy in ("horizon", "greedy"):
+        if kind.exhaustive:  # the registry says so: a new policy is one entry there
             big = solvers.n_sequences(self.m, self.q) > solvers.MAX_EXHAUSTIVE
             self.solver = "de" if big else "exhaustive"
         area = scenario.area

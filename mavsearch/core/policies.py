@@ -29,6 +29,9 @@ class Policy:
     one_step: bool  # plans one move, not the scenario's horizon
     needs_maps: bool  # scores sequences against p and psi
     solve: Callable[[Any, HorizonProblem], solvers.Solution]  # (agent, problem)
+    # Enumerates every sequence (exact); past solvers.MAX_EXHAUSTIVE of them the agent
+    # solves with differential evolution instead (Agent.solver, _exact).
+    exhaustive: bool = False
 
 
 def _exact(agent: Any, problem: HorizonProblem) -> solvers.Solution:
@@ -55,9 +58,9 @@ def _lawnmower(agent: Any, problem: HorizonProblem) -> solvers.Solution:
 
 
 POLICIES: dict[str, Policy] = {
-    "horizon": Policy(one_step=False, needs_maps=True, solve=_exact),
+    "horizon": Policy(one_step=False, needs_maps=True, solve=_exact, exhaustive=True),
     "de": Policy(one_step=False, needs_maps=True, solve=_de),
     "lawnmower": Policy(one_step=True, needs_maps=False, solve=_lawnmower),
     "random": Policy(one_step=True, needs_maps=False, solve=_random),
-    "greedy": Policy(one_step=True, needs_maps=True, solve=_exact),
+    "greedy": Policy(one_step=True, needs_maps=True, solve=_exact, exhaustive=True),
 }

@@ -8,6 +8,7 @@ from core_helpers import make_scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mavsearch.core import policies
 from mavsearch.core.agent import POLICIES, Agent, Decision, SharedState, SharedStateError
 from mavsearch.core.comm import comm_matrix
 from mavsearch.scenario import Scenario
@@ -56,6 +57,21 @@ def test_every_policy_flies_legal_moves_deterministically(policy: str) -> None:
         a, b = ds[0].next_state, ds[1].next_state
         assert (a.x, a.y) != (b.x, b.y) or ds[0].mode == "autonomous"
     assert agents[0].psi_map().shape == (12, 10)
+
+
+def test_a_policy_is_one_registry_entry(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A new policy is one entry of core/policies.POLICIES: the agent takes it, and its
+    entry alone says whether it plans one move and enumerates every sequence."""
+    monkeypatch.setitem(policies.POLICIES, "exact-one-move", policies.Policy(
+        one_step=True, needs_maps=True, solve=policies.POLICIES["greedy"].solve,
+        exhaustive=True))
+    sc = make_scenario()
+    new, greedy = Agent(0, sc, "exact-one-move"), Agent(0, sc, "greedy")
+    assert (new.q, new.solver) == (1, "exhaustive")
+    _, log_new = run(sc, "exact-one-move", 3, 6)
+    _, log_greedy = run(sc, "greedy", 3, 6)
+    assert [[d.u for d in ds] for ds in log_new] == [[d.u for d in ds] for ds in log_greedy]
+    assert greedy.solver == "exhaustive"
 
 
 def test_random_policy_depends_on_seed() -> None:
