@@ -21,16 +21,11 @@ Before the search, every vehicle gets fly's own mission state (camera stopped,
 mission cleared: :func:`mavsearch.fly.recovery.establish`), so flying an
 emulator that is still running the last search flies a search of its own.
 
-Links: one rule, in vehicle time (:meth:`Runner._behind_s`, :meth:`Runner._over_limit`):
-a searching vehicle whose news (its last message, on its own clock, counted from
-the cameras' start) is more than ``link_timeout_s`` behind the swarm's, for at
-least ``LINK_FLOOR_WALL_S`` wall seconds, is lost, whether it fell silent
-(``SILENT``) or is heard but late (``LATE``: its clock or its link behind); the
-swarm's news is the freshest other searching vehicle's, and with every link
-silent the wall at the measured speed (after ``ALL_SILENT_WALL_S``) or, once the
-vehicle speaks again, the jump of its own clock with the frames inside it missing
-(found on its return).  Its agent stops deciding and nobody waits for it.  Heard
-again armed and in time, it is re-synchronised (its agent
+Links: one rule, in vehicle time (:mod:`mavsearch.fly.loss`): a searching
+vehicle whose news is more than ``link_timeout_s`` behind the swarm's (silent,
+or heard late: its clock or its link behind) is lost, measured as it happens or,
+with every link silent, on its return.  Its agent stops deciding and nobody
+waits for it.  Heard again armed and in time, it is re-synchronised (its agent
 re-anchored on its reported cell) and rejoins with the next frame; heard again
 after a reboot (its boot clock went backwards) or disarmed, it is relaunched
 (:func:`mavsearch.fly.recovery.relaunch`) or reported failed.  When no vehicle
@@ -86,6 +81,7 @@ from mavsearch.fly.launch import (
     run_in,
 )
 from mavsearch.fly.link import Endpoint, LinkHub, VehicleLink, check_distinct_systems, mavlink
+from mavsearch.fly.loss import ALL_SILENT_WALL_S, LATE, LINK_FLOOR_WALL_S, LossRule, Verdict
 from mavsearch.fly.radio import EXCHANGES  # registers the mesh exchange
 from mavsearch.geo import GridGeo, distance_m, footprint_cells
 from mavsearch.protocol import CameraFrame
@@ -100,20 +96,8 @@ NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: say so
 # A vehicle silent this many steps of wall time ends the wait for its frame, and does
 # not fly the step without one (heard within it, it does).
 SILENT_STEPS = 0.5
-LINK_FLOOR_WALL_S = 1.0  # a vehicle is never lost after less wall time than this behind
-# Why a vehicle was lost (the ``reason`` of its ``lost`` link event; the rule is one).
-SILENT = "silent"  # nothing heard from it for most of the time it was behind
-LATE = "late"  # heard, but what it says is old on the swarm's clock (its clock or link late)
-# When the rule found it (``found``): while it was behind, or once it spoke again (every
-# link silent: no clock said time went by until its own did).
-FOUND_LIVE, FOUND_ON_RETURN = "while behind", "on its return"
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
 LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
-# Wall seconds a silence must last before it counts when no other vehicle is heard either:
-# then nobody's clock measures it (lockstep SITLs on a starved machine stop their clocks;
-# a starved ground station reads every link late), so only a long silence is a loss.
-# 10 s: PX4's own data-link loss time (COM_DL_LOSS_T).
-ALL_SILENT_WALL_S = 10.0
 # A mode change this long (vehicle time, at least MODE_OURS_FLOOR_WALL_S) after a mode
 # command of ours is ours; any other is someone else's (another ground station, its
 # pilot, or the autopilot itself).
@@ -231,10 +215,7 @@ class Runner:
         self.k = -1
         self.mission_t0: float | None = None  # swarm time of frame 0
         self.swarm = SwarmClock.of(len(sc.vehicles))  # one clock for the whole swarm
-        # Each vehicle's own clock at one wall instant, the cameras' start: the news it
-        # sent since is comparable across vehicles (boot times cancel out, and so do the
-        # cameras' own start offsets, which a base taken from its first frame would keep).
-        self._clock_base: list[float] = [0.0] * len(sc.vehicles)
+        self.loss = LossRule.of(options.link_timeout_s, len(sc.vehicles))  # who is lost
         self._wall0 = time.monotonic()
         self._tasks: list[asyncio.Task[None]] = []
         self.internal_error: str | None = None  # a background task failed (_background)
@@ -293,11 +274,9 @@ class Runner:
         return feed
 
     def _silence_listener(self, craft: Craft) -> Callable[[object], None]:
-        """Positions of a searching vehicle more than ``link_timeout_s`` of its own time
-        and LINK_FLOOR_WALL_S of wall time apart: a silence the link watcher may not
-        have called a loss (every link silent at once: no other vehicle's clock says
-        time went by, and below ALL_SILENT_WALL_S nothing else does).  Kept on the
-        craft (``silence``) for the step loop to judge (:meth:`_judge_silence`)."""
+        """Gaps in a searching vehicle's positions, for the loss rule to judge on its
+        return (:meth:`LossRule.gap`): every link silent at once, no other vehicle's
+        clock says time went by, and below ALL_SILENT_WALL_S nothing else does."""
         prev: list[tuple[float, float]] = []  # (vehicle time, wall time) of the last position
 
         def feed(msg: object) -> None:
@@ -311,32 +290,8 @@ class Runner:
             if last is None or t < last[0] or craft.status != SEARCHING or \
                     craft.mission_t0_s is None:
                 return
-            if self._over_limit(t - last[0], wall - last[1]):
-                craft.silence = (last[0], t)
+            self.loss.gap(craft, last, (t, wall))
         return feed
-
-    def _judge_silence(self, c: Craft, frame: CameraFrame) -> None:
-        """A searching craft's silence (``c.silence``), once its frame is past it: lost
-        and back if frames of steps inside it never came (its link was cut: the camera
-        repeats a frame until acknowledged, so loss alone leaves none missing), else
-        nothing (a vehicle process that stalled sends every frame that fell due late)."""
-        if c.silence is None or c.mission_t0_s is None:
-            return
-        last_s, back_s = c.silence
-        t0, step_s = c.mission_t0_s, self.scenario.step_s
-        if frame.time_boot_ms / 1000.0 < back_s:
-            return  # frames from before its return: judged later
-        c.silence = None
-        inside = range(math.floor((last_s - t0) / step_s) + 1,
-                       math.ceil((back_s - t0) / step_s))
-        missing = [n for n in inside if n not in c.frames]
-        if not missing:
-            return
-        # Its news stopped at last_s while its own clock (and so the swarm's) ran on to
-        # back_s: the one rule, applied once it could be measured.
-        self._lose(c, SILENT, FOUND_ON_RETURN, behind_s=back_s - last_s, last_s=last_s,
-                   since_step=missing[0], frames_missing=len(missing))
-        self._resync(c, heard_s=back_s)
 
     def vehicle_timeout(self, vehicle_s: float, floor_wall_s: float = LINK_FLOOR_WALL_S) -> float:
         """Wall seconds standing for ``vehicle_s`` of vehicle time, at least the floor."""
@@ -564,11 +519,7 @@ class Runner:
         # Retried in vehicle time; a lost ACK followed by frames is a started camera.
         results = await asyncio.gather(*(recovery.start_camera(c, step_s) for c in self.crafts),
                                        return_exceptions=True)
-        now = time.monotonic()
-        self._clock_base = [self.swarm.clocks[c.index].at(now) if self.swarm.clocks[c.index].known
-                            else c.link.vehicle_time_s for c in self.crafts]
-        for c in self.crafts:
-            c.in_time_wall = now  # how long it has been behind runs from the search's start
+        self.loss.start(self.crafts, self.swarm, time.monotonic())  # news counts from here
         # fly takes frames only over MAVLink: a vehicle without our camera (a
         # third-party autopilot) gets it as a payload (sim-autopilot --attach).
         refused = [c for c, res in zip(self.crafts, results, strict=True)
@@ -617,11 +568,16 @@ class Runner:
             self._last_step = (time.monotonic(), t_s)
             for c in self.crafts:
                 f = frames.get(c.index)
-                if c.status == LOST and f is not None and c.armed and \
-                        f.time_boot_ms / 1000.0 > c.lost_vehicle_s and self._in_time(c):
+                if f is None:
+                    continue
+                frame_s = f.time_boot_ms / 1000.0
+                if c.status == LOST and c.armed and frame_s > c.lost_vehicle_s and \
+                        self._in_time(c):
                     self._resync(c)  # a frame newer than the loss, in time: it is back
-                elif c.status == SEARCHING and f is not None:
-                    self._judge_silence(c, f)
+                elif c.status == SEARCHING and \
+                        (verdict := self.loss.on_return(c, frame_s, sc.step_s)) is not None:
+                    self._lose(c, verdict)  # lost while every link was silent, and back
+                    self._resync(c, heard_s=verdict.back_s)
             # Who flew step k is who sent frame k: a vehicle given up on since (fly ran
             # behind the vehicles' clock) still flew the steps whose frames are in.  So
             # did a searching vehicle, armed, whose frame k is late or lost but which is
@@ -807,9 +763,8 @@ class Runner:
     # ------------------------------------------------------------------ links
 
     async def _watch_links(self) -> None:
-        """The one loss rule, applied as it happens (module docstring): lost when its news
-        is link_timeout_s of vehicle time behind the swarm's; heard again in time: rejoined
-        if armed and on the same boot, else relaunched."""
+        """The loss rule as it happens (:mod:`mavsearch.fly.loss`); heard again in time:
+        rejoined if armed and on the same boot, else relaunched."""
         last = time.monotonic()
         while True:
             await asyncio.sleep(0.05)
@@ -835,64 +790,33 @@ class Runner:
                     continue
                 if starved:
                     continue
-                silent = c.link.silent_for()
-                behind = self._behind_s(c, timeout)
-                if behind <= self.opt.link_timeout_s:
-                    # In time as of its last message: how long it is behind runs from there.
-                    c.in_time_wall = max(c.in_time_wall, now - silent)
-                    if c.status == LOST and heard_since_lost and \
-                            c.link.vehicle_time_s > c.lost_vehicle_s:
-                        self._resync(c)  # newer than anything before we gave it up: back
-                elif c.status == SEARCHING and self._over_limit(behind, now - c.in_time_wall):
-                    # Silent for most of the time it has been behind, or heard but late.
-                    reason = SILENT if silent > 0.5 * (now - c.in_time_wall) else LATE
-                    self._lose(c, reason, FOUND_LIVE, behind_s=behind,
-                               last_s=c.link.vehicle_time_s, since_step=self.k,
-                               silent_s=round(silent, 2))
-
-    def _over_limit(self, behind_s: float, behind_wall_s: float) -> bool:
-        """The loss rule's threshold: news more than ``link_timeout_s`` of vehicle time
-        behind the swarm's, for more than LINK_FLOOR_WALL_S of wall time (a very fast
-        emulator is not judged on scheduling noise)."""
-        return behind_s > self.opt.link_timeout_s and behind_wall_s > LINK_FLOOR_WALL_S
-
-    def _lose(self, c: Craft, reason: str, found: str, *, behind_s: float, last_s: float,
-              since_step: int, **facts: object) -> None:
-        """Lost by the one rule: its news (``last_s``, its clock) ``behind_s`` vehicle
-        seconds behind the swarm's; ``reason`` SILENT or LATE, ``found`` when."""
-        c.status = LOST
-        c.lost_count += 1
-        c.lost_since_step = since_step
-        c.lost_wall = time.monotonic()
-        c.lost_vehicle_s = last_s
-        self.event("lost", c, reason=reason, found=found, behind_vehicle_s=round(behind_s, 1),
-                   mission_s=self._mission_s(c, last_s), **facts)
-        if reason == LATE:
-            self.note(f"vehicle {c.number} ({c.link.url}) is heard, but {behind_s:.1f} s of "
-                      "vehicle time behind the swarm (its clock or its link is late): "
-                      "treated as lost")
+                in_time, verdict = self.loss.judge(c, self.crafts, now, timeout,
+                                                   self.speed_factor, self.k)
+                if verdict is not None:
+                    self._lose(c, verdict)
+                elif in_time and c.status == LOST and heard_since_lost and \
+                        c.link.vehicle_time_s > c.lost_vehicle_s:
+                    self._resync(c)  # newer than anything before we gave it up: back
 
     def _in_time(self, c: Craft) -> bool:
-        """Its news is no more than link_timeout_s of vehicle time behind the swarm's."""
         timeout = self.vehicle_timeout(self.opt.link_timeout_s)
-        return self._behind_s(c, timeout) <= self.opt.link_timeout_s
+        return self.loss.in_time(c, self.crafts, timeout, self.speed_factor)
 
-    def _behind_s(self, c: Craft, timeout_wall: float) -> float:
-        """Vehicle seconds the craft's news is behind the swarm's: behind the freshest
-        other searching vehicle's heard within ``timeout_wall`` (so a ground station
-        that reads late reads everyone late, and judges no one), or, with no one else
-        heard, its wall-clock silence at the measured speed once it has lasted
-        :data:`ALL_SILENT_WALL_S` (before that, no clock says time went by)."""
-        others = [o for o in self.crafts if o is not c and o.status == SEARCHING
-                  and o.link.silent_for() <= timeout_wall]
-        if not others:
-            silent = c.link.silent_for()
-            return silent * self.speed_factor if silent >= ALL_SILENT_WALL_S else 0.0
-        return max(self._news_s(o) for o in others) - self._news_s(c)
-
-    def _news_s(self, c: Craft) -> float:
-        """Vehicle seconds from the cameras' start to ``c``'s last message, on its clock."""
-        return c.link.vehicle_time_s - self._clock_base[c.index]
+    def _lose(self, c: Craft, v: Verdict) -> None:
+        """Lost by the loss rule (:class:`~mavsearch.fly.loss.Verdict`): said in a link
+        event and, for a vehicle heard but late, a note."""
+        c.status = LOST
+        c.lost_count += 1
+        c.lost_since_step = v.since_step
+        c.lost_wall = time.monotonic()
+        c.lost_vehicle_s = v.last_s
+        self.event("lost", c, reason=v.reason, found=v.found,
+                   behind_vehicle_s=round(v.behind_s, 1), mission_s=self._mission_s(c, v.last_s),
+                   **v.facts)
+        if v.reason == LATE:
+            self.note(f"vehicle {c.number} ({c.link.url}) is heard, but {v.behind_s:.1f} s of "
+                      "vehicle time behind the swarm (its clock or its link is late): "
+                      "treated as lost")
 
     def pause_dispatch(self, c: Craft) -> None:
         """No more plans to this craft, and the upload in flight abandoned (a relaunch
@@ -910,9 +834,7 @@ class Runner:
     def rejoin(self, c: Craft, first_step: int) -> None:
         """A relaunched craft searches again from the step of its first frame.  Its clock
         restarted with its reboot: its news is taken to be in time now, with the swarm's."""
-        others = [self._news_s(o) for o in self.crafts if o is not c and o.status == SEARCHING]
-        self._clock_base[c.index] = c.link.vehicle_time_s - (max(others) if others
-                                                             else self.mission_now())
+        self.loss.rebase(c, self.crafts, self.mission_now())
         self._resync(c, event=False)
         self.resume_dispatch(c)
 

@@ -225,16 +225,17 @@ def _lost_and_back_events(records: list[dict[str, Any]], vehicle: int) -> list[d
 def test_link_cut_vehicle_is_lost_then_rejoins(
         lost_and_back: tuple[dict[str, Any], list[dict[str, Any]]]) -> None:
     summary, records = lost_and_back
-    assert summary["steps"] == 60
+    print("link events", summary["fly"]["link_events"])  # shown when it fails
+    assert summary["steps"] == 60, summary["end_reason"]
     events = _lost_and_back_events(records, 2)
-    assert [e["event"] for e in events][:2] == ["lost", "rejoined"]
+    assert [e["event"] for e in events][:2] == ["lost", "rejoined"], events
     lost, back = events[0], events[1]
     lost_at, back_at = lost["step"], back["step"]
     assert 19 <= lost_at <= 33 and lost_at < back_at <= 45
     # Silent: last heard at the cut, on its own clock; heard again after it.
     assert lost["reason"] == "silent" and 100.0 - 3.0 <= lost["mission_s"] <= 100.5
     assert back["mission_s"] >= 160.0 - 0.5
-    assert summary["failures"] == [] and summary["alive_end"] == 3
+    assert summary["failures"] == [] and summary["alive_end"] == 3, summary["fly"]["link_events"]
     dec = decisions(records)
     assert not any((k, 2) in dec for k in range(lost_at + 1, back_at))
     assert any((k, 2) in dec for k in range(back_at, 60))  # it searches again
@@ -255,9 +256,10 @@ def test_a_vehicle_heard_late_is_lost_by_the_same_rule_then_rejoins(
     vehicle time: the same at every speed-up): its news is behind the swarm's by more than
     --link-timeout, so it is lost as a silent one is, and back when it is in time again."""
     summary, records = lost_and_back
+    print("link events", summary["fly"]["link_events"])  # shown when it fails
     assert summary["steps"] == 60 and summary["end_reason"] == "completed"
     events = _lost_and_back_events(records, 3)
-    assert [e["event"] for e in events][:2] == ["lost", "rejoined"]
+    assert [e["event"] for e in events][:2] == ["lost", "rejoined"], events
     lost, back = events[0], events[1]
     # Far behind (8 s against the link timeout), yet heard all along: late, not silent.
     assert lost["reason"] == "late" and lost["behind_vehicle_s"] > 4.0 > LINK_TIMEOUT_S
@@ -280,7 +282,8 @@ def test_a_camera_started_late_is_not_a_vehicle_behind(
     the 0.5 s link timeout, from step 0.  Counted from its clock at the cameras' start,
     it is in time: never lost, and it never waited for the others' losses."""
     summary, records = lost_and_back
-    assert not _lost_and_back_events(records, 1)
+    print("link events", summary["fly"]["link_events"])  # shown when it fails
+    assert not _lost_and_back_events(records, 1), summary["fly"]["link_events"]
     assert summary["fly"]["vehicles"][0]["lost"] == 0
     # Nobody lost before the faults began at step 20.
     assert all(e["step"] >= 19 for v in (2, 3) for e in _lost_and_back_events(records, v))
