@@ -21,6 +21,10 @@ import numpy as np
 
 WINDOW = 256  # samples per fit
 REFIT = 8  # refit every this many samples (positions come at 5 Hz of vehicle time)
+# ... and at most this often in wall seconds: at 200x positions come at 1000 Hz a
+# vehicle, and a fit per 8 of them was a tenth of fly's CPU; the rate does not change
+# within a step (the offset still follows every sample between fits).
+REFIT_WALL_S = 0.05
 MIN_SPAN_S = 0.2  # wall seconds of samples before a rate is fitted
 
 
@@ -30,6 +34,7 @@ class VehicleClock:
     rate: float = 1.0  # vehicle seconds per wall second
     offset: float = 0.0  # vehicle time at wall 0
     _fed: int = 0
+    _fitted_wall: float = -float("inf")  # wall time of the last fit
 
     def feed(self, wall: float, vehicle: float) -> None:
         if self.samples and vehicle < self.samples[-1][1] - 60.0:
@@ -37,9 +42,11 @@ class VehicleClock:
             self._fed = 0
         self.samples.append((wall, vehicle))
         self._fed += 1
-        if self._fed % REFIT and len(self.samples) > 1:
+        if (self._fed % REFIT or wall - self._fitted_wall < REFIT_WALL_S) and \
+                len(self.samples) > 1:
             self.offset = max(self.offset, vehicle - self.rate * wall)  # between refits
             return
+        self._fitted_wall = wall
         w = np.array([s[0] for s in self.samples])
         v = np.array([s[1] for s in self.samples])
         if w[-1] - w[0] >= MIN_SPAN_S:
