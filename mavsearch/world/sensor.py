@@ -62,6 +62,18 @@ def observe(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicle: int, ste
     return observe_all(truth, sensor, seed, np.array([vehicle]), step, cells, inside)[0]
 
 
+def _entropy(seed: int, step: int, vehicle: int) -> np.ndarray | list[int]:
+    """The entropy [seed, 1, step, vehicle] of a vehicle's stream (module doc).
+
+    Numbers below 2**32 are one 32-bit word each in SeedSequence, so a uint32 array
+    of them is the same entropy, the same stream, and skips the per-number
+    conversion of a list (a third of a generator's making); larger ones as a list.
+    """
+    if 0 <= seed < 2**32 and 0 <= step < 2**32 and 0 <= vehicle < 2**32:
+        return np.array([seed, 1, step, vehicle], dtype=np.uint32)
+    return [seed, 1, step, vehicle]
+
+
 def observe_all(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicles: np.ndarray,
                 step: int, cells: np.ndarray, inside: np.ndarray) -> list[Observation]:
     """Readings of 1-based ``vehicles`` (n,) at step ``step``: vehicle i looks at
@@ -76,7 +88,7 @@ def observe_all(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicles: np.
     # Each vehicle's own stream, one uniform per cell it looks at, in order (module doc).
     u = np.empty(inside.shape) if whole else np.ones(inside.shape)
     for i, v in enumerate(vehicles.tolist()):
-        rng = np.random.default_rng([int(seed), 1, int(step), v])
+        rng = np.random.default_rng(_entropy(int(seed), int(step), v))
         if whole:
             rng.random(out=u[i])
         else:

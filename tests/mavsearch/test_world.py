@@ -203,3 +203,14 @@ def test_every_vehicle_at_once_is_each_vehicle_alone_bit_for_bit(radius: int) ->
             assert np.array_equal(one.detected, obs.detected)
             assert np.array_equal(one.target_ids, obs.target_ids)
     assert any(len(o.target_ids) for o in got)  # targets were seen: the hit path ran
+
+
+def test_a_vehicles_stream_is_seeded_by_seed_1_step_vehicle() -> None:
+    """The sensor's generator (its uint32 entropy below 2**32, a list above) is
+    default_rng([seed, 1, step, vehicle]), the stream the module promises."""
+    from mavsearch.world.sensor import _entropy
+
+    for seed, step, vehicle in ((0, 0, 1), (11, 599, 64), (2**32 - 1, 7, 3), (2**40 + 5, 7, 3)):
+        want = np.random.default_rng([seed, 1, step, vehicle]).random(9)
+        got = np.random.default_rng(_entropy(seed, step, vehicle)).random(9)
+        assert np.array_equal(want, got)
