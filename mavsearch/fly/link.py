@@ -372,10 +372,10 @@ class PushAhead:
 
     Pushed items help only if they arrive in order: the vehicle takes the item it
     expects next and drops the rest (PX4, our emulator; ArduPilot answers
-    INVALID_SEQUENCE).  So the whole mission is pushed while uploads show no pushed
-    item asked for again (lost, or reordered by a jittery link); after one that does,
-    the link pushes one item ahead, and tries the whole mission again after
-    :data:`PUSH_RETRY_UPLOADS` clean uploads."""
+    INVALID_SEQUENCE).  So the whole mission is pushed while uploads succeed at their
+    first try; after one that had to restart (items lost or reordered beyond what the
+    upload's own fallback mends), the link pushes one item ahead, and tries the whole
+    mission again after :data:`PUSH_RETRY_UPLOADS` uploads done at their first try."""
 
     whole: bool = True
     clean: int = 0

@@ -33,10 +33,10 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
   request for an item already pushed with nothing (its copy is on its way): one
   round trip for the whole mission, which at 200x is what keeps a plan within its
   step.  This holds while the link delivers in order; once a pushed item is asked
-  for again (lost, or dropped as out of order by a jittery link) the upload falls
-  back to answering each first request with its item and the next one (a round
-  trip saved per item), and so does the link for the next uploads
-  (:class:`~mavsearch.fly.link.PushAhead`);
+  for again (lost, dropped as out of order by a jittery link, or only late) the
+  upload falls back to answering each first request with its item and the next one
+  (a round trip saved per item), and after an upload that had to restart so does
+  the link for its next uploads (:class:`~mavsearch.fly.link.PushAhead`);
   the link's round-trip time (:class:`~mavsearch.fly.link.RoundTrip`, measured
   on these requests) bounds the nudges from below, so that half a second of
   latency each way does not turn them into a storm of repeated counts, each
@@ -358,10 +358,13 @@ async def upload_mission(
                 send(up.count())  # the vehicle re-requests items by itself
             resent += up.repeated
             if up.outcome == ACCEPTED:
-                # Clean: nothing pushed was asked for again (pushing one ahead: nothing
-                # asked twice); only then may the link push whole missions again.
-                link.push_ahead.report(attempt == 1 and not up.fell_back
-                                       and (up.whole or up.repeated == 0))
+                # Clean: done in one try.  A pushed item asked for again is not enough to
+                # stop whole pushes on the link: on a loaded machine the vehicle's own
+                # re-request (a quarter second of its time, 1.25 ms of wall time at 200x)
+                # comes before our push is read, in order all the same; this upload fell
+                # back, the next pushes whole again.  Only an upload that had to restart
+                # (lost or reordered beyond repair) sets the link pushing one ahead.
+                link.push_ahead.report(attempt == 1)
                 return UploadResult(len(items), attempt, resent)
             if up.outcome == REJECTED:
                 raise MissionRejected(f"the vehicle refused the mission: MISSION_ACK {up.why}")
