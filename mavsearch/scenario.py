@@ -145,6 +145,7 @@ class PlannerSpec:
     target_map: str = "posterior"    # what J1/J3 sum, see TARGET_MAPS
     lookahead_weight: float = 0.0    # weight of the look-ahead value (0: none)
     lookahead_cells: float = 4.0     # its reach, the Gaussian's sigma in cells
+    share_split: str = "voronoi"     # how UAVs split the area into shares, see SHARE_SPLITS
 
     def with_algorithm(self, algorithm: str) -> PlannerSpec:
         """This spec with every search choice of ``algorithm`` (weights etc. kept)."""
@@ -155,7 +156,8 @@ class PlannerSpec:
                        span_floors=tuple(base["span_floors"]), j4_reach_m=base["j4_reach_m"],
                        tie_break=base["tie_break"], target_map=base["target_map"],
                        lookahead_weight=base["lookahead_weight"],
-                       lookahead_cells=base["lookahead_cells"])
+                       lookahead_cells=base["lookahead_cells"],
+                       share_split=base["share_split"])
 
 
 @dataclass(frozen=True)
@@ -522,10 +524,10 @@ def _weights(r: _Reader, key: str, n: int, default: list[float]) -> tuple[float,
 PLANNER_ALGORITHMS: dict[str, dict[str, Any]] = {
     "paper": {"horizon": 3, "span_floors": [0.0, 0.0, 0.0, 1.0], "j4_reach_m": math.inf,
               "tie_break": "order", "target_map": "posterior", "lookahead_weight": 0.0,
-              "lookahead_cells": 4.0},
+              "lookahead_cells": 4.0, "share_split": "voronoi"},
     "improved": {"horizon": 3, "span_floors": [0.25, 0.25, 0.05, 1.0], "j4_reach_m": 5000.0,
                  "tie_break": "unsearched", "target_map": "posterior", "lookahead_weight": 0.0,
-                 "lookahead_cells": 4.0},
+                 "lookahead_cells": 4.0, "share_split": "voronoi"},
 }
 DEFAULT_ALGORITHM = "improved"
 # order: the solver's table order (fewest turns); random: seeded, uniform among
@@ -535,6 +537,13 @@ TIE_BREAKS = ("order", "random", "unsearched")
 # posterior: the paper's p (Eq. 15 with the Bayesian update); undetected: the
 # probability of a target nobody has detected yet (mavsearch/core/undetected.py).
 TARGET_MAPS = ("posterior", "undetected")
+# How a UAV cuts its share of the area (the unsearched tie-break's and the
+# look-ahead's): voronoi, the cells nearer to it than to the neighbours heard
+# lately (all of them when nobody was heard); tiles, the same within its own tile
+# and the heard neighbours' tiles of the split every UAV computes alike from the
+# mission (mavsearch/core/tiles.py); tiles-solo, its own tile only while it
+# heard nobody.
+SHARE_SPLITS = ("voronoi", "tiles", "tiles-solo")
 
 
 def _planner(r: _Reader) -> PlannerSpec:
@@ -553,6 +562,7 @@ def _planner(r: _Reader) -> PlannerSpec:
         lookahead_weight=r.number("lookahead_weight", base["lookahead_weight"], lo=0.0),
         lookahead_cells=r.number("lookahead_cells", base["lookahead_cells"], lo=0.0,
                                  lo_open=True),
+        share_split=r.string("share_split", base["share_split"], choices=SHARE_SPLITS),
         horizon=r.integer("horizon", base["horizon"], lo=1, hi=12),
         eta=r.number("eta", 0.5, lo=0.0, hi=1.0),
         autonomous_weights=_weights(r, "autonomous_weights", 3, [0.3, 0.3, 0.4]),  # type: ignore[arg-type]

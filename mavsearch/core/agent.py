@@ -30,6 +30,7 @@ from mavsearch.core.maps import BeliefMaps
 from mavsearch.core.objective import HorizonProblem, reach_cells
 from mavsearch.core.policies import POLICIES as POLICY_TABLE
 from mavsearch.core.priors import prior_model
+from mavsearch.core.tiles import index_tiles
 from mavsearch.core.undetected import UndetectedMass
 from mavsearch.scenario import Scenario
 
@@ -156,6 +157,11 @@ class Agent:
         # generator so that switching it on leaves the tie-breaks' draws alone.
         self.undetected = (UndetectedMass(scenario, np.random.default_rng([seed, 5, index]))
                            if scenario.planner.target_map == "undetected" else None)
+        # share_split "tiles"/"tiles-solo": the radio-free split (core/tiles.py).
+        self._owner: np.ndarray | None = None
+        if scenario.planner.share_split != "voronoi":
+            self._owner = _tiles(area.width, area.height,
+                                 tuple((v.start[0], v.start[1]) for v in scenario.vehicles))
         self.step = 0
         self.fusions = 0
         self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
@@ -349,13 +355,15 @@ class Agent:
         (late in a mission, few cells left) the whole map is computed instead.
         """
         counts = self.maps.counts
-        recent = [c for k, c in self._last_seen.values()
-                  if self.step - k <= FRONTIER_MEMORY_STEPS]
+        heard = self._recent()
+        recent = list(heard.values())
         qx, qy = np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64)
         w, h = counts.shape
         limit = max(w * h // 16, 256)
-        for own in ((True, False) if recent else (False,)):
-            d = self._nearest(counts, recent if own else [], qx, qy, limit)
+        tile = self._tiles_of(heard)
+        for own in ((True, False) if recent or tile is not None else (False,)):
+            d = self._nearest(counts, recent if own else [], qx, qy, limit,
+                              tile if own else None)
             if d is None:
                 full = self._frontier()
                 return None if full is None else full[qx, qy]
@@ -364,10 +372,12 @@ class Agent:
         return None  # the whole grid searched: no unsearched cell
 
     def _nearest(self, counts: np.ndarray, recent: list[tuple[int, int]], qx: np.ndarray,
-                 qy: np.ndarray, limit: int) -> np.ndarray | None:
+                 qy: np.ndarray, limit: int,
+                 tile: np.ndarray | None = None) -> np.ndarray | None:
         """Distances from the cells (qx, qy) to the nearest unsearched cell (count 0) that
-        is nearer to this UAV than to every ``recent`` cell (any, when none): empty when
-        there is no such cell, None when the square would exceed ``limit`` cells."""
+        is nearer to this UAV than to every ``recent`` cell (any, when none) and, with
+        ``tile``, in it: empty when there is no such cell, None when the square would
+        exceed ``limit`` cells."""
         w, h = counts.shape
         lx, hx, ly, hy = int(qx.min()), int(qx.max()), int(qy.min()), int(qy.max())
         r = 1
@@ -384,6 +394,8 @@ class Agent:
                 mine = np.hypot(gx - self.state.x, gy - self.state.y)
                 other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
                 cand = cand & (mine <= other)
+            if tile is not None:
+                cand = cand & tile[x0:x1, y0:y1]
             whole = x0 == 0 and y0 == 0 and x1 == w and y1 == h
             cx, cy = np.nonzero(cand)
             if not len(cx):
@@ -426,17 +438,42 @@ class Agent:
             gain = np.where(share, gain, 0.0)
         return pl.lookahead_weight * gaussian_filter(gain, pl.lookahead_cells, mode="constant")
 
-    def _share(self) -> np.ndarray | None:
-        """(W, H) the cells nearer to this UAV than to any neighbour heard lately; None: all."""
-        recent = [c for k, c in self._last_seen.values()
-                  if self.step - k <= FRONTIER_MEMORY_STEPS]
-        if not recent:
+    def _recent(self) -> dict[int, tuple[int, int]]:
+        """Neighbour index -> its cell when last heard, for those heard lately."""
+        return {i: c for i, (k, c) in self._last_seen.items()
+                if self.step - k <= FRONTIER_MEMORY_STEPS}
+
+    def _tiles_of(self, heard: dict[int, tuple[int, int]]) -> np.ndarray | None:
+        """(W, H) the tiles a share is cut from (``share_split``); None: the whole area.
+
+        ``tiles``: this UAV's tile and the tiles of the neighbours heard lately
+        (the others' tiles are left to them); ``tiles-solo``: its own tile
+        while it heard nobody, the whole area once it hears anyone.
+        """
+        split = self.scenario.planner.share_split
+        if self._owner is None or (split == "tiles-solo" and heard):
             return None
+        if not heard:
+            return self._owner == self.index
+        return np.isin(self._owner, [self.index, *heard])
+
+    def _share(self) -> np.ndarray | None:
+        """(W, H) this UAV's share of the area; None: all of it.
+
+        The cells nearer to it than to any neighbour heard lately (a Voronoi
+        split), within the tiles of :meth:`_tiles_of` when ``share_split``
+        asks for tiles.
+        """
+        heard = self._recent()
+        tiles = self._tiles_of(heard)
+        if not heard:
+            return tiles
         w, h = self.maps.shape
         gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
         mine = np.hypot(gx - self.state.x, gy - self.state.y)
-        other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
-        return mine <= other
+        other = np.min([np.hypot(gx - x, gy - y) for x, y in heard.values()], axis=0)
+        near = mine <= other
+        return near if tiles is None else near & tiles
 
     def _frontier(self) -> np.ndarray | None:
         """(W, H) distance in cells to the nearest unsearched cell this UAV should take.
@@ -444,8 +481,9 @@ class Agent:
         Unsearched: no observation known to this agent.  "Should take": the
         unsearched cells nearer to it than to where any neighbour was last
         heard (within :data:`FRONTIER_MEMORY_STEPS`): a Voronoi split, so two
-        UAVs do not head for the same hole; all unsearched cells when its own
-        share has none.
+        UAVs do not head for the same hole (within the tiles of
+        :meth:`_tiles_of` with ``share_split`` tiles); all unsearched cells
+        when its own share has none.
         """
         free = self.maps.counts == 0
         if not free.any():
@@ -536,6 +574,17 @@ def _plan_array(plans: list[tuple[tuple[int, int], ...] | None] | None,
 
 
 _VIABLE: dict[tuple[int, int, int], np.ndarray] = {}
+_TILES: dict[tuple[int, int, tuple[tuple[int, int], ...]], np.ndarray] = {}
+
+
+def _tiles(width: int, height: int, starts: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """core/tiles.index_tiles, once per mission (every agent of a swarm asks for it)."""
+    key = (width, height, starts)
+    if key not in _TILES:
+        t = index_tiles(width, height, list(starts))
+        t.setflags(write=False)
+        _TILES[key] = t
+    return _TILES[key]
 
 
 def _viable(width: int, height: int, m: int) -> np.ndarray:

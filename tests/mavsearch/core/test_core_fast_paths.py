@@ -125,12 +125,13 @@ def test_the_window_maps_are_the_full_maps_where_the_horizon_looks() -> None:
         assert np.array_equal(psi[near], a.psi_map()[near])
 
 
+@pytest.mark.parametrize("split", ["voronoi", "tiles", "tiles-solo"])
 @pytest.mark.parametrize("shape", [(40, 30), (120, 90), (64, 9)])
-def test_frontier_at_cells_equals_the_frontier_map(shape: tuple[int, int]) -> None:
+def test_frontier_at_cells_equals_the_frontier_map(shape: tuple[int, int], split: str) -> None:
     w, h = shape
     sc = make_scenario(area={"width": w, "height": h},
                        vehicles=[{"start": [i, 0], "heading_deg": 90, "speed_mps": 29.0}
-                                 for i in range(4)])
+                                 for i in range(4)], planner={"share_split": split})
     a = Agent(0, sc)
     rng = np.random.default_rng(w)
     for trial in range(40):
@@ -141,6 +142,8 @@ def test_frontier_at_cells_equals_the_frontier_map(shape: tuple[int, int]) -> No
         a._last_seen = {i: (int(rng.integers(30, 101)),
                             (int(rng.integers(0, w)), int(rng.integers(0, h))))
                         for i in range(1, int(rng.integers(1, 4)))}
+        if trial % 3 == 0:  # nobody heard: the whole area, or this UAV's tile only
+            a._last_seen = {}
         xs = np.clip(a.state.x + rng.integers(-3, 4, 20), 0, w - 1)
         ys = np.clip(a.state.y + rng.integers(-3, 4, 20), 0, h - 1)
         full = a._frontier()

@@ -24,7 +24,7 @@ def test_paper_setting_is_the_papers_algorithm() -> None:
     pl = make_scenario(planner={"algorithm": "paper"}).planner
     assert (pl.horizon, pl.span_floors, pl.j4_reach_m, pl.tie_break) == (
         3, (0.0, 0.0, 0.0, 1.0), math.inf, "order")
-    assert (pl.target_map, pl.lookahead_weight) == ("posterior", 0.0)
+    assert (pl.target_map, pl.lookahead_weight, pl.share_split) == ("posterior", 0.0, "voronoi")
 
 
 def test_improved_is_the_default_and_keys_override_it() -> None:
@@ -51,6 +51,7 @@ def test_improved_is_the_default_and_keys_override_it() -> None:
     ("target_map", "best", "planner.target_map"),
     ("lookahead_weight", -1.0, "planner.lookahead_weight"),
     ("lookahead_cells", 0.0, "planner.lookahead_cells"),
+    ("share_split", "hexes", "planner.share_split"),
 ])
 def test_bad_planner_choices_name_the_field(key: str, value: object, field: str) -> None:
     with pytest.raises(ScenarioError) as exc:
