@@ -539,9 +539,8 @@ class Runner:
         self.engine = SwarmEngine(sc, [c.agent for c in self.crafts], self.exchange)
         self.result.record = self.engine.record
         self._log_run()
-        if self.exchange.name == "local":
-            self.note("radio local: map sharing is gated inside the planner by the vehicles' "
-                      "reported cells and the scenario's R(t), not by a real radio")
+        if self.exchange.note:  # what flying it means, said by the exchange itself
+            self.note(self.exchange.note)
         dispatcher = Dispatcher(sc, self.geo, self.log, self.opt.dispatch, self.opt.lookahead,
                                 self.opt.area_margin_m)
         self._dispatcher = dispatcher

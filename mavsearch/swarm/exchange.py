@@ -43,6 +43,7 @@ class Delivery:
 
 class Exchange(Protocol):
     name: str
+    note: str | None  # said once at a flight's start (fly), None: nothing to say
 
     def post(self, k: int, snaps: dict[int, SharedState], cells: np.ndarray,
              alive: np.ndarray, range_m: float) -> None: ...
@@ -79,6 +80,8 @@ class LocalExchange:
     """Eq. 26-27 on cells: i hears j when both are alive and within R of each other."""
 
     name = "local"
+    note: str | None = ("radio local: map sharing is gated inside the planner by the "
+                        "vehicles' reported cells and the scenario's R(t), not by a real radio")
 
     def __init__(self, cell_m: float, **_context: Any) -> None:
         self.cell_m = cell_m
