@@ -2,7 +2,7 @@
 
     python benchmarks/bench_links.py [--n 20000] [--markdown]
 
-Prints a table of microseconds per message (one core, no I/O): the pure
+Prints a table of CPU microseconds per message (process time; one core, no I/O): the pure
 sans-IO cost that every datagram pays on top of the socket, with and without
 signing, with faults active, and the radio's relay to k receivers.
 """
@@ -33,10 +33,11 @@ KEY = bytes(range(32))
 
 
 def per_call_us(fn: Callable[[int], Any], n: int) -> float:
+    """CPU microseconds per call (process time: the machine's load is not in it)."""
     fn(min(n, 200))  # warm up
-    t = time.perf_counter()
+    t = time.process_time()
     fn(n)
-    return (time.perf_counter() - t) / n * 1e6
+    return (time.process_time() - t) / n * 1e6
 
 
 def position() -> M.MAVLink_message:
