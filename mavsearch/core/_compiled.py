@@ -29,11 +29,18 @@ _INSERTION_MAX = 32  # footprint cells per sequence up to which evaluate_free so
 
 
 @_jit
-def axis_mass(edges, mu, scale):
+def axis_mass(edges, mu, scale, twin):
+    # twin[i] < 0: row i + twin[i] may be the same component (a ring's mirror bead);
+    # where its mu and scale are the same doubles, so is every z, erf and row: copied.
     k, n = mu.shape[0], edges.shape[0]
     out = np.empty((k, n - 1))
     e = np.empty(n)
     for i in range(k):
+        d = twin[i]
+        if d < 0 and mu[i + d] == mu[i] and scale[i + d] == scale[i]:
+            for j in range(n - 1):
+                out[i, j] = out[i + d, j]
+            continue
         for j in range(n):
             z = (edges[j] - mu[i]) / scale[i]
             if z >= _SAT:

@@ -53,13 +53,18 @@ def enabled() -> bool:
     return True
 
 
-def axis_mass(edges: np.ndarray, mu: np.ndarray, scale: np.ndarray) -> np.ndarray:
+def axis_mass(edges: np.ndarray, mu: np.ndarray, scale: np.ndarray,
+              twin: np.ndarray | None = None) -> np.ndarray:
     """(k, n-1) ``0.5 * diff(erf((edges - mu_k) / scale_k))``, erf only where |z| < 6.
 
-    :func:`mavsearch.core.priors._axis_mass` with its saturation mask; call only
-    when :func:`enabled`.
+    :func:`mavsearch.core.priors._axis_mass` with its saturation mask.  ``twin`` (k,)
+    int64: for row i, -d names row i - d as maybe the same component (0: none); a row
+    whose mu and scale equal its twin's is copied from it, not evaluated again (the
+    same numbers).  Call only when :func:`enabled`.
     """
-    return _STATE["kernels"]["axis_mass"](edges, mu, scale)
+    if twin is None:
+        twin = np.zeros(len(mu), dtype=np.int64)
+    return _STATE["kernels"]["axis_mass"](edges, mu, scale, twin)
 
 
 def evaluate_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray,

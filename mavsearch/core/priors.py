@@ -91,6 +91,32 @@ def _ring_directions(k: int) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=4096)
+def _ring_twins(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """For a ring of k beads, (k,) offsets to each bead's mirror image whose centre may be
+    the same double, along x and along y (0: none; read-only, per k).
+
+    cos θ_i = cos θ_(k-1-i) and, for even k, sin θ_i = sin θ_(k/2-1-i) (mod k, the
+    other half likewise), with θ_i = (i + 0.5) 2π/k: the erf of the later of two is the
+    earlier's when their centres are the same double (:func:`kernels.axis_mass` checks).
+    """
+    i = np.arange(k)
+    tx = np.where(k - 1 - i < i, k - 1 - 2 * i, 0)
+    if k % 2:
+        ty = np.zeros(k, dtype=np.int64)
+    else:
+        j = np.where(i < k // 2, k // 2 - 1 - i, 3 * k // 2 - 1 - i)
+        ty = np.where(j < i, j - i, 0)
+    out = (tx.astype(np.int64), ty.astype(np.int64))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+_NO_TWIN = np.zeros(1, dtype=np.int64)
+_NO_TWIN.setflags(write=False)
+
+
 def _edges(area: Area) -> tuple[np.ndarray, np.ndarray]:
     return (np.arange(area.width + 1, dtype=float) * area.cell_m,
             np.arange(area.height + 1, dtype=float) * area.cell_m)
@@ -247,8 +273,14 @@ class PriorModel:
         centres = np.concatenate([cen for _, cen, _ in comps])
         # Each component's sigma, target by target (the values np.full would give).
         sigmas = np.repeat([sg for _, _, sg in comps], [len(cen) for _, cen, _ in comps])
-        mx = _axis_mass(self._ex, centres[:, 0], sigmas)
-        my = _axis_mass(self._ey, centres[:, 1], sigmas)
+        # The rings' mirror beads, whose erf is computed once (kernels.axis_mass).
+        twins = [_ring_twins(len(cen)) if len(cen) > 1 else (_NO_TWIN, _NO_TWIN)
+                 for _, cen, _ in comps]
+        scale = sigmas * _SQRT2
+        mx = kernels.axis_mass(self._ex, centres[:, 0], scale,
+                               np.concatenate([t[0] for t in twins]))
+        my = kernels.axis_mass(self._ey, centres[:, 1], scale,
+                               np.concatenate([t[1] for t in twins]))
         rows = np.zeros(len(js), dtype=np.int64)
         which = np.full(len(js), -1, dtype=np.int64)
         maps: list[np.ndarray] = []
