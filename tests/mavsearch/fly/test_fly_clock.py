@@ -29,3 +29,20 @@ def test_a_reboot_restarts_the_fit() -> None:
         swarm.feed(0, 0.1 * i, 500.0 + 0.1 * i)
     swarm.feed(0, 2.1, 0.1)  # rebooted
     assert len(swarm.clocks[0].samples) == 1 and swarm.now(2.1) == pytest.approx(0.1)
+
+
+def test_a_links_rate_is_known_after_a_twentieth_of_a_second_and_refined_after_one() -> None:
+    # At 200x connecting, take-off and the run-in take under a wall second; the waits in
+    # vehicle time (wall_for) must not run at the unmeasured rate of 1 meanwhile.
+    from mavsearch.fly.link import RATE_FIRST_SPAN_S, RATE_SPAN_S, VehicleLink, parse_url
+
+    link = VehicleLink(parse_url("udpin:127.0.0.1:9"))
+    link._measure_rate(100.0, 50.0)
+    link._measure_rate(100.0 + 0.5 * RATE_FIRST_SPAN_S, 55.0)
+    assert link.rate == 1.0  # too short a span to tell
+    link._measure_rate(100.0 + 1.2 * RATE_FIRST_SPAN_S, 50.0 + 240.0 * RATE_FIRST_SPAN_S)
+    assert link.rate == pytest.approx(200.0)
+    assert link.wall_for(5.0, 0.0) == pytest.approx(0.025)
+    # The first estimate keeps its reference: the next one spans the full second.
+    link._measure_rate(100.0 + 1.2 * RATE_SPAN_S, 50.0 + 228.0 * RATE_SPAN_S)
+    assert link.rate == pytest.approx(190.0)
