@@ -22,7 +22,7 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt, gaussian_filter
+from scipy.ndimage import distance_transform_edt, gaussian_filter, gaussian_filter1d
 
 from mavsearch.core import kernels, solvers
 from mavsearch.core.grid import DX, DY, UavState, footprint_offsets, viable_states
@@ -248,10 +248,15 @@ class Agent:
         weights = pl.interactive_weights if interactive else pl.autonomous_weights
         needs_maps = POLICY_TABLE[self.policy].needs_maps
         w, h = self.maps.shape
+        lookahead = needs_maps and pl.lookahead_weight > 0
+        # The look-ahead's Gaussian reads its reach beyond the horizon's window, no more
+        # (_terminal); with the undetected-mass map it reads the whole maps.
+        windowed = lookahead and self.undetected is None and pl.lookahead_cells > 1e-15
         if needs_maps:
-            # The look-ahead reads the whole maps; the objective only the horizon's window.
-            p, psi = (self.p_map(step), self.psi_map()) if pl.lookahead_weight > 0 \
-                else self._horizon_maps(step)
+            # The objective reads only the horizon's window.
+            p, psi = (self._horizon_maps(step, extra=self._lookahead_reach()) if windowed
+                      else (self.p_map(step), self.psi_map()) if lookahead
+                      else self._horizon_maps(step))
             if self.undetected is not None:
                 p = self._target_map(step)
         else:
@@ -275,8 +280,7 @@ class Agent:
             rng=self.rng,
             frontier_at=(self._frontier_at if needs_maps and pl.tie_break == "unsearched"
                          else None),
-            terminal=(self._terminal(p, psi, weights) if needs_maps and pl.lookahead_weight > 0
-                      else None),
+            terminal=self._terminal(p, psi, weights, windowed) if lookahead else None,
         )
         sol = POLICY_TABLE[self.policy].solve(self, problem)
         u = sol.sequence[0]
@@ -302,7 +306,8 @@ class Agent:
         self.state = decision.next_state
         self._heard.clear()
 
-    def _horizon_maps(self, step: int, full: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def _horizon_maps(self, step: int, full: bool = False,
+                      extra: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """p and psi for the decision at ``step``, computed where the horizon can look.
 
         A sequence's footprints lie within q + r cells (Chebyshev) of the UAV,
@@ -310,7 +315,8 @@ class Agent:
         :meth:`p_map` and :meth:`psi_map` there); the rest is NaN, so a read
         outside it cannot pass unnoticed.  The two arrays are this agent's
         buffers, valid until its next decision.  ``full``: the whole maps
-        (for whatever reads beyond the horizon), new arrays.
+        (for whatever reads beyond the horizon), new arrays; ``extra``: the window
+        widened by that many cells (the look-ahead's reach, :meth:`_terminal`).
         """
         if full:
             return self.p_map(step), self.psi_map()
@@ -319,7 +325,7 @@ class Agent:
             self._p_buf = np.full((w, h), np.nan)
             self._psi_buf = np.full((w, h), np.nan)
         p, psi = self._p_buf, self._psi_buf
-        reach = self.q + self.scenario.sensor.footprint_radius
+        reach = self.q + self.scenario.sensor.footprint_radius + extra
         x, y = self.state.x, self.state.y
         win = (slice(max(x - reach, 0), min(x + reach + 1, w)),
                slice(max(y - reach, 0), min(y + reach + 1, h)))
@@ -417,8 +423,13 @@ class Agent:
                 return d
             r = max(2 * r, math.ceil(float(d.max())))
 
-    def _terminal(self, p: np.ndarray, psi: np.ndarray,
-                  weights: tuple[float, ...]) -> np.ndarray:
+    def _lookahead_reach(self) -> int:
+        """How far the look-ahead's Gaussian reaches, in cells: scipy's kernel radius,
+        ``int(truncate * sigma + 0.5)`` with its default truncate of 4."""
+        return int(4.0 * float(self.scenario.planner.lookahead_cells) + 0.5)
+
+    def _terminal(self, p: np.ndarray, psi: np.ndarray, weights: tuple[float, ...],
+                  windowed: bool = False) -> np.ndarray:
         """(W, H) look-ahead value: the per-cell gain of J1..J3 (Eq. 7-9) near each cell.
 
         Each term's per-cell gain is counted in units of its span floor (the
@@ -427,23 +438,48 @@ class Agent:
         around each cell; cells beyond the area count 0.  Only the cells of
         this UAV's share (:meth:`_share`) count, so that neighbours are not
         drawn to the same gain.  Scaled by ``lookahead_weight``.
+
+        ``windowed``: p and psi are known on the horizon's window widened by the
+        Gaussian's reach (:meth:`_horizon_maps` with ``extra``); the value is computed
+        where a sequence can end (the horizon's window) and NaN elsewhere.  There it
+        is the same number as over the whole map: ``gaussian_filter`` is its two 1-D
+        passes (axis 0, then 1), each point the same sum of its reach's cells, and
+        the window holds that reach, or the area's border, where both see zeros.
         """
         pl = self.scenario.planner
         floors = [f if f > 0 else 1.0 for f in pl.span_floors[:3]]
+        if windowed:
+            w, h = self.maps.shape
+            cx, cy = self._window  # type: ignore[misc]  # set by _horizon_maps
+            v = self.q + self.scenario.sensor.footprint_radius
+            x, y = self.state.x, self.state.y
+            vx = slice(max(x - v, 0), min(x + v + 1, w))
+            vy = slice(max(y - v, 0), min(y + v + 1, h))
+            p, psi = p[cx, cy], psi[cx, cy]
         fresh = (1.0 - pl.eta) * psi
         gain = (weights[0] * p / floors[0] + weights[1] * fresh / floors[1]
                 + weights[2] * p * fresh / floors[2])
-        share = self._share()
+        share = self._share(self._window if windowed else None)
         if share is not None:
             gain = np.where(share, gain, 0.0)
-        return pl.lookahead_weight * gaussian_filter(gain, pl.lookahead_cells, mode="constant")
+        if not windowed:
+            return pl.lookahead_weight * gaussian_filter(gain, pl.lookahead_cells,
+                                                         mode="constant")
+        # The first pass only on the rows the second needs, the second only there.
+        first = gaussian_filter1d(gain, pl.lookahead_cells, axis=0, mode="constant")
+        rows = first[vx.start - cx.start:vx.stop - cx.start]
+        second = gaussian_filter1d(rows, pl.lookahead_cells, axis=1, mode="constant")
+        out = np.full((w, h), np.nan)
+        out[vx, vy] = pl.lookahead_weight * second[:, vy.start - cy.start:vy.stop - cy.start]
+        return out
 
     def _recent(self) -> dict[int, tuple[int, int]]:
         """Neighbour index -> its cell when last heard, for those heard lately."""
         return {i: c for i, (k, c) in self._last_seen.items()
                 if self.step - k <= FRONTIER_MEMORY_STEPS}
 
-    def _tiles_of(self, heard: dict[int, tuple[int, int]]) -> np.ndarray | None:
+    def _tiles_of(self, heard: dict[int, tuple[int, int]],
+                  win: tuple[slice, slice] | None = None) -> np.ndarray | None:
         """(W, H) the tiles a share is cut from (``share_split``); None: the whole area.
 
         ``tiles``: this UAV's tile and the tiles of the neighbours heard lately
@@ -453,23 +489,26 @@ class Agent:
         split = self.scenario.planner.share_split
         if self._owner is None or (split == "tiles-solo" and heard):
             return None
+        owner = self._owner if win is None else self._owner[win]  # ``win``: there only
         if not heard:
-            return self._owner == self.index
-        return np.isin(self._owner, [self.index, *heard])
+            return owner == self.index
+        return np.isin(owner, [self.index, *heard])
 
-    def _share(self) -> np.ndarray | None:
+    def _share(self, win: tuple[slice, slice] | None = None) -> np.ndarray | None:
         """(W, H) this UAV's share of the area; None: all of it.
 
         The cells nearer to it than to any neighbour heard lately (a Voronoi
         split), within the tiles of :meth:`_tiles_of` when ``share_split``
-        asks for tiles.
+        asks for tiles.  ``win``: the window (x, y slices) of it only.
         """
         heard = self._recent()
-        tiles = self._tiles_of(heard)
+        tiles = self._tiles_of(heard, win)
         if not heard:
             return tiles
         w, h = self.maps.shape
-        gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
+        xs, ys = (slice(0, w), slice(0, h)) if win is None else win
+        gx, gy = np.meshgrid(np.arange(xs.start, xs.stop), np.arange(ys.start, ys.stop),
+                             indexing="ij")
         mine = np.hypot(gx - self.state.x, gy - self.state.y)
         other = np.min([np.hypot(gx - x, gy - y) for x, y in heard.values()], axis=0)
         near = mine <= other

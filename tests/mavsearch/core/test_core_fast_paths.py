@@ -65,8 +65,13 @@ class ReferenceAgent(Agent):
         self.maps = DenseMaps.for_scenario(self.scenario)
         ReferenceAgent.made += 1
 
-    def _horizon_maps(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+    def _horizon_maps(self, step: int, full: bool = False,
+                      extra: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return self.p_map(step), self.psi_map()
+
+    def _terminal(self, p: np.ndarray, psi: np.ndarray, weights: tuple[float, ...],
+                  windowed: bool = False) -> np.ndarray:
+        return super()._terminal(p, psi, weights, False)  # the whole map's Gaussian
 
     def _frontier_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray | None:
         full = self._frontier()
@@ -123,6 +128,39 @@ def test_the_window_maps_are_the_full_maps_where_the_horizon_looks() -> None:
         assert np.array_equal(look, near) and np.array_equal(~np.isnan(psi), near)
         assert np.array_equal(p[near], a.p_map(k)[near])
         assert np.array_equal(psi[near], a.psi_map()[near])
+
+
+@pytest.mark.parametrize("split", ["voronoi", "tiles"])
+@pytest.mark.parametrize("shape", [(40, 30), (150, 110)])
+def test_the_look_ahead_in_its_window_is_the_whole_maps_one(shape: tuple[int, int],
+                                                             split: str) -> None:
+    """The look-ahead's value where a sequence can end, from p and psi on the window
+    widened by the Gaussian's reach, against the whole maps' (near the border, in the
+    middle of a grid wider than the reach, neighbours heard or not)."""
+    w, h = shape
+    sc = make_scenario(area={"width": w, "height": h},
+                       vehicles=[{"start": [i, 0], "heading_deg": 90, "speed_mps": 29.0}
+                                 for i in range(4)],
+                       planner={"algorithm": "improved", "share_split": split,
+                                "lookahead_weight": 1.0, "lookahead_cells": 6.0})
+    a = Agent(0, sc)
+    rng = np.random.default_rng(w + len(split))
+    for k in range(24):
+        cells = rng.integers(0, min(w, h), size=(40, 2))
+        a.observe(k, cells, rng.random(40) < 0.3)
+        a.state = UavState(int(rng.integers(0, w)), int(rng.integers(0, h)), 0)
+        a._last_seen = ({} if k % 3 == 0 else
+                        {i: (k, (int(rng.integers(0, w)), int(rng.integers(0, h))))
+                         for i in range(1, 3)})
+        weights = tuple(sc.planner.autonomous_weights)
+        p, psi = a._horizon_maps(k, extra=a._lookahead_reach())
+        got = a._terminal(p, psi, weights, True)
+        want = a._terminal(a.p_map(k), a.psi_map(), weights, False)
+        v = a.q + sc.sensor.footprint_radius
+        gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
+        near = np.maximum(abs(gx - a.state.x), abs(gy - a.state.y)) <= v
+        assert np.array_equal(~np.isnan(got), near)
+        assert np.array_equal(got[near], want[near])
 
 
 @pytest.mark.parametrize("split", ["voronoi", "tiles", "tiles-solo"])
