@@ -366,33 +366,6 @@ class RoundTrip:
 
 
 @dataclass
-class PushAhead:
-    """Whether a mission upload on this link may push every item at the first request
-    (one round trip for the whole mission) or only the asked item and the next.
-
-    Pushed items help only if they arrive in order: the vehicle takes the item it
-    expects next and drops the rest (PX4, our emulator; ArduPilot answers
-    INVALID_SEQUENCE).  So the whole mission is pushed while uploads succeed at their
-    first try; after one that had to restart (items lost or reordered beyond what the
-    upload's own fallback mends), the link pushes one item ahead, and tries the whole
-    mission again after :data:`PUSH_RETRY_UPLOADS` uploads done at their first try."""
-
-    whole: bool = True
-    clean: int = 0
-
-    def report(self, clean: bool) -> None:
-        if not clean:
-            self.whole, self.clean = False, 0
-            return
-        self.clean += 1
-        if self.clean >= PUSH_RETRY_UPLOADS:
-            self.whole = True
-
-
-PUSH_RETRY_UPLOADS = 16
-
-
-@dataclass
 class LinkCounters:
     received: int = 0  # good messages from our vehicle
     garbage: int = 0  # BAD_DATA: bad CRC, bad prefix, truncated frames
@@ -448,7 +421,6 @@ class VehicleLink:
     mode_command_wall: float = -math.inf
     # Measured on mission transfers (a request after the item that prompted it).
     round_trip: RoundTrip = field(default_factory=RoundTrip)
-    push_ahead: PushAhead = field(default_factory=PushAhead)  # likewise (mission_protocol)
     _last_peer: Address | None = None
     _last_message: float = 0.0  # monotonic time of its last message of any kind
     _vehicle_time_wall: float = 0.0

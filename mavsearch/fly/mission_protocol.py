@@ -29,14 +29,8 @@ protocol; what PX4 and ArduPilot do, docs/architecture.md "Real autopilots"):
   or while it was busy, but on a slow link also a stale answer to an item of
   ours that arrived after the last transfer ended; any other result is final
   (:class:`MissionRejected`, naming it);
-- the first request is answered with every item at once, and a later first
-  request for an item already pushed with nothing (its copy is on its way): one
-  round trip for the whole mission, which at 200x is what keeps a plan within its
-  step.  This holds while the link delivers in order; once a pushed item is asked
-  for again (lost, dropped as out of order by a jittery link, or only late) the
-  upload falls back to answering each first request with its item and the next one
-  (a round trip saved per item), and after an upload that had to restart so does
-  the link for its next uploads (:class:`~mavsearch.fly.link.PushAhead`);
+- each first request is answered with its item and the next one (the vehicle
+  takes the item it expects next, asked or not: a round trip saved per item);
   the link's round-trip time (:class:`~mavsearch.fly.link.RoundTrip`, measured
   on these requests) bounds the nudges from below, so that half a second of
   latency each way does not turn them into a storm of repeated counts, each
@@ -154,10 +148,6 @@ class Upload:
     pushed: set[int] = field(default_factory=set)  # items sent unasked by a nudge
     error: bool = False  # a MAV_MISSION_ERROR not followed by a request yet
     window: int = 2  # items sent for a first request: it and the one after it
-    # Every item pushed at the first request (module docstring); cleared when a pushed
-    # item is asked for again, and the upload goes on one item ahead.
-    whole: bool = False
-    fell_back: bool = False  # a pushed item was asked for again (PushAhead learns it)
 
     def nudge(self) -> list[Message]:
         """What to send again after a short silence (see the module docstring): the
@@ -182,13 +172,12 @@ class Upload:
         return addressed_to(msg, self.me)
 
     def handle(self, msg: Message) -> list[Message]:
-        """What to send at once for ``msg``: with ``whole``, the first request is
-        answered with every item and a first request for a pushed item with nothing;
-        else a request is answered with its item and, the first time, the next item
-        too (what the vehicle asks for next: a round trip saved per item).  Pushing
-        the whole rest on *every* request was tried under half a second of jittered
-        latency: reordered, most copies were ignored and uploads took longer
-        (docs/reliability.md); so a pushed item asked for again ends ``whole``."""
+        """What to send at once for ``msg``: a request is answered with its item and,
+        the first time, the next item too (it is what the vehicle asks for next: a
+        round trip saved per item, which matters when a round trip is a good part of
+        a step).  (Sending the whole rest at once was tried under half a second of
+        jittered latency: reordered, most copies were ignored and uploads took
+        longer, docs/reliability.md.)"""
         kind = msg.get_type()
         if kind not in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             return []
@@ -204,18 +193,11 @@ class Upload:
         first = seq not in self.served
         if not first:
             self.repeated += 1
-            if self.whole and seq in self.pushed:
-                # Its pushed copy was lost or came out of order, and so may the rest:
-                # from here on one item ahead, each first request answered in full.
-                self.whole, self.fell_back = False, True
         self.served.add(seq)
         self.last_seq = seq
-        if first and self.whole and seq in self.pushed:
-            return []  # pushed with the first request, in order: it is on its way
         out = [self.item_message(seq)]
         if first:
-            ahead = len(self.items) if self.whole else seq + self.window
-            for nxt in range(seq + 1, min(ahead, len(self.items))):
+            for nxt in range(seq + 1, min(seq + self.window, len(self.items))):
                 self.pushed.add(nxt)
                 out.append(self.item_message(nxt))
         return out
@@ -313,7 +295,7 @@ async def upload_mission(
     link.listeners.append(on_message)
     try:
         for attempt in range(1, upload_retries + 2):
-            up = Upload(items, target, me, whole=link.push_ahead.whole)
+            up = Upload(items, target, me)
             sent.clear()
             send(up.count())
             silences, quiet = 0, 0.0
@@ -358,13 +340,6 @@ async def upload_mission(
                 send(up.count())  # the vehicle re-requests items by itself
             resent += up.repeated
             if up.outcome == ACCEPTED:
-                # Clean: done in one try.  A pushed item asked for again is not enough to
-                # stop whole pushes on the link: on a loaded machine the vehicle's own
-                # re-request (a quarter second of its time, 1.25 ms of wall time at 200x)
-                # comes before our push is read, in order all the same; this upload fell
-                # back, the next pushes whole again.  Only an upload that had to restart
-                # (lost or reordered beyond repair) sets the link pushing one ahead.
-                link.push_ahead.report(attempt == 1)
                 return UploadResult(len(items), attempt, resent)
             if up.outcome == REJECTED:
                 raise MissionRejected(f"the vehicle refused the mission: MISSION_ACK {up.why}")

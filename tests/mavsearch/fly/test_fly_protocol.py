@@ -16,7 +16,7 @@ from mavsearch.fly import commands, mission_protocol
 from mavsearch.fly.autopilots import Px4, dialect_for
 from mavsearch.fly.craft import Craft
 from mavsearch.fly.handshake import Expectations, HandshakeTimeout, request
-from mavsearch.fly.link import PUSH_RETRY_UPLOADS, PushAhead, VehicleLink, mavlink, parse_url
+from mavsearch.fly.link import VehicleLink, mavlink, parse_url
 
 HOME = (47.397742, 8.545594)
 
@@ -172,30 +172,6 @@ def test_a_nudge_repeats_the_asked_item_and_pushes_the_next() -> None:
     assert [m.seq for m in up.nudge()] == [3]  # the last: its MISSION_ACK was lost
     up.handle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED, 0))
     assert up.outcome == mission_protocol.ACCEPTED  # item 1 went out pushed, not asked
-
-
-def test_a_whole_push_answers_the_first_request_with_every_item_and_falls_back_on_a_loss(
-        ) -> None:
-    def req(seq: int) -> Any:
-        return mavlink.MAVLink_mission_request_int_message(255, 190, seq, 0)
-
-    up = mission_protocol.Upload(_plan(3), (1, 1), (255, 190), whole=True)  # 6 items
-    assert [m.seq for m in up.handle(req(0))] == [0, 1, 2, 3, 4, 5]  # one round trip
-    assert up.handle(req(1)) == [] and up.handle(req(2)) == []  # on their way: not again
-    # Item 3 asked for twice: its copy was lost, and the ones after it were dropped as
-    # out of order; from here on one ahead, as without the whole push.
-    assert up.handle(req(3)) == []
-    assert [m.seq for m in up.handle(req(3))] == [3]
-    assert up.fell_back and not up.whole
-    assert [m.seq for m in up.handle(req(4))] == [4, 5]
-    ahead = PushAhead()
-    ahead.report(clean=not up.fell_back)
-    assert not ahead.whole  # the link's next uploads push one ahead ...
-    for _ in range(PUSH_RETRY_UPLOADS - 1):
-        ahead.report(clean=True)
-    assert not ahead.whole
-    ahead.report(clean=True)
-    assert ahead.whole  # ... until enough of them were clean
 
 
 def test_uploads_in_vehicle_time_through_thirty_percent_loss_each_way(
