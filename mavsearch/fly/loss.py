@@ -9,7 +9,11 @@ clock's reading at one wall instant, the cameras' start (:meth:`LossRule.start`)
 boot times cancel out, and so do the cameras' own start offsets, which a base
 taken from each vehicle's first frame would keep (a camera started 0.7 s later
 would read 0.7 s behind).  The swarm's news is the freshest other searching
-vehicle's, so a ground station that reads every link late judges no one.
+vehicle's, so a ground station that reads every link late judges no one.  Wall
+time in which no other vehicle was heard (every vehicle stalled at once), or in which
+our own process did not run (the ground station starved), is nobody's time behind:
+afterwards the links are read one after another, and the first one read must not
+make the others late (:meth:`LossRule.judge`, :meth:`LossRule.unwatched`).
 
 With every link silent no other clock says time goes by: then the wall at the
 measured speed stands for the swarm's clock once :data:`ALL_SILENT_WALL_S` have
@@ -93,12 +97,25 @@ class LossRule:
         vehicle's heard within ``timeout_wall``; with no one else heard, its wall silence
         at the measured ``speed`` once it has lasted :data:`ALL_SILENT_WALL_S` (before
         that, no clock says time went by)."""
-        others = [o for o in crafts if o is not c and o.status == SEARCHING
-                  and o.link.silent_for() <= timeout_wall]
+        others = self._heard_others(c, crafts, timeout_wall)
         if not others:
             silent = c.link.silent_for()
             return silent * speed if silent >= ALL_SILENT_WALL_S else 0.0
         return max(self.news_s(o) for o in others) - self.news_s(c)
+
+    def unwatched(self, crafts: Sequence[Craft], wall_s: float) -> None:
+        """Our own process did not run for ``wall_s`` (the ground station was starved):
+        that wall time is no time behind.  Nobody was judged meanwhile and the sockets
+        hold what came, read link by link afterwards, so for a moment some links look
+        behind the others by the backlog; without this, a stall of more than
+        LINK_FLOOR_WALL_S would find every vehicle read last lost at once."""
+        for c in crafts:
+            c.in_time_wall += wall_s
+
+    @staticmethod
+    def _heard_others(c: Craft, crafts: Sequence[Craft], timeout_wall: float) -> list[Craft]:
+        return [o for o in crafts if o is not c and o.status == SEARCHING
+                and o.link.silent_for() <= timeout_wall]
 
     def over(self, behind_s: float, behind_wall_s: float) -> bool:
         """The threshold: more than ``link_timeout_s`` of vehicle time behind, for more
@@ -110,12 +127,21 @@ class LossRule:
               speed: float, step: int) -> tuple[bool, Verdict | None]:
         """The rule as it happens: (in time now, a verdict if ``c`` is searching and lost)."""
         silent = c.link.silent_for()
+        alone = not self._heard_others(c, crafts, timeout_wall)
+        if alone and silent < ALL_SILENT_WALL_S:
+            # Nobody heard: no clock says time goes by, so it is in time as of now, not
+            # only as of its last message.  After a stall of every vehicle at once (the
+            # machine starved the emulator) the links come back one after another, and
+            # the first one heard must not make the others' shared silence time behind.
+            c.in_time_wall = wall
+            return True, None
         behind = self.behind_s(c, crafts, timeout_wall, speed)
         if behind <= self.link_timeout_s:
             # In time as of its last message: how long it is behind runs from there.
             c.in_time_wall = max(c.in_time_wall, wall - silent)
             return True, None
-        behind_wall = wall - c.in_time_wall
+        # Nobody heard for ALL_SILENT_WALL_S: its silence is the time it has been behind.
+        behind_wall = silent if alone else wall - c.in_time_wall
         if c.status != SEARCHING or not self.over(behind, behind_wall):
             return False, None
         # Silent for most of the time it has been behind, or heard but late.

@@ -97,6 +97,7 @@ NO_CAMERA_STEPS = 3  # no CAMERA_FRAME this many steps after the start: say so
 # not fly the step without one (heard within it, it does).
 SILENT_STEPS = 0.5
 LOST_WAIT_FLOOR_WALL_S = 10.0  # all lost: never give up after less wall time than this
+WATCH_PERIOD_S = 0.05  # the link watcher's round
 LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, judge later
 # A mode change this long (vehicle time, at least MODE_OURS_FLOOR_WALL_S) after a mode
 # command of ours is ours; any other is someone else's (another ground station, its
@@ -766,11 +767,13 @@ class Runner:
         rejoined if armed and on the same boot, else relaunched."""
         last = time.monotonic()
         while True:
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(WATCH_PERIOD_S)
             now = time.monotonic()
             # Woken late, our own process was starved: the sockets hold messages not
             # yet read, so silence says nothing about the links this round.
             starved = now - last > LOOP_LATE_S
+            if starved:  # the time we were not watching is nobody's time behind
+                self.loss.unwatched(self.crafts, now - last - WATCH_PERIOD_S)
             last = now
             timeout = self.vehicle_timeout(self.opt.link_timeout_s)
             for c in self.crafts:

@@ -11,12 +11,13 @@ test_fly_bad_links.py (every link cut at once).
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from mavsearch.core.agent import Agent
 from mavsearch.fly.craft import SEARCHING, Craft
 from mavsearch.fly.link import VehicleLink, parse_url
-from mavsearch.fly.loss import FOUND_ON_RETURN, LINK_FLOOR_WALL_S, SILENT, LossRule
+from mavsearch.fly.loss import FOUND_ON_RETURN, LATE, LINK_FLOOR_WALL_S, SILENT, LossRule
 from mavsearch.protocol import CameraFrame
 from mavsearch.scenario import load_scenario
 
@@ -66,3 +67,57 @@ def test_a_gap_under_the_threshold_is_no_silence() -> None:
     rule.gap(c, (T0 + 20.0, 50.0), (T0 + 20.9, 50.0 + 2 * LINK_FLOOR_WALL_S))
     assert c.silence is None
     assert rule.on_return(c, T0 + 40.0, STEP_S) is None
+
+
+def _heard(c: Craft, vehicle_s: float) -> None:
+    """``c`` heard now (wall), its clock reading ``vehicle_s``."""
+    c.link.vehicle_time_s = vehicle_s
+    c.link.last_heard = c.link._last_message = time.monotonic()
+
+
+def test_a_ground_station_stall_is_no_time_behind() -> None:
+    """Our process starved for 2 s: afterwards the sockets are read link by link, so
+    the link read first is 40 s (2 s at 40x) ahead of the one read last for a moment.
+    The stall is nobody's time behind; a vehicle still behind a wall second after it is."""
+    rule = LossRule.of(0.5, 2)
+    a, b = _craft(range(0, 5)), _craft(range(0, 5))
+    b.index = 1
+    crafts = [a, b]
+    now = time.monotonic()
+    for c in crafts:
+        c.in_time_wall = now - 2.0  # both in time when the stall began
+    _heard(a, T0 + 100.0)  # its backlog not read yet
+    _heard(b, T0 + 140.0)  # read first: in time
+    # Without the stall taken out, the link read last is found lost at once.
+    unjudged = LossRule.of(0.5, 2)
+    in_time, verdict = unjudged.judge(a, crafts, now, 1.0, 40.0, 20)
+    assert not in_time and verdict is not None and verdict.reason == LATE
+    for c in crafts:
+        c.in_time_wall = now - 2.0
+    rule.unwatched(crafts, 1.95)
+    assert rule.judge(a, crafts, now, 1.0, 40.0, 20) == (False, None)
+    # Still behind more than a wall second after the stall: lost by the same rule.
+    in_time, verdict = rule.judge(a, crafts, now + LINK_FLOOR_WALL_S, 1.0, 40.0, 28)
+    assert not in_time and verdict is not None and verdict.reason == LATE
+    assert verdict.behind_s == 40.0
+
+
+def test_after_every_vehicle_stalled_at_once_the_first_heard_makes_no_one_late() -> None:
+    """The emulator starved 1.5 s (every link silent, its clocks ran on): the first link
+    heard after it is 60 s (1.5 s at 40x) ahead of the others, still unread.  That shared
+    silence is no time behind; a vehicle still silent a wall second later is lost."""
+    rule = LossRule.of(0.5, 3)
+    crafts = [_craft(range(0, 5)) for _ in range(3)]
+    now = time.monotonic()
+    for i, c in enumerate(crafts):
+        c.index = i
+        _heard(c, T0 + 100.0)
+        c.link.last_heard = c.link._last_message = now - 1.5  # the stall
+        c.in_time_wall = now - 1.5
+    for c in crafts:  # nobody heard: nobody judged behind
+        assert rule.judge(c, crafts, now, 1.0, 40.0, 20) == (True, None)
+    _heard(crafts[0], T0 + 160.0)
+    assert rule.judge(crafts[1], crafts, now, 1.0, 40.0, 20) == (False, None)
+    in_time, verdict = rule.judge(crafts[1], crafts, now + LINK_FLOOR_WALL_S + 0.01, 1.0,
+                                  40.0, 28)
+    assert not in_time and verdict is not None and verdict.reason == SILENT
