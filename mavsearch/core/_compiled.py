@@ -270,16 +270,21 @@ def observe_cells(counts, llr, marked, cells, det, log_hit, log_miss, track, cou
 
 
 @_jit
-def legal_ties(s, legal, tol):
-    # np.where(legal, s, -inf), then the rows within tol of its max (numpy's max: NaN
-    # wins, and then nothing ties) and whether any score is finite.
+def legal_ties(s, legal, tol, terminal, end, use_terminal):
+    # s + terminal[clipped end] when use_terminal (the look-ahead, one addition per
+    # row as scores() makes it), np.where(legal, ., -inf), then the rows within tol of
+    # its max (numpy's max: NaN wins, and then nothing ties) and whether any is finite.
     n = s.shape[0]
+    w, h = terminal.shape
     scores = np.empty(n)
     best = -np.inf
     nan = False
     finite = False
     for i in range(n):
-        v = s[i] if legal[i] else -np.inf
+        v = s[i]
+        if use_terminal:
+            v = v + terminal[min(max(end[i, 0], 0), w - 1), min(max(end[i, 1], 0), h - 1)]
+        v = v if legal[i] else -np.inf
         scores[i] = v
         if v != v:
             nan = True

@@ -105,12 +105,20 @@ def observe_cells(counts: np.ndarray, llr: np.ndarray, marked: np.ndarray, cells
                                               log_miss, track, count_max, llr_max)
 
 
-def legal_ties(s: np.ndarray, legal: np.ndarray,
-               tol: float) -> tuple[np.ndarray, np.ndarray, bool]:
+_NO_TERMINAL = np.zeros((1, 1))
+_NO_END = np.zeros((1, 2), dtype=np.int64)
+
+
+def legal_ties(s: np.ndarray, legal: np.ndarray, tol: float, terminal: np.ndarray | None = None,
+               end: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
     """(``np.where(legal, s, -inf)``, the indices of its rows within ``tol`` of its
     maximum, whether any is finite): :meth:`HorizonProblem.best_index`'s ties in one
-    call.  Call only when :func:`enabled`."""
-    return _STATE["kernels"]["legal_ties"](s, legal, tol)
+    call; with ``terminal`` (W, H) and ``end`` (n, 2), ``s + terminal[clipped end]``
+    first (the look-ahead of :meth:`HorizonProblem.scores`).  Call only when
+    :func:`enabled`."""
+    if terminal is None or end is None:
+        return _STATE["kernels"]["legal_ties"](s, legal, tol, _NO_TERMINAL, _NO_END, False)
+    return _STATE["kernels"]["legal_ties"](s, legal, tol, terminal, end, True)
 
 
 def window_maps(p: np.ndarray, psi: np.ndarray, old: np.ndarray, new: np.ndarray,
@@ -157,6 +165,7 @@ def warm() -> float:
                       np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=bool), 1.0, -1.0,
                       track, 65535, 60.0)
     legal_ties(np.zeros(3), np.ones(3, dtype=bool), 1e-9)
+    legal_ties(np.zeros(3), np.ones(3, dtype=bool), 1e-9, p, np.zeros((3, 2), dtype=np.int64))
     box = np.array([0, 2, 0, 2], dtype=np.int64)
     ro = p.copy()
     ro.setflags(write=False)  # the prior is read-only

@@ -307,11 +307,10 @@ class HorizonProblem:
         """``scores(relax(evaluate(seqs)))``, the rows' end cells (n, 2) and the tied best
         rows for a UAV that hears nobody: the objective, legality and normalisation in one
         compiled call (:func:`kernels.solve_free`; Eq. 6-10), the ties in another, the
-        same numbers.  None where that does not apply (neighbours, a look-ahead, no
-        viability table, no kernels) or no row is legal: then the whole
-        :class:`Evaluation` is needed (the fallback rule)."""
-        if len(self.neighbours) or self.viable is None or self.terminal is not None \
-                or not kernels.enabled():
+        same numbers (with the look-ahead's ``terminal`` added in the second).  None
+        where that does not apply (neighbours, no viability table, no kernels) or no row
+        is legal: then the whole :class:`Evaluation` is needed (the fallback rule)."""
+        if len(self.neighbours) or self.viable is None or not kernels.enabled():
             return None
         seqs = np.asarray(seqs, dtype=np.int64).reshape(len(seqs), -1)
         k = len(self.weights)
@@ -321,7 +320,7 @@ class HorizonProblem:
             float(self.eta), np.asarray(self.span_floors, dtype=float)[:k])
         # The weighted sum stays numpy's (BLAS), as in scores().
         scores, ties, finite = kernels.legal_ties(norm @ np.asarray(self.weights, dtype=float),
-                                                  legal, TIE_TOLERANCE)
+                                                  legal, TIE_TOLERANCE, self.terminal, end)
         if not finite:
             return None
         return scores, end, ties

@@ -156,7 +156,8 @@ def test_the_bayesian_update_is_the_same_with_the_kernel() -> None:
 
 def test_the_ties_are_the_same_with_the_kernel() -> None:
     """Scores with exact and near ties (within and just beyond the tolerance), illegal
-    rows, none legal, a NaN: the masked scores, the tied rows, whether any is finite."""
+    rows, none legal, a NaN, with and without a look-ahead's value: the masked scores,
+    the tied rows, whether any is finite."""
     from mavsearch.core.objective import TIE_TOLERANCE
 
     rng = np.random.default_rng(5)
@@ -169,7 +170,14 @@ def test_the_ties_are_the_same_with_the_kernel() -> None:
             if rng.random() < 0.05:
                 s[rng.integers(n)] = np.nan
             legal = rng.random(n) < rng.random()
-            scores, ties, finite = kernels.legal_ties(s, legal, TIE_TOLERANCE)
+            if rng.random() < 0.5:  # the look-ahead's value at each row's end (clipped)
+                terminal = rng.random((7, 5)) * rng.choice([1e-9, 1.0])
+                end = rng.integers(-2, 9, (n, 2))
+                scores, ties, finite = kernels.legal_ties(s, legal, TIE_TOLERANCE, terminal,
+                                                          end)
+                s = s + terminal[np.clip(end[:, 0], 0, 6), np.clip(end[:, 1], 0, 4)]
+            else:
+                scores, ties, finite = kernels.legal_ties(s, legal, TIE_TOLERANCE)
             want = np.where(legal, s, -np.inf)
             assert np.array_equal(scores, want, equal_nan=True)
             assert finite == bool(np.isfinite(want).any())
