@@ -490,9 +490,10 @@ class Agent:
         if self._owner is None or (split == "tiles-solo" and heard):
             return None
         owner = self._owner if win is None else self._owner[win]  # ``win``: there only
-        if not heard:
-            return owner == self.index
-        return np.isin(owner, [self.index, *heard])
+        mine = owner == self.index
+        for j in heard:  # np.isin's answer for a few ids, without its generic set code
+            mine |= owner == j
+        return mine
 
     def _share(self, win: tuple[slice, slice] | None = None) -> np.ndarray | None:
         """(W, H) this UAV's share of the area; None: all of it.
