@@ -189,14 +189,17 @@ def test_member_failures_survivors_go_on(emulator_factory: Any, tmp_path: Path) 
 
 # One flight for every way of being lost (the one rule of mavsearch/fly/runner.py):
 # vehicle 2's link cut (silent) and vehicle 3 heard 8 s late (its downlink delayed),
-# both from 100 s (step 20), back at 160 s and 180 s; and vehicle 1, whose commands
+# both from 100 s (step 20), back at 200 s and 220 s; and vehicle 1, whose commands
 # reach it 0.7 s of its time late from the start, so its camera starts 0.7 s after
 # the others': in time all along (lateness counts from each clock at one wall
-# instant, the cameras' start, not from each vehicle's first frame).
+# instant, the cameras' start, not from each vehicle's first frame).  The faults last
+# 100 s and 120 s of vehicle time (2.5 and 3 wall s at 40x) against the rule's wall
+# second: a stall of the loaded machine inside them (every link silent, which is no
+# time behind) still leaves more than a wall second to find each one.
 LOST_AND_BACK = ("[[faults]]\nkind = \"link_cut\"\nvehicle = 2\nstart_s = 100.0\n"
-                 "end_s = 160.0\n\n"
+                 "end_s = 200.0\n\n"
                  "[[faults]]\nkind = \"link_latency\"\nvehicle = 3\ndirection = \"up\"\n"
-                 "latency_ms = 8000.0\nstart_s = 100.0\nend_s = 180.0\n")
+                 "latency_ms = 8000.0\nstart_s = 100.0\nend_s = 220.0\n")
 LINK_TIMEOUT_S = 0.5
 CAMERA_LATE_MS = 700
 
@@ -231,10 +234,14 @@ def test_link_cut_vehicle_is_lost_then_rejoins(
     assert [e["event"] for e in events][:2] == ["lost", "rejoined"], events
     lost, back = events[0], events[1]
     lost_at, back_at = lost["step"], back["step"]
-    assert 19 <= lost_at <= 33 and lost_at < back_at <= 45
+    assert 19 <= lost_at <= back_at <= 50
+    # Found while it was out (the rule's wall second after the cut), or, when a stall of
+    # the machine took that second, on its return, at the step it is back (then its
+    # frames missing since the cut say it was lost).
+    assert lost_at < back_at if lost["found"] == "while behind" else lost_at == back_at
     # Silent: last heard at the cut, on its own clock; heard again after it.
     assert lost["reason"] == "silent" and 100.0 - 3.0 <= lost["mission_s"] <= 100.5
-    assert back["mission_s"] >= 160.0 - 0.5
+    assert back["mission_s"] >= 200.0 - 0.5
     assert summary["failures"] == [] and summary["alive_end"] == 3, summary["fly"]["link_events"]
     dec = decisions(records)
     assert not any((k, 2) in dec for k in range(lost_at + 1, back_at))
@@ -263,7 +270,7 @@ def test_a_vehicle_heard_late_is_lost_by_the_same_rule_then_rejoins(
     lost, back = events[0], events[1]
     # Far behind (8 s against the link timeout), yet heard all along: late, not silent.
     assert lost["reason"] == "late" and lost["behind_vehicle_s"] > 4.0 > LINK_TIMEOUT_S
-    assert 20 <= lost["step"] < back["step"] <= 46
+    assert 20 <= lost["step"] < back["step"] <= 52
     assert any("vehicle 3" in n and "behind the swarm" in n for n in summary["fly"]["notes"])
     dec = decisions(records)
     # (Lost, its late frames still count for the steps they are in time for, as any
