@@ -322,15 +322,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"mavsearch fly: aborted by a second {exc}", file=sys.stderr)
         return exc.status
     show_summary(summary, args.json)
-    say_internal_error(runner, "fly")
+    say_internal_error(runner, "fly", args.out)
     return exit_status(summary)
 
 
-def say_internal_error(runner: Runner, command: str) -> None:
-    """The one line a failed background task leaves on stderr (exit 5, the README)."""
+def say_internal_error(runner: Runner, command: str, out: str | None) -> None:
+    """The one line a failed background task leaves on stderr (exit 5, the README);
+    it says a report was written only when one was (``--out``)."""
     if runner.internal_error is not None:
+        written = f" (report written to {out})" if out else ""
         print(f"mavsearch {command}: internal error: {runner.internal_error}; the search "
-              "stopped (report written)", file=sys.stderr)
+              f"stopped{written}", file=sys.stderr)
 
 
 def show_summary(summary: dict[str, Any], as_json: bool) -> None:

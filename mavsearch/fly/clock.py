@@ -9,7 +9,7 @@ early, so the upper envelope is the clock and the rest is queueing); the swarm
 clock is the first vehicle's, and :meth:`SwarmClock.to_vehicle` /
 :meth:`SwarmClock.to_swarm` carry a time between it and any vehicle's own.
 (Whether a vehicle is behind the swarm is the loss rule's, in vehicle time:
-:mod:`mavsearch.fly.runner`.)
+:mod:`mavsearch.fly.loss`.)
 """
 
 from __future__ import annotations

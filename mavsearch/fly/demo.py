@@ -144,5 +144,5 @@ def run(args: argparse.Namespace) -> int:
                 raise UsageError(f"the emulator exited with status {proc.returncode}") from None
             raise exc
     show_summary(summary, args.json)
-    say_internal_error(runner, "demo")
+    say_internal_error(runner, "demo", args.out)
     return exit_status(summary)

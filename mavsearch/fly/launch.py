@@ -281,8 +281,10 @@ async def hold_params(craft: Craft, scope: str, say: Callable[[str], None],
                 what, until = ("take-off", "once airborne") if scope == TAKEOFF else (
                     "search", "at the end")
                 was = "unread" if old is None else f"{old:g}"
+                # Unread, there is no value to give back (held_params has no entry).
+                back = "not restored (its value unread)" if old is None else f"restored {until}"
                 text = (f"vehicle {craft.number}: {p.name} {was} -> {p.value:g} for the "
-                        f"{what} ({p.why}), restored {until}")
+                        f"{what} ({p.why}), {back}")
                 log.write("note", text=text)
                 say(text)
 

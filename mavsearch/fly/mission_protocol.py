@@ -145,9 +145,8 @@ class Upload:
     why: str = ""  # the MAV_MISSION_RESULT name of a rejection
     heard: int = 0  # messages that were part of this transfer (progress)
     last_seq: int | None = None  # the item asked for last
-    pushed: set[int] = field(default_factory=set)  # items sent unasked by a nudge
+    pushed: set[int] = field(default_factory=set)  # items sent unasked (ahead, nudges)
     error: bool = False  # a MAV_MISSION_ERROR not followed by a request yet
-    window: int = 2  # items sent for a first request: it and the one after it
 
     def nudge(self) -> list[Message]:
         """What to send again after a short silence (see the module docstring): the
@@ -196,10 +195,9 @@ class Upload:
         self.served.add(seq)
         self.last_seq = seq
         out = [self.item_message(seq)]
-        if first:
-            for nxt in range(seq + 1, min(seq + self.window, len(self.items))):
-                self.pushed.add(nxt)
-                out.append(self.item_message(nxt))
+        if first and seq + 1 < len(self.items):  # and the one after it
+            self.pushed.add(seq + 1)
+            out.append(self.item_message(seq + 1))
         return out
 
     def _ack(self, result: int) -> list[Message]:

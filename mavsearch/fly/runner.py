@@ -161,7 +161,7 @@ class FlyResult:
     mission_s: float = 0.0
     speed_factor: float = 0.0
     interrupted: bool = False
-    end_reason: str = ""  # COMPLETED, INTERRUPTED, ALL_LOST ("" before the search ends)
+    end_reason: str = ""  # COMPLETED, INTERRUPTED, ALL_LOST, INTERNAL_ERROR ("" before)
     notes: list[str] = field(default_factory=list)
 
     @property
