@@ -3,11 +3,13 @@
 Not a test: prints a rich table (``--markdown`` also prints the rows for
 docs/performance.md, "At scale").  Both ways run side by side in this process on
 the same footprints, steps and targets (the §5.2 mission scaled to ``--uavs``
-UAVs spread over 256 x 256 cells, its twelve targets): "per UAV" is what
-simulate did before (``footprint_cells`` and ``World.observe`` for each live
-UAV), "all at once" what it does now (``footprints`` and ``World.observe_all``).
-Cost is process CPU time (``time.process_time``), per step; the readings are
-compared bit for bit on the way (a difference stops the benchmark).
+UAVs spread over 256 x 256 cells, its twelve targets): "per UAV" calls the sensor
+once for each live UAV as simulate did before (``footprint_cells`` and
+``World.observe``, which is today's ``observe_all`` for one UAV: the old one-UAV
+code is the reference of tests/mavsearch/test_world.py, not measured here), "all
+at once" is what simulate does now (``footprints`` and ``World.observe_all``).
+Cost is process CPU time (``time.process_time``), per step; the two ways' readings
+are compared bit for bit on the way (a difference stops the benchmark).
 
     python benchmarks/bench_sensor.py [--uavs 4,16,64,256] [--radii 0,2] [--steps 200]
 """

@@ -1,9 +1,11 @@
 """A split of the area among the swarm that needs no radio (docs/algorithm.md, "Shares").
 
 A UAV that has heard nobody lately has no neighbour to split the area with;
-with ``solo_share = "tiles"`` it takes its own tile of a split every UAV
-computes alike from the mission alone (the area, the number of UAVs and
-their start cells), so no message is needed.  The area is cut into n tiles
+with ``share_split = "tiles-solo"`` or ``"tiles"`` it takes its own tile of a
+split every UAV computes alike from the mission alone (the area, the number of
+UAVs and their start cells), so no message is needed; with ``"tiles"`` the
+tiles of the neighbours it heard join its share too, split between them by the
+nearest UAV (core/agent.py).  The area is cut into n tiles
 of equal area laid out in rows (``rows`` of them; row i holds n_i tiles, its
 height proportional to n_i), the layout whose worst tile is closest to a
 square; tiles are then given to UAVs by the assignment of least total
