@@ -46,6 +46,18 @@ REPO = Path(__file__).resolve().parents[1]
 GCS_SYSID, GCS_COMPID = 245, 190  # as MAVSDK
 
 
+def free_udp_ports(n: int) -> list[int]:
+    """n loopback UDP ports free a moment ago (bound together, so all different)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def free_port_base(n: int, step: int = 1, tries: int = 200, *, tcp: bool = False,
                    span: int = 1) -> int:
     """A base port such that base + step*i + j (i < n, j < span) are all free UDP

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from emulator_harness import free_udp_ports
 
 from mavsearch import cli as mavsearch_cli
 from sim_autopilot import cli as emulator_cli
@@ -67,17 +68,6 @@ def busy_udp_port() -> Iterator[int]:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         yield int(s.getsockname()[1])
-
-
-def _free_udp_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [int(s.getsockname()[1]) for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 WEIGHTS = "autonomous_weights = [0.3, 0.3, 0.4]"
@@ -187,7 +177,7 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(
         full = [command]
         if command == "fly":
             if "--vehicles" not in argv:
-                ports = _free_udp_ports(3)
+                ports = free_udp_ports(3)
                 full += ["--vehicles", ",".join(f"udpin:127.0.0.1:{p}" for p in ports)]
             full += ["--mission", path or str(DEMO)]
         elif path is not None:

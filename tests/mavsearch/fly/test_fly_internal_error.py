@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 from pathlib import Path
+
+from emulator_harness import free_udp_ports
 
 from mavsearch.fly.cli import EXIT_INTERNAL_ERROR, exit_status
 from mavsearch.fly.flightlog import FlightLog
@@ -28,19 +29,9 @@ class BrokenHeartbeat(Runner):
         raise ZeroDivisionError("a bug")
 
 
-def _free_udp_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 def test_a_failed_background_task_ends_the_search_as_an_internal_error(tmp_path: Path) -> None:
     sc = load_scenario(REPO / "missions" / "demo.toml")
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in _free_udp_ports(len(sc.vehicles)))
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in free_udp_ports(len(sc.vehicles)))
     # No vehicle answers: without the failure fly would wait the whole connect timeout.
     options = FlyOptions(scenario=sc, endpoints=parse_vehicles(urls), connect_timeout_s=600.0)
     log = FlightLog(tmp_path / "flight.jsonl")
