@@ -92,12 +92,13 @@ class LossRule:
         return c.link.vehicle_time_s - self.base[c.index]
 
     def behind_s(self, c: Craft, crafts: Sequence[Craft], timeout_wall: float,
-                 speed: float) -> float:
+                 speed: float, others: list[Craft] | None = None) -> float:
         """Vehicle seconds ``c``'s news is behind the swarm's: the freshest other searching
         vehicle's heard within ``timeout_wall``; with no one else heard, its wall silence
         at the measured ``speed`` once it has lasted :data:`ALL_SILENT_WALL_S` (before
-        that, no clock says time went by)."""
-        others = self._heard_others(c, crafts, timeout_wall)
+        that, no clock says time went by); ``others``: those, when the caller has them."""
+        if others is None:
+            others = self._heard_others(c, crafts, timeout_wall)
         if not others:
             silent = c.link.silent_for()
             return silent * speed if silent >= ALL_SILENT_WALL_S else 0.0
@@ -127,7 +128,8 @@ class LossRule:
               speed: float, step: int) -> tuple[bool, Verdict | None]:
         """The rule as it happens: (in time now, a verdict if ``c`` is searching and lost)."""
         silent = c.link.silent_for()
-        alone = not self._heard_others(c, crafts, timeout_wall)
+        others = self._heard_others(c, crafts, timeout_wall)
+        alone = not others
         if alone and silent < ALL_SILENT_WALL_S:
             # Nobody heard: no clock says time goes by, so it is in time as of now, not
             # only as of its last message.  After a stall of every vehicle at once (the
@@ -135,7 +137,7 @@ class LossRule:
             # the first one heard must not make the others' shared silence time behind.
             c.in_time_wall = wall
             return True, None
-        behind = self.behind_s(c, crafts, timeout_wall, speed)
+        behind = self.behind_s(c, crafts, timeout_wall, speed, others)
         if behind <= self.link_timeout_s:
             # In time as of its last message: how long it is behind runs from there.
             c.in_time_wall = max(c.in_time_wall, wall - silent)
