@@ -4,7 +4,7 @@ Not a test: prints rich tables (``--markdown`` also the rows for docs/performanc
 section "At scale") and with ``--plot FILE`` draws the growth curves.
 
     nice -n 19 python benchmarks/bench_scale.py [--headline] [--sweeps] [--ref DIR]
-        [--steps 100] [--plot docs/img/scaling.png] [--markdown]
+        [--steps 100] [--plot docs/img/scaling.png] [--algorithm paper] [--markdown]
 
 The scaled mission is the paper §5.2 one (``missions/paper-5.2-moving-targets.toml``:
 its planner, sensor, 1 km cells, 10 s steps, R = 3 km, its twelve targets with their
@@ -152,6 +152,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         sc = dataclasses.replace(load_scenario(spec["mission"]), steps=spec["steps"])
     else:
         sc = scaled_scenario(spec["n"], spec["w"], spec["h"], spec["steps"], spec.get("q"))
+    if spec.get("algorithm"):  # the planner's search choices of that [planner] algorithm
+        sc = dataclasses.replace(sc, planner=sc.planner.with_algorithm(spec["algorithm"]))
     terms = _instrument() if spec.get("terms") else None
     # The compiled kernels' one-off cost per process (numba's import, its cached code),
     # measured apart from the run; code without them has nothing to load.
@@ -250,8 +252,10 @@ def headline(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) 
     from tables import markdown, rich_table
 
     big = {"kind": "scaled", "n": 64, "w": 256, "h": 256, "steps": 600}
-    first = dict(big, steps=args.ref_steps)
     paper = {"kind": "mission", "mission": "paper-5.2-moving-targets"}
+    if args.algorithm:
+        big, paper = dict(big, algorithm=args.algorithm), dict(paper, algorithm=args.algorithm)
+    first = dict(big, steps=args.ref_steps)
     # The whole 64-UAV run with this tree; the older code side by side on its first
     # --ref-steps steps (the whole run took it minutes on a loaded machine).
     runs = [("64 UAVs, 256 x 256, 600 steps", big, trees[:1]),
@@ -261,6 +265,8 @@ def headline(args: argparse.Namespace, trees: list[tuple[str, Path]], out: Any) 
         runs.pop(1)
     if args.paper_only:
         runs = runs[-1:]
+    if args.algorithm:
+        runs = [(f"{label}, {args.algorithm}", spec, these) for label, spec, these in runs]
     rows = []
     for label, spec, these in runs:
         for rep in range(args.repeat):
@@ -399,6 +405,9 @@ def main() -> int:
     ap.add_argument("--ir-steps", type=int, default=20, help="steps counted by --instructions")
     ap.add_argument("--ir-paper-only", action="store_true", help="--instructions on §5.2 only")
     ap.add_argument("--paper-only", action="store_true", help="--headline on §5.2 only")
+    ap.add_argument("--algorithm", default=None,
+                    help="the planner's [planner] algorithm for --headline (default: the "
+                         "missions' own, the shipped 'improved')")
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
     if args.one:

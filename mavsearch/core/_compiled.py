@@ -6,6 +6,8 @@ in the next process.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from llvmlite import binding
@@ -321,3 +323,75 @@ def window_maps(p, psi, old, new, prior, llr, r, psiw):
                 num = pr * r[i, j]
                 p[x0 + i, y0 + j] = num / (num + (1.0 - pr))
             psi[x0 + i, y0 + j] = psiw[i, j]
+
+
+@_jit
+def _pass_point(line, c, n, g, r):
+    # scipy's NI_Correlate1D for a symmetric kernel at point c of a line of n values,
+    # zeros beyond it (mode "constant"): the centre's product, then the pairs outward
+    # to inward (jj = -r .. -1), each pair's sum times its weight, added in that order.
+    s = line[c] * g[r]
+    for jj in range(-r, 0):
+        lo = c + jj
+        hi = c - jj
+        a = line[lo] if lo >= 0 else 0.0
+        b = line[hi] if hi < n else 0.0
+        s += (a + b) * g[r + jj]
+    return s
+
+
+@_jit
+def terminal_window(out, old, v, c, p, psi, owner, ids, use_tiles, sx, sy, others, coef,
+                    floors, eta, g, lw):
+    # Agent._terminal on its window: the last box of ``out`` back to NaN; the share
+    # (tiles of ``ids`` when use_tiles, then the Voronoi test against ``others``, with
+    # the libm hypot numpy's calls) and the gain of Eq. 7-9 on the window c of p and
+    # psi; then gaussian_filter1d's two passes, the first (axis 0) on the rows of v
+    # only, the second (axis 1) on v only, times lw.
+    for i in range(old[0], old[1]):
+        for j in range(old[2], old[3]):
+            out[i, j] = np.nan
+    x0, y0 = c[0], c[2]
+    nx, ny = c[1] - x0, c[3] - y0
+    fresh = 1.0 - eta
+    n_o = others.shape[0]
+    n_id = ids.shape[0]
+    gain = np.empty((nx, ny))
+    for i in range(nx):
+        for j in range(ny):
+            gx, gy = x0 + i, y0 + j
+            keep = True
+            if use_tiles:
+                keep = False
+                o = owner[gx, gy]
+                for k in range(n_id):
+                    if o == ids[k]:
+                        keep = True
+                        break
+            if keep and n_o > 0:
+                mine = math.hypot(float(gx - sx), float(gy - sy))
+                near = math.inf
+                for k in range(n_o):
+                    near = min(near, math.hypot(float(gx - others[k, 0]),
+                                                float(gy - others[k, 1])))
+                keep = mine <= near
+            if keep:
+                pv = p[gx, gy]
+                fr = fresh * psi[gx, gy]
+                gain[i, j] = (coef[0] * pv / floors[0] + coef[1] * fr / floors[1]
+                              + coef[2] * pv * fr / floors[2])
+            else:
+                gain[i, j] = 0.0
+    r = (g.shape[0] - 1) // 2
+    rows = v[1] - v[0]
+    cols = v[3] - v[2]
+    col = np.empty(nx)
+    first = np.empty((rows, ny))
+    for j in range(ny):  # axis 0: along a column of the window, at the rows of v
+        for i in range(nx):
+            col[i] = gain[i, j]
+        for a in range(rows):
+            first[a, j] = _pass_point(col, v[0] - x0 + a, nx, g, r)
+    for a in range(rows):  # axis 1: along a row of the first pass, at the columns of v
+        for b in range(cols):
+            out[v[0] + a, v[2] + b] = lw * _pass_point(first[a], v[2] - y0 + b, ny, g, r)

@@ -167,11 +167,14 @@ class Agent:
         self._heard: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
         # index -> (step, cell): where each neighbour was when last heard.
         self._last_seen: dict[int, tuple[int, tuple[int, int]]] = {}
-        # decide()'s map buffers (see _horizon_maps) and the window they hold.
+        # decide()'s map buffers (see _horizon_maps) and the window they hold; the
+        # look-ahead's buffer (_terminal) and the window it holds.
         self._p_buf: np.ndarray | None = None
         self._psi_buf: np.ndarray | None = None
         self._window: tuple[slice, slice] | None = None
-        self._box = np.zeros(4, dtype=np.int64)  # the same window as x0, x1, y0, y1
+        self._t_buf: np.ndarray | None = None
+        self._t_window: tuple[slice, slice] | None = None
+        self._gauss: np.ndarray | None = None  # the look-ahead's weights (kernels' path)
 
     # -- maps -------------------------------------------------------------
 
@@ -325,32 +328,31 @@ class Agent:
             self._p_buf = np.full((w, h), np.nan)
             self._psi_buf = np.full((w, h), np.nan)
         p, psi = self._p_buf, self._psi_buf
-        reach = self.q + self.scenario.sensor.footprint_radius + extra
-        x, y = self.state.x, self.state.y
-        win = (slice(max(x - reach, 0), min(x + reach + 1, w)),
-               slice(max(y - reach, 0), min(y + reach + 1, h)))
+        win = self._window_of(self.q + self.scenario.sensor.footprint_radius + extra)
         t = self.time_of(step)
         prior = self.priors.existence(t)
         if kernels.enabled():
             # The NaN of the last window and the posterior's arithmetic after its exp in
             # one compiled call; exp and power stay numpy's (their SIMD code).
-            box = np.array([win[0].start, win[0].stop, win[1].start, win[1].stop],
-                           dtype=np.int64)
             llr = self.maps.llr_window(t, *win)
-            kernels.window_maps(p, psi, self._box, box, prior, llr, np.exp(llr),
-                                self.maps.psi_window(*win))
-            self._box = box
+            kernels.window_maps(p, psi, _box(self._window), _box(win), prior, llr,
+                                np.exp(llr), self.maps.psi_window(*win))
             self._window = win
             return p, psi
         if self._window is not None:
             p[self._window] = np.nan
             psi[self._window] = np.nan
         self._window = win
-        self._box = np.array([win[0].start, win[0].stop, win[1].start, win[1].stop],
-                             dtype=np.int64)
         p[win] = self.maps.p_window(prior, t, *win)
         psi[win] = self.maps.psi_window(*win)
         return p, psi
+
+    def _window_of(self, reach: int) -> tuple[slice, slice]:
+        """The cells within ``reach`` (Chebyshev) of this UAV, clipped to the area."""
+        w, h = self.maps.shape
+        x, y = self.state.x, self.state.y
+        return (slice(max(x - reach, 0), min(x + reach + 1, w)),
+                slice(max(y - reach, 0), min(y + reach + 1, h)))
 
     def _frontier_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray | None:
         """:meth:`_frontier` at the cells (xs, ys) only, the same values; None when it is None.
@@ -441,37 +443,62 @@ class Agent:
 
         ``windowed``: p and psi are known on the horizon's window widened by the
         Gaussian's reach (:meth:`_horizon_maps` with ``extra``); the value is computed
-        where a sequence can end (the horizon's window) and NaN elsewhere.  There it
+        where a sequence can end (the horizon's window) and NaN elsewhere, in this
+        agent's buffer (valid until its next decision).  There it
         is the same number as over the whole map: ``gaussian_filter`` is its two 1-D
         passes (axis 0, then 1), each point the same sum of its reach's cells, and
         the window holds that reach, or the area's border, where both see zeros.
         """
         pl = self.scenario.planner
         floors = [f if f > 0 else 1.0 for f in pl.span_floors[:3]]
-        if windowed:
-            w, h = self.maps.shape
-            cx, cy = self._window  # type: ignore[misc]  # set by _horizon_maps
-            v = self.q + self.scenario.sensor.footprint_radius
-            x, y = self.state.x, self.state.y
-            vx = slice(max(x - v, 0), min(x + v + 1, w))
-            vy = slice(max(y - v, 0), min(y + v + 1, h))
-            p, psi = p[cx, cy], psi[cx, cy]
-        fresh = (1.0 - pl.eta) * psi
-        gain = (weights[0] * p / floors[0] + weights[1] * fresh / floors[1]
-                + weights[2] * p * fresh / floors[2])
-        share = self._share(self._window if windowed else None)
-        if share is not None:
-            gain = np.where(share, gain, 0.0)
         if not windowed:
+            gain = self._gain(p, psi, weights, floors, None)
             return pl.lookahead_weight * gaussian_filter(gain, pl.lookahead_cells,
                                                          mode="constant")
+        w, h = self.maps.shape
+        win = self._window  # set by _horizon_maps: p and psi are known there
+        assert win is not None
+        ends = self._window_of(self.q + self.scenario.sensor.footprint_radius)
+        if self._t_buf is None:
+            self._t_buf = np.full((w, h), np.nan)
+        out = self._t_buf
+        if kernels.enabled():
+            # The share, the gain and the two passes where they are read, in one call.
+            if self._gauss is None:
+                self._gauss = kernels.gaussian_weights(pl.lookahead_cells)
+            heard = self._recent()
+            owner = self._tiles_owner(heard)
+            ids = np.array([self.index, *heard], dtype=np.int64)
+            others = np.array(list(heard.values()), dtype=np.int64).reshape(-1, 2)
+            kernels.terminal_window(out, _box(self._t_window), _box(ends), _box(win), p, psi,
+                                    owner, ids, self.state.x, self.state.y, others,
+                                    np.array(weights[:3], dtype=float),
+                                    np.array(floors, dtype=float), pl.eta, self._gauss,
+                                    pl.lookahead_weight)
+            self._t_window = ends
+            return out
+        cx, cy = win
+        vx, vy = ends
+        gain = self._gain(p[win], psi[win], weights, floors, win)
         # The first pass only on the rows the second needs, the second only there.
         first = gaussian_filter1d(gain, pl.lookahead_cells, axis=0, mode="constant")
         rows = first[vx.start - cx.start:vx.stop - cx.start]
         second = gaussian_filter1d(rows, pl.lookahead_cells, axis=1, mode="constant")
-        out = np.full((w, h), np.nan)
-        out[vx, vy] = pl.lookahead_weight * second[:, vy.start - cy.start:vy.stop - cy.start]
+        if self._t_window is not None:
+            out[self._t_window] = np.nan
+        out[ends] = pl.lookahead_weight * second[:, vy.start - cy.start:vy.stop - cy.start]
+        self._t_window = ends
         return out
+
+    def _gain(self, p: np.ndarray, psi: np.ndarray, weights: tuple[float, ...],
+              floors: list[float], win: tuple[slice, slice] | None) -> np.ndarray:
+        """The look-ahead's per-cell gain (Eq. 7-9 terms over their floors, weighted),
+        0 outside this UAV's share; on the window ``win`` of the maps when given."""
+        fresh = (1.0 - self.scenario.planner.eta) * psi
+        gain = (weights[0] * p / floors[0] + weights[1] * fresh / floors[1]
+                + weights[2] * p * fresh / floors[2])
+        share = self._share(win)
+        return gain if share is None else np.where(share, gain, 0.0)
 
     def _recent(self) -> dict[int, tuple[int, int]]:
         """Neighbour index -> its cell when last heard, for those heard lately."""
@@ -486,14 +513,22 @@ class Agent:
         (the others' tiles are left to them); ``tiles-solo``: its own tile
         while it heard nobody, the whole area once it hears anyone.
         """
-        split = self.scenario.planner.share_split
-        if self._owner is None or (split == "tiles-solo" and heard):
+        owner = self._tiles_owner(heard)
+        if owner is None:
             return None
-        owner = self._owner if win is None else self._owner[win]  # ``win``: there only
+        owner = owner if win is None else owner[win]  # ``win``: there only
         mine = owner == self.index
         for j in heard:  # np.isin's answer for a few ids, without its generic set code
             mine |= owner == j
         return mine
+
+    def _tiles_owner(self, heard: dict[int, tuple[int, int]]) -> np.ndarray | None:
+        """The (W, H) tile owners a share is cut from; None when ``share_split`` cuts none
+        now (voronoi, or tiles-solo once it heard anyone)."""
+        split = self.scenario.planner.share_split
+        if self._owner is None or (split == "tiles-solo" and heard):
+            return None
+        return self._owner
 
     def _share(self, win: tuple[slice, slice] | None = None) -> np.ndarray | None:
         """(W, H) this UAV's share of the area; None: all of it.
@@ -585,6 +620,13 @@ class Agent:
             if 0 <= x < w and 0 <= y < h:
                 return UavState(x, y, hd), turn
         return self.state, 0  # a 1x1 grid: nowhere to go
+
+
+def _box(win: tuple[slice, slice] | None) -> np.ndarray:
+    """A window's x0, x1, y0, y1 as the kernels take it; an empty box for None."""
+    if win is None:
+        return np.zeros(4, dtype=np.int64)
+    return np.array([win[0].start, win[0].stop, win[1].start, win[1].stop], dtype=np.int64)
 
 
 def _cells_of(state: UavState, seq: tuple[int, ...]) -> tuple[tuple[int, int], ...]:

@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "legal_ties", "normalise",
-           "observe_cells", "set_enabled", "solve_free", "warm", "window_maps"]
+__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "gaussian_weights",
+           "legal_ties", "normalise", "observe_cells", "set_enabled", "solve_free",
+           "terminal_window", "warm", "window_maps"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -130,6 +131,37 @@ def window_maps(p: np.ndarray, psi: np.ndarray, old: np.ndarray, new: np.ndarray
     _STATE["kernels"]["window_maps"](p, psi, old, new, prior, llr, r, psiw)
 
 
+def gaussian_weights(sigma: float, truncate: float = 4.0) -> np.ndarray:
+    """The weights ``scipy.ndimage.gaussian_filter1d`` correlates with (order 0): its
+    ``_gaussian_kernel1d`` reversed, with the very numpy calls it makes (so the same
+    doubles), of radius ``int(truncate * sigma + 0.5)``."""
+    sd = float(sigma)
+    radius = int(truncate * sd + 0.5)
+    x = np.arange(-radius, radius + 1)
+    phi = np.exp(-0.5 / (sd * sd) * x ** 2)
+    return (phi / phi.sum())[::-1].copy()
+
+
+_NO_OWNER = np.zeros((1, 1), dtype=np.int64)
+
+
+def terminal_window(out: np.ndarray, old: np.ndarray, v: np.ndarray, c: np.ndarray,
+                    p: np.ndarray, psi: np.ndarray, owner: np.ndarray | None,
+                    ids: np.ndarray, x: int, y: int, others: np.ndarray, coef: np.ndarray,
+                    floors: np.ndarray, eta: float, g: np.ndarray, lw: float) -> None:
+    """:meth:`Agent._terminal` on its window, in place on the (W, H) buffer ``out``: NaN
+    over the box ``old`` (x0, x1, y0, y1), then over the box ``v`` the look-ahead's value
+    from p and psi known on the box ``c`` (``v`` widened by the Gaussian's reach):
+    the share (``owner``'s tiles of ``ids`` unless None, then the cells no farther
+    from (x, y) than from every ``others`` (k, 2) cell), the gain ``coef[i] * term_i /
+    floors[i]`` of Eq. 7-9 with ``1 - eta`` fresh, and ``gaussian_filter1d``'s two
+    passes with the weights ``g`` (:func:`gaussian_weights`) computed only where the
+    value is read, scaled by ``lw``.  Call only when :func:`enabled`."""
+    _STATE["kernels"]["terminal_window"](
+        out, old, v, c, p, psi, _NO_OWNER if owner is None else owner, ids,
+        owner is not None, x, y, others, coef, floors, eta, g, lw)
+
+
 def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
               maps: np.ndarray, which: np.ndarray) -> np.ndarray:
     """Eq. 15's ``1 - lead * prod_t (1 - clip(m_t, 0, 1))`` per cell, targets in order:
@@ -175,6 +207,12 @@ def warm() -> float:
     for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
         normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
     existence(p, p, p, np.zeros(1, dtype=np.int64), p[None], np.zeros(1, dtype=np.int64))
+    owner = np.zeros((4, 4), dtype=np.int64)
+    owner.setflags(write=False)  # the agents' shared tiles
+    for tiles in (owner, None):
+        terminal_window(p.copy(), box, box, box, p, p, tiles, np.zeros(1, dtype=np.int64),
+                        1, 1, np.zeros((1, 2), dtype=np.int64), np.ones(3), np.ones(3), 0.5,
+                        gaussian_weights(1.0), 1.0)
     return time.process_time() - t0
 
 
@@ -184,4 +222,5 @@ def _build() -> dict[str, Callable[..., Any]]:
     return {"axis_mass": _compiled.axis_mass, "evaluate_free": _compiled.evaluate_free,
             "normalise": _compiled.normalise, "existence": _compiled.existence,
             "solve_free": _compiled.solve_free, "observe_cells": _compiled.observe_cells,
-            "legal_ties": _compiled.legal_ties, "window_maps": _compiled.window_maps}
+            "legal_ties": _compiled.legal_ties, "window_maps": _compiled.window_maps,
+            "terminal_window": _compiled.terminal_window}

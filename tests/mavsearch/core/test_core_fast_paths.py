@@ -17,6 +17,7 @@ import pytest
 from core_helpers import assert_same_run, make_scenario, wide_evidence_scenario
 from scipy.special import erf
 
+from mavsearch.core import kernels
 from mavsearch.core.agent import Agent
 from mavsearch.core.grid import UavState
 from mavsearch.core.maps import COUNT_MAX, LLR_MAX, BeliefMaps
@@ -130,13 +131,25 @@ def test_the_window_maps_are_the_full_maps_where_the_horizon_looks() -> None:
         assert np.array_equal(psi[near], a.psi_map()[near])
 
 
-@pytest.mark.parametrize("split", ["voronoi", "tiles"])
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("split", ["voronoi", "tiles", "tiles-solo"])
 @pytest.mark.parametrize("shape", [(40, 30), (150, 110)])
 def test_the_look_ahead_in_its_window_is_the_whole_maps_one(shape: tuple[int, int],
-                                                             split: str) -> None:
+                                                             split: str, compiled: bool) -> None:
     """The look-ahead's value where a sequence can end, from p and psi on the window
-    widened by the Gaussian's reach, against the whole maps' (near the border, in the
-    middle of a grid wider than the reach, neighbours heard or not)."""
+    widened by the Gaussian's reach (the compiled kernel or numpy's passes), against the
+    whole maps' (near the border, in the middle of a grid wider than the reach,
+    neighbours heard or not), decision after decision in the agent's buffer."""
+    if compiled:
+        pytest.importorskip("numba")
+    old = kernels.set_enabled(compiled)
+    try:
+        _look_ahead_in_window(shape, split)
+    finally:
+        kernels.set_enabled(old)
+
+
+def _look_ahead_in_window(shape: tuple[int, int], split: str) -> None:
     w, h = shape
     sc = make_scenario(area={"width": w, "height": h},
                        vehicles=[{"start": [i, 0], "heading_deg": 90, "speed_mps": 29.0}

@@ -184,3 +184,63 @@ def test_the_ties_are_the_same_with_the_kernel() -> None:
             assert np.array_equal(ties, np.flatnonzero(want >= want.max() - TIE_TOLERANCE))
     finally:
         kernels.set_enabled(old)
+
+
+def test_the_look_ahead_passes_are_scipys_gaussian_filter1d() -> None:
+    """kernels.terminal_window with a gain of p itself (one weight 1, floors 1, no share)
+    is scipy's two gaussian_filter1d passes (mode "constant") on the window, read where
+    sequences end: random maps with exact zeros and tiny values, windows at the area's
+    border (zeros beyond) and inside, sigmas whose radius is 1 to 32 cells."""
+    from scipy.ndimage import gaussian_filter1d
+
+    rng = np.random.default_rng(11)
+    old = kernels.set_enabled(True)
+    try:
+        for trial in range(60):
+            sigma = float(rng.choice([0.3, 1.0, 2.7, 4.0, 8.0]))
+            g = kernels.gaussian_weights(sigma)
+            reach = (len(g) - 1) // 2
+            w, h = int(rng.integers(5, 90)), int(rng.integers(5, 90))
+            p = rng.random((w, h)) * 10.0 ** rng.integers(-9, 1, (w, h))
+            p[rng.random((w, h)) < 0.3] = 0.0
+            x, y, v = int(rng.integers(0, w)), int(rng.integers(0, h)), int(rng.integers(0, 5))
+            ends = (slice(max(x - v, 0), min(x + v + 1, w)),
+                    slice(max(y - v, 0), min(y + v + 1, h)))
+            win = (slice(max(x - v - reach, 0), min(x + v + reach + 1, w)),
+                   slice(max(y - v - reach, 0), min(y + v + reach + 1, h)))
+            box = [np.array([s[0].start, s[0].stop, s[1].start, s[1].stop]) for s in (ends, win)]
+            out = np.full((w, h), -1.0)
+            last = np.array([0, w, 0, h]) if trial % 2 else np.zeros(4, dtype=np.int64)
+            kernels.terminal_window(out, last, box[0], box[1], p, p, None,
+                                    np.zeros(1, dtype=np.int64), x, y,
+                                    np.zeros((0, 2), dtype=np.int64), np.array([1.0, 0, 0]),
+                                    np.ones(3), 0.5, g, 1.0)
+            want = gaussian_filter1d(gaussian_filter1d(p[win], sigma, axis=0, mode="constant"),
+                                     sigma, axis=1, mode="constant")
+            sub = (slice(ends[0].start - win[0].start, ends[0].stop - win[0].start),
+                   slice(ends[1].start - win[1].start, ends[1].stop - win[1].start))
+            assert np.array_equal(out[ends], want[sub])
+            rest = np.ones((w, h), dtype=bool)
+            rest[ends] = False
+            assert (np.isnan(out[rest]) if trial % 2 else (out[rest] == -1.0)).all()
+    finally:
+        kernels.set_enabled(old)
+
+
+def test_numbas_hypot_is_numpys() -> None:
+    """The look-ahead's share compares distances made with math.hypot in the kernel and
+    with np.hypot in the numpy path: the same double for every cell offset up to 400."""
+    import math
+
+    import numba
+
+    @numba.njit(cache=False)
+    def hypots(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+        out = np.empty(a.shape[0])
+        for i in range(a.shape[0]):
+            out[i] = math.hypot(float(a[i]), float(b[i]))
+        return out
+
+    a, b = np.meshgrid(np.arange(-400, 401), np.arange(-400, 401), indexing="ij")
+    a, b = a.ravel(), b.ravel()
+    assert np.array_equal(hypots(a, b), np.hypot(a, b))
