@@ -326,37 +326,41 @@ def window_maps(p, psi, old, new, prior, llr, r, psiw):
 
 
 @_jit
-def _pass_point(line, c, n, g, r):
-    # scipy's NI_Correlate1D for a symmetric kernel at point c of a line of n values,
-    # zeros beyond it (mode "constant"): the centre's product, then the pairs outward
-    # to inward (jj = -r .. -1), each pair's sum times its weight, added in that order.
-    s = line[c] * g[r]
+def _pass(src, lo, n, c0, m, g, r, dst):
+    # scipy's NI_Correlate1D (symmetric kernel, mode "constant") at the points
+    # c0 .. c0+m-1 of the line ``src[lo:lo+n]``, zeros beyond it, into ``dst[:m]``:
+    # each point the centre's product, then the pairs outward to inward (jj = -r .. -1),
+    # each pair's sum times its weight, added in that order.  The points are summed side
+    # by side (one pass over jj for all of them): each point's additions keep their order.
+    for b in range(m):
+        dst[b] = src[lo + c0 + b] * g[r]
     for jj in range(-r, 0):
-        lo = c + jj
-        hi = c - jj
-        a = line[lo] if lo >= 0 else 0.0
-        b = line[hi] if hi < n else 0.0
-        s += (a + b) * g[r + jj]
-    return s
+        wt = g[r + jj]
+        for b in range(m):
+            c = c0 + b
+            a = src[lo + c + jj] if c + jj >= 0 else 0.0
+            z = src[lo + c - jj] if c - jj < n else 0.0
+            dst[b] += (a + z) * wt
 
 
 @_jit
-def terminal_window(out, old, v, c, p, psi, owner, ids, use_tiles, sx, sy, others, coef,
-                    floors, eta, g, lw):
+def terminal_window(out, boxes, p, psi, owner, ids, use_tiles, sx, sy, others, par, g):
     # Agent._terminal on its window: the last box of ``out`` back to NaN; the share
     # (tiles of ``ids`` when use_tiles, then the Voronoi test against ``others``, with
     # the libm hypot numpy's calls) and the gain of Eq. 7-9 on the window c of p and
     # psi; then gaussian_filter1d's two passes, the first (axis 0) on the rows of v
-    # only, the second (axis 1) on v only, times lw.
-    for i in range(old[0], old[1]):
-        for j in range(old[2], old[3]):
+    # only, the second (axis 1) on v only, times the look-ahead's weight.
+    # boxes: (3, 4) x0, x1, y0, y1 of the last box, of v and of c; par: the weights
+    # and floors of J1..J3, eta and the look-ahead's weight.
+    for i in range(boxes[0, 0], boxes[0, 1]):
+        for j in range(boxes[0, 2], boxes[0, 3]):
             out[i, j] = np.nan
-    x0, y0 = c[0], c[2]
-    nx, ny = c[1] - x0, c[3] - y0
-    fresh = 1.0 - eta
+    x0, y0 = boxes[2, 0], boxes[2, 2]
+    nx, ny = boxes[2, 1] - x0, boxes[2, 3] - y0
+    fresh = 1.0 - par[6]
     n_o = others.shape[0]
     n_id = ids.shape[0]
-    gain = np.empty((nx, ny))
+    gain = np.empty((ny, nx))  # transposed: the first pass runs along contiguous rows
     for i in range(nx):
         for j in range(ny):
             gx, gy = x0 + i, y0 + j
@@ -378,20 +382,21 @@ def terminal_window(out, old, v, c, p, psi, owner, ids, use_tiles, sx, sy, other
             if keep:
                 pv = p[gx, gy]
                 fr = fresh * psi[gx, gy]
-                gain[i, j] = (coef[0] * pv / floors[0] + coef[1] * fr / floors[1]
-                              + coef[2] * pv * fr / floors[2])
+                gain[j, i] = (par[0] * pv / par[3] + par[1] * fr / par[4]
+                              + par[2] * pv * fr / par[5])
             else:
-                gain[i, j] = 0.0
+                gain[j, i] = 0.0
     r = (g.shape[0] - 1) // 2
-    rows = v[1] - v[0]
-    cols = v[3] - v[2]
-    col = np.empty(nx)
+    vx0, vy0 = boxes[1, 0], boxes[1, 2]
+    rows, cols = boxes[1, 1] - vx0, boxes[1, 3] - vy0
     first = np.empty((rows, ny))
+    line = np.empty(rows)
     for j in range(ny):  # axis 0: along a column of the window, at the rows of v
-        for i in range(nx):
-            col[i] = gain[i, j]
+        _pass(gain[j], 0, nx, vx0 - x0, rows, g, r, line)
         for a in range(rows):
-            first[a, j] = _pass_point(col, v[0] - x0 + a, nx, g, r)
+            first[a, j] = line[a]
+    res = np.empty(cols)
     for a in range(rows):  # axis 1: along a row of the first pass, at the columns of v
+        _pass(first[a], 0, ny, vy0 - y0, cols, g, r, res)
         for b in range(cols):
-            out[v[0] + a, v[2] + b] = lw * _pass_point(first[a], v[2] - y0 + b, ny, g, r)
+            out[vx0 + a, vy0 + b] = par[7] * res[b]

@@ -470,11 +470,11 @@ class Agent:
             owner = self._tiles_owner(heard)
             ids = np.array([self.index, *heard], dtype=np.int64)
             others = np.array(list(heard.values()), dtype=np.int64).reshape(-1, 2)
-            kernels.terminal_window(out, _box(self._t_window), _box(ends), _box(win), p, psi,
-                                    owner, ids, self.state.x, self.state.y, others,
-                                    np.array(weights[:3], dtype=float),
-                                    np.array(floors, dtype=float), pl.eta, self._gauss,
-                                    pl.lookahead_weight)
+            boxes = np.array([_corners(self._t_window), _corners(ends), _corners(win)],
+                             dtype=np.int64)
+            par = np.array([*weights[:3], *floors, pl.eta, pl.lookahead_weight], dtype=float)
+            kernels.terminal_window(out, boxes, p, psi, owner, ids, self.state.x,
+                                    self.state.y, others, par, self._gauss)
             self._t_window = ends
             return out
         cx, cy = win
@@ -622,11 +622,16 @@ class Agent:
         return self.state, 0  # a 1x1 grid: nowhere to go
 
 
-def _box(win: tuple[slice, slice] | None) -> np.ndarray:
+def _corners(win: tuple[slice, slice] | None) -> tuple[int, int, int, int]:
     """A window's x0, x1, y0, y1 as the kernels take it; an empty box for None."""
     if win is None:
-        return np.zeros(4, dtype=np.int64)
-    return np.array([win[0].start, win[0].stop, win[1].start, win[1].stop], dtype=np.int64)
+        return (0, 0, 0, 0)
+    return (win[0].start, win[0].stop, win[1].start, win[1].stop)
+
+
+def _box(win: tuple[slice, slice] | None) -> np.ndarray:
+    """:func:`_corners` as an int64 array."""
+    return np.array(_corners(win), dtype=np.int64)
 
 
 def _cells_of(state: UavState, seq: tuple[int, ...]) -> tuple[tuple[int, int], ...]:

@@ -145,21 +145,23 @@ def gaussian_weights(sigma: float, truncate: float = 4.0) -> np.ndarray:
 _NO_OWNER = np.zeros((1, 1), dtype=np.int64)
 
 
-def terminal_window(out: np.ndarray, old: np.ndarray, v: np.ndarray, c: np.ndarray,
-                    p: np.ndarray, psi: np.ndarray, owner: np.ndarray | None,
-                    ids: np.ndarray, x: int, y: int, others: np.ndarray, coef: np.ndarray,
-                    floors: np.ndarray, eta: float, g: np.ndarray, lw: float) -> None:
-    """:meth:`Agent._terminal` on its window, in place on the (W, H) buffer ``out``: NaN
-    over the box ``old`` (x0, x1, y0, y1), then over the box ``v`` the look-ahead's value
-    from p and psi known on the box ``c`` (``v`` widened by the Gaussian's reach):
+def terminal_window(out: np.ndarray, boxes: np.ndarray, p: np.ndarray, psi: np.ndarray,
+                    owner: np.ndarray | None, ids: np.ndarray, x: int, y: int,
+                    others: np.ndarray, par: np.ndarray, g: np.ndarray) -> None:
+    """:meth:`Agent._terminal` on its window, in place on the (W, H) buffer ``out``.
+
+    ``boxes`` (3, 4) int64, rows of x0, x1, y0, y1: NaN over the first (the last
+    window written), then over the second (where sequences end) the look-ahead's value
+    from p and psi known on the third (the second widened by the Gaussian's reach):
     the share (``owner``'s tiles of ``ids`` unless None, then the cells no farther
-    from (x, y) than from every ``others`` (k, 2) cell), the gain ``coef[i] * term_i /
-    floors[i]`` of Eq. 7-9 with ``1 - eta`` fresh, and ``gaussian_filter1d``'s two
-    passes with the weights ``g`` (:func:`gaussian_weights`) computed only where the
-    value is read, scaled by ``lw``.  Call only when :func:`enabled`."""
-    _STATE["kernels"]["terminal_window"](
-        out, old, v, c, p, psi, _NO_OWNER if owner is None else owner, ids,
-        owner is not None, x, y, others, coef, floors, eta, g, lw)
+    from (x, y) than from every ``others`` (k, 2) cell), the gain ``par[i] * term_i /
+    par[3 + i]`` of Eq. 7-9 (J1..J3, with ``1 - par[6]`` fresh), and
+    ``gaussian_filter1d``'s two passes with the weights ``g`` (:func:`gaussian_weights`)
+    computed only where the value is read, times ``par[7]``.  Call only when
+    :func:`enabled`."""
+    _STATE["kernels"]["terminal_window"](out, boxes, p, psi,
+                                         _NO_OWNER if owner is None else owner, ids,
+                                         owner is not None, x, y, others, par, g)
 
 
 def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray,
@@ -210,9 +212,9 @@ def warm() -> float:
     owner = np.zeros((4, 4), dtype=np.int64)
     owner.setflags(write=False)  # the agents' shared tiles
     for tiles in (owner, None):
-        terminal_window(p.copy(), box, box, box, p, p, tiles, np.zeros(1, dtype=np.int64),
-                        1, 1, np.zeros((1, 2), dtype=np.int64), np.ones(3), np.ones(3), 0.5,
-                        gaussian_weights(1.0), 1.0)
+        terminal_window(p.copy(), np.zeros((3, 4), dtype=np.int64), p, p, tiles,
+                        np.zeros(1, dtype=np.int64), 1, 1, np.zeros((1, 2), dtype=np.int64),
+                        np.ones(8), gaussian_weights(1.0))
     return time.process_time() - t0
 
 

@@ -196,6 +196,7 @@ def test_the_look_ahead_passes_are_scipys_gaussian_filter1d() -> None:
     rng = np.random.default_rng(11)
     old = kernels.set_enabled(True)
     try:
+        assert kernels.enabled()
         for trial in range(60):
             sigma = float(rng.choice([0.3, 1.0, 2.7, 4.0, 8.0]))
             g = kernels.gaussian_weights(sigma)
@@ -208,13 +209,13 @@ def test_the_look_ahead_passes_are_scipys_gaussian_filter1d() -> None:
                     slice(max(y - v, 0), min(y + v + 1, h)))
             win = (slice(max(x - v - reach, 0), min(x + v + reach + 1, w)),
                    slice(max(y - v - reach, 0), min(y + v + reach + 1, h)))
-            box = [np.array([s[0].start, s[0].stop, s[1].start, s[1].stop]) for s in (ends, win)]
+            last = [0, w, 0, h] if trial % 2 else [0, 0, 0, 0]
+            boxes = np.array([last] + [[s[0].start, s[0].stop, s[1].start, s[1].stop]
+                                       for s in (ends, win)], dtype=np.int64)
             out = np.full((w, h), -1.0)
-            last = np.array([0, w, 0, h]) if trial % 2 else np.zeros(4, dtype=np.int64)
-            kernels.terminal_window(out, last, box[0], box[1], p, p, None,
-                                    np.zeros(1, dtype=np.int64), x, y,
-                                    np.zeros((0, 2), dtype=np.int64), np.array([1.0, 0, 0]),
-                                    np.ones(3), 0.5, g, 1.0)
+            kernels.terminal_window(out, boxes, p, p, None, np.zeros(1, dtype=np.int64), x, y,
+                                    np.zeros((0, 2), dtype=np.int64),
+                                    np.array([1.0, 0, 0, 1, 1, 1, 0.5, 1.0]), g)
             want = gaussian_filter1d(gaussian_filter1d(p[win], sigma, axis=0, mode="constant"),
                                      sigma, axis=1, mode="constant")
             sub = (slice(ends[0].start - win[0].start, ends[0].stop - win[0].start),
