@@ -400,3 +400,74 @@ def terminal_window(out, boxes, p, psi, owner, ids, use_tiles, sx, sy, others, p
         _pass(first[a], 0, ny, vy0 - y0, cols, g, r, res)
         for b in range(cols):
             out[vx0 + a, vy0 + b] = par[7] * res[b]
+
+
+@_jit
+def evaluate_near(x0, y0, h0, seqs, p, psi, viable, offsets, eta, nbf, near, nb, where,
+                  planned0, rc, d_min, min_safe_m, cell_m):
+    # HorizonProblem.evaluate with neighbours: evaluate_free's J1-J3 and legality, then
+    # per row and horizon step the mean distance to the neighbours in J4's reach
+    # (Eq. 11-12 before its log10, which stays numpy's), and _safety's tiers: every
+    # distance a hypot (libm's, as np.hypot) or sqrt of the same sums, every min exact.
+    terms, inside_steps, viable_steps, end = evaluate_free(x0, y0, h0, seqs, p, psi, viable,
+                                                           offsets, eta)
+    n, q = seqs.shape
+    m = nb.shape[0]
+    k = rc.shape[0]
+    n_near = 0
+    for j in range(m):
+        if near[j]:
+            n_near += 1
+    mean_d = np.empty((n, q))
+    tier = np.empty(n, dtype=np.int64)
+    sep = np.empty(n)
+    reach = np.empty(n)
+    xs = np.empty(q, dtype=np.int64)
+    ys = np.empty(q, dtype=np.int64)
+    for r in range(n):
+        x, y, hd = x0, y0, h0
+        for t in range(q):
+            hd = (hd + seqs[r, t]) % 8
+            x += _DX[hd]
+            y += _DY[hd]
+            xs[t] = x
+            ys[t] = y
+        if n_near > 0:
+            for t in range(q):
+                # One after another: numpy's d[:, :, near] has the neighbours' axis
+                # outermost in memory (advanced indexing), so its mean adds them in turn.
+                tot = 0.0
+                for j in range(m):
+                    if near[j]:
+                        dx = float(xs[t]) - nbf[j, 0]
+                        dy = float(ys[t]) - nbf[j, 1]
+                        tot += math.sqrt(dx * dx + dy * dy) * cell_m
+                mean_d[r, t] = max(tot / n_near, 1.0)
+        horizon_ok = True
+        for t in range(q):
+            for j in range(m):
+                if math.hypot(float(xs[t] - where[j, t, 0]),
+                              float(ys[t] - where[j, t, 1])) < d_min:
+                    horizon_ok = False
+        d_sep = math.inf
+        plan_ok = True
+        cur_ok = True
+        for j in range(m):
+            d_cur = math.hypot(float(xs[0] - nb[j, 0]), float(ys[0] - nb[j, 1]))
+            d_sep = min(d_sep, d_cur)
+            cur_ok = cur_ok and d_cur >= d_min
+            if planned0[j]:
+                plan_ok = plan_ok and math.hypot(float(xs[0] - where[j, 0, 0]),
+                                                 float(ys[0] - where[j, 0, 1])) >= d_min
+        sep[r] = d_sep * cell_m
+        if k:
+            rd = math.inf
+            for i in range(k):
+                rd = min(rd, math.hypot(float(xs[0] - rc[i, 0]), float(ys[0] - rc[i, 1])))
+            reach[r] = rd * cell_m
+        else:
+            reach[r] = math.inf
+        reach_ok = reach[r] >= min_safe_m
+        tier[r] = (4 if not plan_ok else 3 if not cur_ok else 2 if not reach_ok
+                   else 1 if not horizon_ok else 0)
+    return terms, inside_steps, viable_steps, end, mean_d, tier, sep, reach

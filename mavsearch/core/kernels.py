@@ -9,11 +9,13 @@ numpy paths stay and are what runs without numba or with ``MAVSEARCH_NUMBA=0``;
 bit for bit, on whole runs.
 
 What keeps the numbers the same: only IEEE operations that round the same everywhere
-(+, -, *, /, comparisons; numba does not fuse a*b+c or reorder sums without
+(+, -, *, /, sqrt, comparisons; numba does not fuse a*b+c or reorder sums without
 ``fastmath``), erf through the very function scipy's ufunc calls (its Cython export),
-and sums in numpy's own order (:func:`_pairwise`).  Whatever numpy computes with its
-own SIMD code or BLAS (exp, power, log10, hypot, the objective's weighted sum) stays
-in numpy.
+hypot through libm's, which np.hypot calls too (checked over every cell offset up to
+400), sums in numpy's own order (:func:`_pairwise`, or one after another where numpy's
+layout makes it add so), and scipy's Gaussian filter in its own order of additions.
+Whatever numpy computes with its own SIMD code or BLAS (exp, power, log10, the
+objective's weighted sum) stays in numpy.
 
 Compiled on first use (about a second, then cached on disk by numba).
 """
@@ -26,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_mass", "enabled", "evaluate_free", "existence", "gaussian_weights",
-           "legal_ties", "normalise", "observe_cells", "set_enabled", "solve_free",
-           "terminal_window", "warm", "window_maps"]
+__all__ = ["axis_mass", "enabled", "evaluate_free", "evaluate_near", "existence",
+           "gaussian_weights", "legal_ties", "normalise", "observe_cells", "set_enabled",
+           "solve_free", "terminal_window", "warm", "window_maps"]
 
 _STATE: dict[str, Any] = {"wanted": os.environ.get("MAVSEARCH_NUMBA", "1") != "0",
                           "kernels": None, "failed": False}
@@ -75,6 +77,23 @@ def evaluate_free(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray,
     (terms (n, 4), inside_steps (n,), viable_steps (n,), end (n, 2)); call only when
     :func:`enabled`."""
     return _STATE["kernels"]["evaluate_free"](x0, y0, h0, seqs, p, psi, viable, offsets, eta)
+
+
+def evaluate_near(x0: int, y0: int, h0: int, seqs: np.ndarray, p: np.ndarray,
+                  psi: np.ndarray, viable: np.ndarray, offsets: np.ndarray, eta: float,
+                  nbf: np.ndarray, near: np.ndarray, nb: np.ndarray, where: np.ndarray,
+                  planned0: np.ndarray, rc: np.ndarray, d_min: float, min_safe_m: float,
+                  cell_m: float) -> tuple[np.ndarray, ...]:
+    """:meth:`HorizonProblem.evaluate` with neighbours ``nb`` (m, 2), with viability:
+    :func:`evaluate_free`'s (terms, inside_steps, viable_steps, end), then (n, q) the mean
+    distance in metres, at least 1, to the neighbours ``near`` (m,) (J4's, Eq. 11-12,
+    before its log10; ``nbf`` the cells as floats), and the safety tier, first-step
+    separation and reach distance (n,) each against ``where`` (m, q, 2) (the cells
+    planned, ``planned0`` (m,) for the first step, or held) and the reach cells ``rc``
+    (k, 2).  Call only when :func:`enabled`."""
+    return _STATE["kernels"]["evaluate_near"](x0, y0, h0, seqs, p, psi, viable, offsets, eta,
+                                              nbf, near, nb, where, planned0, rc, d_min,
+                                              min_safe_m, cell_m)
 
 
 def normalise(values: np.ndarray, mask: np.ndarray, floors: np.ndarray) -> np.ndarray:
@@ -192,6 +211,11 @@ def warm() -> float:
     p = np.zeros((4, 4))
     evaluate_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5)
     evaluate_free(1, 1, 0, np.array(table), p, p.copy(), viable, footprint_offsets(0), 0.5)
+    nb = np.zeros((1, 2), dtype=np.int64)
+    for seqs in (table, np.array(table)):  # the solver's table, or DE's rounded population
+        evaluate_near(1, 1, 0, seqs, p, p.copy(), viable, footprint_offsets(0), 0.5,
+                      nb.astype(float), np.ones(1, dtype=bool), nb, np.zeros((1, 1, 2),
+                      dtype=np.int64), np.zeros(1, dtype=bool), nb, 1.0, 1.0, 1.0)
     for k in (3, 4):
         solve_free(1, 1, 0, table, p, p.copy(), viable, footprint_offsets(0), 0.5, np.zeros(k))
     for track in (True, False):
@@ -225,4 +249,5 @@ def _build() -> dict[str, Callable[..., Any]]:
             "normalise": _compiled.normalise, "existence": _compiled.existence,
             "solve_free": _compiled.solve_free, "observe_cells": _compiled.observe_cells,
             "legal_ties": _compiled.legal_ties, "window_maps": _compiled.window_maps,
-            "terminal_window": _compiled.terminal_window}
+            "terminal_window": _compiled.terminal_window,
+            "evaluate_near": _compiled.evaluate_near}

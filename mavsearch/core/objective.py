@@ -179,13 +179,10 @@ class HorizonProblem:
     # docs/algorithm.md), added to the score; None: no look-ahead.
     terminal: np.ndarray | None = None
 
-    def _safety(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(tier, first-step separation, first-step reach distance), each (n,)."""
-        n, q = x.shape
-        nb = np.asarray(self.neighbours, dtype=np.int64).reshape(-1, 2)
+    def _where(self, nb: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray]:
+        """(m, q, 2) where each neighbour is at horizon step t, its plan if shared, else
+        its cell, and (m, q) whether that is a planned cell."""
         m = len(nb)
-        d_min = self.min_safe_m / self.cell_m  # in cells
-        # Where each neighbour is at horizon step t: its plan if shared, else its cell.
         where = np.repeat(nb[:, None, :], q, axis=1)
         planned = np.zeros((m, q), dtype=bool)
         if self.plans is not None and len(self.plans):
@@ -196,6 +193,19 @@ class HorizonProblem:
             known = (pl >= 0).all(axis=2)
             where = np.where(known[:, :, None], pl, where)
             planned = known
+        return where, planned
+
+    def _reach_of(self, nb: np.ndarray, planned: np.ndarray) -> np.ndarray:
+        """(k, 2) every cell an undecided neighbour can be in after one step."""
+        undecided = ~planned[:, 0]
+        return (reach_cells(nb[undecided]) if self.reach is None else self.reach).reshape(-1, 2)
+
+    def _safety(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tier, first-step separation, first-step reach distance), each (n,)."""
+        n, q = x.shape
+        nb = np.asarray(self.neighbours, dtype=np.int64).reshape(-1, 2)
+        d_min = self.min_safe_m / self.cell_m  # in cells
+        where, planned = self._where(nb, q)
         wx, wy = where[:, :, 0].T[None], where[:, :, 1].T[None]        # (1, q, m)
         dh = np.hypot(x[:, :, None] - wx, y[:, :, None] - wy)
         horizon_ok = (dh >= d_min).all(axis=(1, 2))                     # (n,)
@@ -204,8 +214,7 @@ class HorizonProblem:
         first_plan = np.where(planned[None, :, 0], dh[:, 0, :], np.inf)
         plan_ok = (first_plan >= d_min).all(axis=1)
         cur_ok = (d_cur >= d_min).all(axis=1)
-        undecided = ~planned[:, 0]
-        rc = (reach_cells(nb[undecided]) if self.reach is None else self.reach).reshape(-1, 2)
+        rc = self._reach_of(nb, planned)
         if len(rc):
             rd = np.hypot(x[:, :1] - rc[None, :, 0], y[:, :1] - rc[None, :, 1]).min(axis=1)
             reach = rd * self.cell_m
@@ -233,6 +242,8 @@ class HorizonProblem:
             inf = np.full(n, np.inf)
             return Evaluation(seqs, terms, area_ok.copy(), area_ok, inside_steps, viable_steps,
                               inf, inf.copy(), np.zeros(n, dtype=np.int64), end)
+        if self.viable is not None and kernels.enabled():
+            return self._evaluate_near(seqs)
         x, y, hd = rollout(self.state, seqs)
         inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
         inside_steps = np.cumprod(inside, axis=1).sum(axis=1)
@@ -276,6 +287,27 @@ class HorizonProblem:
         end = np.stack([x[:, -1], y[:, -1]], axis=1)
         return Evaluation(seqs, terms, legal, area_ok, inside_steps, viable_steps, sep, reach,
                           tier, end)
+
+    def _evaluate_near(self, seqs: np.ndarray) -> Evaluation:
+        """:meth:`evaluate` with neighbours in one compiled call (:func:`kernels.
+        evaluate_near`), J4's log10 and its mean over the horizon numpy's: the same
+        numbers."""
+        q = seqs.shape[1]
+        s = self.state
+        nb = np.asarray(self.neighbours, dtype=np.int64).reshape(-1, 2)
+        nbf = nb.astype(float)
+        near = np.hypot(*(nbf - (s.x, s.y)).T) * self.cell_m <= self.j4_reach_m
+        where, planned = self._where(nb, q)
+        terms, inside_steps, viable_steps, end, mean_d, tier, sep, reach = kernels.evaluate_near(
+            s.x, s.y, s.heading, seqs, self.p, self.psi, self.viable, self.offsets,
+            float(self.eta), nbf, near, nb, where, planned[:, 0].copy(),
+            self._reach_of(nb, planned), self.min_safe_m / self.cell_m, float(self.min_safe_m),
+            float(self.cell_m))
+        if near.any():
+            terms[:, 3] = np.log10(mean_d).mean(axis=1)   # Eq. 11
+        area_ok = viable_steps == q
+        return Evaluation(seqs, terms, area_ok & (tier == 0), area_ok, inside_steps,
+                          viable_steps, sep, reach, tier, end)
 
     def relax(self, ev: Evaluation) -> Evaluation:
         """Legal = in the area and in the strictest of tiers 0-1 some sequence meets.

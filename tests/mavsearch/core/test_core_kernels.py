@@ -82,6 +82,49 @@ def test_the_objective_of_a_uav_alone_is_the_same_with_the_kernel(radius: int, q
             assert np.array_equal(getattr(fast, f.name), getattr(slow, f.name)), f.name
 
 
+@pytest.mark.parametrize("radius,q", [(0, 3), (1, 3), (0, 5)])
+def test_the_objective_with_neighbours_is_the_same_with_the_kernel(radius: int, q: int) -> None:
+    """Neighbours near (closer than the safe distance, in J4's reach or not), far and on
+    the UAV's own cell, 1 to 12 of them (J4's mean past numpy's 8-value blocks), plans
+    shared by some (shorter than the horizon, or -1: not shared), the reach of undecided
+    ones with headings or as 3 x 3 blocks: every field of the Evaluation, and the
+    relaxed legality, equal bit for bit."""
+    from mavsearch.core.objective import reach_cells
+
+    rng = np.random.default_rng(100 + radius * 10 + q)
+    w, h = 23, 19
+    viable = viable_states(w, h, 1)
+    offsets = footprint_offsets(radius)
+    table = sequence_table(1, q)
+    for trial in range(60):
+        p = rng.random((w, h)) * 10.0 ** rng.integers(-12, 0, (w, h))
+        psi = 0.5 ** rng.integers(0, 6, (w, h)).astype(float)
+        state = UavState(int(rng.integers(0, w)), int(rng.integers(0, h)),
+                         int(rng.integers(0, 8)))
+        m = int(rng.integers(1, 13))
+        spread = int(rng.choice([2, 6, 25]))
+        nb = np.clip(np.array([state.x, state.y]) + rng.integers(-spread, spread + 1, (m, 2)),
+                     -1, max(w, h))
+        plans = None
+        if trial % 3:
+            plans = rng.integers(0, 19, (m, int(rng.integers(1, q + 2)), 2))
+            plans[rng.random(m) < 0.5] = -1
+        reach = (None if trial % 4 == 0 else
+                 reach_cells(nb, rng.integers(-1, 8, m), int(rng.integers(1, 3))))
+        problem = HorizonProblem(state, p, psi, 0.5, offsets, float(rng.choice([100.0, 1000.0])),
+                                 (0.2, 0.2, 0.2, 0.4), neighbours=nb, reach=reach,
+                                 min_safe_m=float(rng.choice([0.0, 150.0, 500.0, 2500.0])),
+                                 viable=viable, plans=plans,
+                                 j4_reach_m=float(rng.choice([np.inf, 5000.0, 300.0])))
+
+        def run(pr: HorizonProblem = problem) -> object:
+            return pr.relax(pr.evaluate(table))
+
+        fast, slow = _both(run)
+        for f in dataclasses.fields(fast):
+            assert np.array_equal(getattr(fast, f.name), getattr(slow, f.name)), f.name
+
+
 def _runs() -> list[tuple[str, object, int, str]]:
     paper = load_scenario("paper-5.2-moving-targets")
     hard = load_scenario("bench-hard-6uav-30targets")
