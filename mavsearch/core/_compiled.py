@@ -326,24 +326,6 @@ def window_maps(p, psi, old, new, prior, llr, r, psiw):
 
 
 @_jit
-def _pass(src, lo, n, c0, m, g, r, dst):
-    # scipy's NI_Correlate1D (symmetric kernel, mode "constant") at the points
-    # c0 .. c0+m-1 of the line ``src[lo:lo+n]``, zeros beyond it, into ``dst[:m]``:
-    # each point the centre's product, then the pairs outward to inward (jj = -r .. -1),
-    # each pair's sum times its weight, added in that order.  The points are summed side
-    # by side (one pass over jj for all of them): each point's additions keep their order.
-    for b in range(m):
-        dst[b] = src[lo + c0 + b] * g[r]
-    for jj in range(-r, 0):
-        wt = g[r + jj]
-        for b in range(m):
-            c = c0 + b
-            a = src[lo + c + jj] if c + jj >= 0 else 0.0
-            z = src[lo + c - jj] if c - jj < n else 0.0
-            dst[b] += (a + z) * wt
-
-
-@_jit
 def terminal_window(out, boxes, p, psi, owner, ids, use_tiles, sx, sy, others, par, g):
     # Agent._terminal on its window: the last box of ``out`` back to NaN; the share
     # (tiles of ``ids`` when use_tiles, then the Voronoi test against ``others``, with
@@ -352,54 +334,76 @@ def terminal_window(out, boxes, p, psi, owner, ids, use_tiles, sx, sy, others, p
     # only, the second (axis 1) on v only, times the look-ahead's weight.
     # boxes: (3, 4) x0, x1, y0, y1 of the last box, of v and of c; par: the weights
     # and floors of J1..J3, eta and the look-ahead's weight.
+    #
+    # Each pass is scipy's NI_Correlate1D for a symmetric kernel (mode "constant"): at
+    # each point the centre's product, then the pairs outward to inward (jj = -r .. -1),
+    # each pair's sum times its weight, added in that order, with zeros beyond the line
+    # (here zero padding, r cells each side, as scipy's line buffer).  The points of a
+    # line are summed side by side (one sweep over jj for all): each point's additions
+    # keep their order.
     for i in range(boxes[0, 0], boxes[0, 1]):
         for j in range(boxes[0, 2], boxes[0, 3]):
             out[i, j] = np.nan
     x0, y0 = boxes[2, 0], boxes[2, 2]
     nx, ny = boxes[2, 1] - x0, boxes[2, 3] - y0
+    r = (g.shape[0] - 1) // 2
     fresh = 1.0 - par[6]
     n_o = others.shape[0]
     n_id = ids.shape[0]
-    gain = np.empty((ny, nx))  # transposed: the first pass runs along contiguous rows
+    gain = np.zeros((nx + 2 * r, ny))  # the window's rows, r zero rows each side
     for i in range(nx):
+        gx = x0 + i
         for j in range(ny):
-            gx, gy = x0 + i, y0 + j
-            keep = True
-            if use_tiles:
-                keep = False
-                o = owner[gx, gy]
-                for k in range(n_id):
-                    if o == ids[k]:
-                        keep = True
-                        break
-            if keep and n_o > 0:
-                mine = math.hypot(float(gx - sx), float(gy - sy))
-                near = math.inf
-                for k in range(n_o):
-                    near = min(near, math.hypot(float(gx - others[k, 0]),
-                                                float(gy - others[k, 1])))
-                keep = mine <= near
-            if keep:
-                pv = p[gx, gy]
-                fr = fresh * psi[gx, gy]
-                gain[j, i] = (par[0] * pv / par[3] + par[1] * fr / par[4]
+            gy = y0 + j
+            pv = p[gx, gy]
+            fr = fresh * psi[gx, gy]
+            gain[r + i, j] = (par[0] * pv / par[3] + par[1] * fr / par[4]
                               + par[2] * pv * fr / par[5])
-            else:
-                gain[j, i] = 0.0
-    r = (g.shape[0] - 1) // 2
+    if use_tiles or n_o > 0:
+        for i in range(nx):
+            gx = x0 + i
+            for j in range(ny):
+                gy = y0 + j
+                keep = True
+                if use_tiles:
+                    keep = False
+                    o = owner[gx, gy]
+                    for k in range(n_id):
+                        if o == ids[k]:
+                            keep = True
+                            break
+                if keep and n_o > 0:
+                    mine = math.hypot(float(gx - sx), float(gy - sy))
+                    near = math.inf
+                    for k in range(n_o):
+                        near = min(near, math.hypot(float(gx - others[k, 0]),
+                                                    float(gy - others[k, 1])))
+                    keep = mine <= near
+                if not keep:
+                    gain[r + i, j] = 0.0
     vx0, vy0 = boxes[1, 0], boxes[1, 2]
     rows, cols = boxes[1, 1] - vx0, boxes[1, 3] - vy0
-    first = np.empty((rows, ny))
-    line = np.empty(rows)
-    for j in range(ny):  # axis 0: along a column of the window, at the rows of v
-        _pass(gain[j], 0, nx, vx0 - x0, rows, g, r, line)
-        for a in range(rows):
-            first[a, j] = line[a]
-    res = np.empty(cols)
-    for a in range(rows):  # axis 1: along a row of the first pass, at the columns of v
-        _pass(first[a], 0, ny, vy0 - y0, cols, g, r, res)
+    first = np.zeros((rows, ny + 2 * r))  # the first pass, r zero columns each side
+    gc = g[r]
+    for a in range(rows):  # axis 0, at the rows of v: the window's columns side by side
+        ci = r + vx0 - x0 + a
+        for j in range(ny):
+            first[a, r + j] = gain[ci, j] * gc
+        for jj in range(-r, 0):
+            wt = g[r + jj]
+            for j in range(ny):
+                first[a, r + j] += (gain[ci + jj, j] + gain[ci - jj, j]) * wt
+    acc = np.empty(cols)
+    c0 = r + vy0 - y0
+    for a in range(rows):  # axis 1, along a row of the first pass, at the columns of v
         for b in range(cols):
-            out[vx0 + a, vy0 + b] = par[7] * res[b]
+            acc[b] = first[a, c0 + b] * gc
+        for jj in range(-r, 0):
+            wt = g[r + jj]
+            for b in range(cols):
+                acc[b] += (first[a, c0 + b + jj] + first[a, c0 + b - jj]) * wt
+        for b in range(cols):
+            out[vx0 + a, vy0 + b] = par[7] * acc[b]
 
 
 @_jit
