@@ -232,7 +232,10 @@ def warm() -> float:
     terms = np.zeros((3, 4))
     for k in (3, 4):  # autonomous (a view of 3 of the 4 terms) and interactive weights
         normalise(terms[:, :k], np.ones(3, dtype=bool), np.zeros(k))
-    existence(p, p, p, np.zeros(1, dtype=np.int64), p[None], np.zeros(1, dtype=np.int64))
+    one = np.zeros(1, dtype=np.int64)
+    existence(p, p, p, one, p[None], one)
+    for stack in (ro[None], p[None]):  # the class-1 maps only (read-only), or a ring's too
+        existence(ro, p, p, one, stack, one)  # the prior's leading product is read-only
     owner = np.zeros((4, 4), dtype=np.int64)
     owner.setflags(write=False)  # the agents' shared tiles
     for tiles in (owner, None):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -147,6 +148,23 @@ def ring_headings(radius_m: float, sigma_m: float, cell_m: float = 0.0) -> int:
     return int(min(max(n, 8), 2048))
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """The layout of the moving targets' components for :meth:`PriorModel.
+    _compiled_existence` (read-only arrays): per target its count of components, the
+    rings' mirror beads along x and y (:func:`_ring_twins`), the rows and maps of
+    :func:`kernels.existence`, the (maps, W, H) stack (class-1 maps in place, the
+    rings' to fill) and each ring's (map, first row, count)."""
+
+    counts: np.ndarray
+    twin_x: np.ndarray
+    twin_y: np.ndarray
+    rows: np.ndarray
+    which: np.ndarray
+    stack: np.ndarray
+    rings: tuple[tuple[int, int, int], ...]
+
+
 class PriorModel:
     """Prior maps for mission time t from the targets' prior classes.
 
@@ -184,6 +202,11 @@ class PriorModel:
         while self._lead < len(self.targets) and self.targets[self._lead].target_class == 1:
             self._lead += 1
         self._lead_miss: np.ndarray | None = None
+        # The targets after the leading ones whose mass moves with t (classes 2-4), and
+        # the layouts of their components by count (_plan).
+        self._moving = tuple(j for j in range(self._lead, len(self.targets))
+                             if self.targets[j].target_class != 1)
+        self._plans: dict[tuple[int, ...], _Plan] = {}
 
     def _components(self, j: int, t_s: float) -> tuple[np.ndarray, float]:
         """Target j's density at t as an equal-weight Gaussian mixture: (k, 2) centres in
@@ -219,16 +242,30 @@ class PriorModel:
             else:
                 comps.append((i, *self._components(j, t_s)))
         if comps:
-            centres = np.concatenate([cen for _, cen, _ in comps])
-            sigmas = np.concatenate([np.full(len(cen), sg) for _, cen, sg in comps])
-            mx = _axis_mass(self._ex, centres[:, 0], sigmas)
-            my = _axis_mass(self._ey, centres[:, 1], sigmas)
+            mx, my = self._axes([(cen, sg) for _, cen, sg in comps])
             a = 0
             for i, cen, _ in comps:
                 b = a + len(cen)
                 out[i] = _mixture(mx[a:b], my[a:b])
                 a = b
         return out  # type: ignore[return-value]
+
+    def _axes(self, comps: list[tuple[np.ndarray, float]],
+              twins: tuple[np.ndarray, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """(K, W) and (K, H): the mass along x and along y of every component of
+        ``comps`` (each target's (k, 2) centres and sigma, :meth:`_components`), targets
+        in turn.  ``twins``: the rings' mirror beads along x and y (:func:`_ring_twins`,
+        concatenated), whose erf the kernel computes once; the same numbers."""
+        centres = np.concatenate([cen for cen, _ in comps])
+        # Each component's sigma, target by target.
+        sigmas = np.repeat([sg for _, sg in comps], [len(cen) for cen, _ in comps])
+        if twins is None:
+            return (_axis_mass(self._ex, centres[:, 0], sigmas),
+                    _axis_mass(self._ey, centres[:, 1], sigmas))
+        scale = sigmas * _SQRT2
+        return (kernels.axis_mass(self._ex, centres[:, 0], scale, twins[0]),
+                kernels.axis_mass(self._ey, centres[:, 1], scale, twins[1]))
 
     def target_mass(self, j: int, t_s: float) -> np.ndarray:
         """(W, H) probability that target j is in each cell at mission time t."""
@@ -248,7 +285,7 @@ class PriorModel:
         return np.subtract(1.0, m, out=m)
 
     def _leading_miss(self) -> np.ndarray:
-        """A copy of the product over the leading t-independent targets (``_lead``)."""
+        """The product over the leading t-independent targets (``_lead``), read-only."""
         if self._lead_miss is None:
             ms = self.target_masses(range(self._lead), 0.0)
             miss = self._miss(ms[0])
@@ -256,7 +293,7 @@ class PriorModel:
                 miss *= self._miss(m)
             miss.setflags(write=False)
             self._lead_miss = miss
-        return self._lead_miss.copy()
+        return self._lead_miss
 
     def _compiled_existence(self, t_s: float) -> np.ndarray | None:
         """:meth:`existence` with the per-cell product in one compiled loop
@@ -265,42 +302,50 @@ class PriorModel:
         run to start from (the numpy path then)."""
         if self._lead == 0:
             return None
-        js = range(self._lead, len(self.targets))
-        comps = [(j, *self._components(j, t_s)) for j in js
-                 if self.targets[j].target_class != 1]
+        comps = [self._components(j, t_s) for j in self._moving]
         if not comps:
             return None
-        centres = np.concatenate([cen for _, cen, _ in comps])
-        # Each component's sigma, target by target (the values np.full would give).
-        sigmas = np.repeat([sg for _, _, sg in comps], [len(cen) for _, cen, _ in comps])
-        # The rings' mirror beads, whose erf is computed once (kernels.axis_mass).
-        twins = [_ring_twins(len(cen)) if len(cen) > 1 else (_NO_TWIN, _NO_TWIN)
-                 for _, cen, _ in comps]
-        scale = sigmas * _SQRT2
-        mx = kernels.axis_mass(self._ex, centres[:, 0], scale,
-                               np.concatenate([t[0] for t in twins]))
-        my = kernels.axis_mass(self._ey, centres[:, 1], scale,
-                               np.concatenate([t[1] for t in twins]))
+        plan = self._plan(tuple(len(cen) for cen, _ in comps))
+        mx, my = self._axes(comps, (plan.twin_x, plan.twin_y))
+        stack = plan.stack.copy() if plan.rings else plan.stack
+        for m, a, k in plan.rings:  # each ring's mixture (Eq. 19-20) into its map
+            stack[m] = _mixture(mx[a:a + k], my[a:a + k])
+        return kernels.existence(self._leading_miss(), mx, my, plan.rows, stack, plan.which)
+
+    def _plan(self, counts: tuple[int, ...]) -> _Plan:
+        """How :meth:`_compiled_existence` lays out the moving targets' components when
+        target ``_moving[i]`` has ``counts[i]`` of them (the same for many steps)."""
+        plan = self._plans.get(counts)
+        if plan is not None:
+            return plan
+        js = range(self._lead, len(self.targets))
         rows = np.zeros(len(js), dtype=np.int64)
         which = np.full(len(js), -1, dtype=np.int64)
         maps: list[np.ndarray] = []
-        row_of = {}
-        a = 0
-        for j, cen, _ in comps:
-            row_of[j] = (a, len(cen))
-            a += len(cen)
+        rings = []
+        start = dict(zip(self._moving, np.cumsum((0, *counts))[:-1].tolist(), strict=True))
+        kof = dict(zip(self._moving, counts, strict=True))
         for t, j in enumerate(js):
-            if j not in row_of:  # class 1 after the leading ones: its uniform map
+            if j not in start:  # class 1 after the leading ones: its uniform map
                 which[t] = len(maps)
                 maps.append(self._uniform)
                 continue
-            a, k = row_of[j]
-            rows[t] = a
-            if k > 1:
+            rows[t] = start[j]
+            if kof[j] > 1:  # a ring: its mixture's map, filled in each step
                 which[t] = len(maps)
-                maps.append(_mixture(mx[a:a + k], my[a:a + k]))
+                rings.append((len(maps), start[j], kof[j]))
+                maps.append(np.zeros(self.shape))
+        # The rings' mirror beads, whose erf is computed once (kernels.axis_mass).
+        twins = [_ring_twins(k) if k > 1 else (_NO_TWIN, _NO_TWIN) for k in counts]
         stack = np.stack(maps) if maps else np.zeros((1, *self.shape))
-        return kernels.existence(self._leading_miss(), mx, my, rows, stack, which)
+        plan = _Plan(np.asarray(counts, dtype=np.int64), np.concatenate([t[0] for t in twins]),
+                     np.concatenate([t[1] for t in twins]), rows, which, stack, tuple(rings))
+        for a in (plan.counts, plan.twin_x, plan.twin_y, plan.rows, plan.which, plan.stack):
+            a.setflags(write=False)
+        if len(self._plans) > 64:
+            self._plans.clear()
+        self._plans[counts] = plan
+        return plan
 
     def existence(self, t_s: float) -> np.ndarray:
         """(W, H) prior probability that a cell holds at least one target (Eq. 15)."""
@@ -324,7 +369,7 @@ class PriorModel:
                 first = max(self._lead, 1)
                 ms = self.target_masses(range(first, len(self.targets)), t_s)
                 miss = (self._miss(self.target_mass(0, t_s)) if self._lead == 0
-                        else self._leading_miss())
+                        else self._leading_miss().copy())
                 for m in ms:
                     miss *= self._miss(m)
             p = np.subtract(1.0, miss, out=miss)
