@@ -368,10 +368,10 @@ class Agent:
         qx, qy = np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64)
         w, h = counts.shape
         limit = max(w * h // 16, 256)
-        tile = self._tiles_of(heard)
-        for own in ((True, False) if recent or tile is not None else (False,)):
+        tiled = self._tiles_owner(heard) is not None
+        for own in ((True, False) if recent or tiled else (False,)):
             d = self._nearest(counts, recent if own else [], qx, qy, limit,
-                              tile if own else None)
+                              heard if own and tiled else None)
             if d is None:
                 full = self._frontier()
                 return None if full is None else full[qx, qy]
@@ -381,11 +381,11 @@ class Agent:
 
     def _nearest(self, counts: np.ndarray, recent: list[tuple[int, int]], qx: np.ndarray,
                  qy: np.ndarray, limit: int,
-                 tile: np.ndarray | None = None) -> np.ndarray | None:
+                 tiles_of: dict[int, tuple[int, int]] | None = None) -> np.ndarray | None:
         """Distances from the cells (qx, qy) to the nearest unsearched cell (count 0) that
         is nearer to this UAV than to every ``recent`` cell (any, when none) and, with
-        ``tile``, in it: empty when there is no such cell, None when the square would
-        exceed ``limit`` cells."""
+        ``tiles_of`` (the neighbours heard), in the tiles of :meth:`_tiles_of`: empty
+        when there is no such cell, None when the square would exceed ``limit`` cells."""
         w, h = counts.shape
         lx, hx, ly, hy = int(qx.min()), int(qx.max()), int(qy.min()), int(qy.max())
         r = 1
@@ -402,8 +402,10 @@ class Agent:
                 mine = np.hypot(gx - self.state.x, gy - self.state.y)
                 other = np.min([np.hypot(gx - x, gy - y) for x, y in recent], axis=0)
                 cand = cand & (mine <= other)
-            if tile is not None:
-                cand = cand & tile[x0:x1, y0:y1]
+            if tiles_of is not None:  # the tiles' mask on the square only
+                tile = self._tiles_of(tiles_of, (slice(x0, x1), slice(y0, y1)))
+                if tile is not None:
+                    cand = cand & tile
             whole = x0 == 0 and y0 == 0 and x1 == w and y1 == h
             cx, cy = np.nonzero(cand)
             if not len(cx):
