@@ -162,6 +162,16 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     except ImportError:
         kernels = None  # type: ignore[assignment]
     load_s = kernels.warm() if kernels is not None and hasattr(kernels, "warm") else 0.0
+    if load_s:  # and the world sensor's compiled draws, which simulate uses with them
+        c0 = time.process_time()
+        try:
+            import numpy as np
+
+            from mavsearch.world import _compiled as world_kernels
+            world_kernels.uniforms(np.zeros((1, 4), dtype=np.uint32), np.empty((1, 1)))
+        except ImportError:
+            pass  # older code: no compiled draws
+        load_s += time.process_time() - c0
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     c0, w0 = time.process_time(), time.perf_counter()
     r = simulate(sc, spec.get("seed", 0))

@@ -19,6 +19,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 
+from mavsearch.core import kernels
 from mavsearch.core.agent import POLICIES
 from mavsearch.geo import footprints
 from mavsearch.report.result import RunResult, TargetTracks
@@ -54,13 +55,15 @@ def simulate(
     engine = SwarmEngine(scenario, make_agents(scenario, policy, seed),
                          LocalExchange(area.cell_m))
     radius = scenario.sensor.footprint_radius
+    # The sensor's draws compiled when the planner's kernels are on (the same numbers).
+    compiled = kernels.enabled()
     for k in range(scenario.steps):
         alive = world.vehicles_alive(k * scenario.step_s)
         live = alive.nonzero()[0]
         # Every live UAV's footprint and sensor reading at once (the world's sensor).
         fp, inside = footprints(engine.cells()[live], radius, area.width, area.height)
         readings = {}
-        for i, obs in zip(live, world.observe_all(live + 1, k, fp, inside), strict=True):
+        for i, obs in zip(live, world.observe_all(live + 1, k, fp, inside, compiled), strict=True):
             seen = obs.cells[obs.target_cells]
             readings[int(i)] = Reading(obs.cells, obs.detected, tuple(
                 (int(t), int(x), int(y)) for t, (x, y) in zip(obs.target_ids, seen, strict=True)))

@@ -18,6 +18,7 @@ import numpy as np
 # Unit moves per heading index (Eq. 5 / Figure 2).
 DX = np.array([1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)
 DY = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
+_DXY = tuple(zip(DX.tolist(), DY.tolist(), strict=True))  # the same moves, as Python ints
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,8 @@ class UavState:
     def step(self, u: int) -> UavState:
         """Eq. 4–5: turn by u, then move one cell along the new heading."""
         h = (self.heading + u) % 8
-        return UavState(self.x + int(DX[h]), self.y + int(DY[h]), h)
+        dx, dy = _DXY[h]
+        return UavState(self.x + dx, self.y + dy, h)
 
 
 def turn_choices(max_turn_steps: int) -> np.ndarray:

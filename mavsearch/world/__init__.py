@@ -59,10 +59,11 @@ class World:
         return observe(self.truth, self.scenario.sensor, self.seed, vehicle, step, cells)
 
     def observe_all(self, vehicles: np.ndarray, step: int, cells: np.ndarray,
-                    inside: np.ndarray) -> list[Observation]:
-        """Every listed 1-based vehicle's reading at once (:func:`sensor.observe_all`)."""
+                    inside: np.ndarray, compiled: bool = False) -> list[Observation]:
+        """Every listed 1-based vehicle's reading at once (:func:`sensor.observe_all`;
+        ``compiled``: its draws compiled, the same numbers)."""
         return observe_all(self.truth, self.scenario.sensor, self.seed, vehicles, step, cells,
-                           inside)
+                           inside, compiled)
 
     def vehicles_alive(self, t_s: float) -> np.ndarray:
         """(N,) bool: which vehicles the failure schedule leaves alive at mission time t."""

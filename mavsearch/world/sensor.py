@@ -16,6 +16,7 @@ answers is bit for bit what ``observe`` gives that vehicle.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,11 +75,53 @@ def _entropy(seed: int, step: int, vehicle: int) -> np.ndarray | list[int]:
     return [seed, 1, step, vehicle]
 
 
+def _compiled_draws() -> Callable[[np.ndarray, np.ndarray], None] | None:
+    """:func:`mavsearch.world._compiled.uniforms`, None without numba (loaded only when
+    asked for: the emulator's camera never does)."""
+    try:
+        from mavsearch.world import _compiled
+    except ImportError:
+        return None
+    return _compiled.uniforms
+
+
+def _uniforms(seed: int, step: int, vehicles: np.ndarray, inside: np.ndarray,
+              compiled: bool) -> np.ndarray:
+    """(n, s): vehicle i's stream (module doc), one uniform per cell it looks at, in order,
+    at its ``inside`` cells (1 elsewhere).  ``compiled``: numpy's generator's algorithms
+    in one numba call for all vehicles (:mod:`mavsearch.world._compiled`; the same
+    numbers), when the entropy words are 32-bit."""
+    n, s = inside.shape
+    whole = bool(inside.all())  # every footprint inside the area: no masks to apply
+    fast = _compiled_draws() if compiled and 0 <= seed < 2**32 and 0 <= step < 2**32 and (
+        not n or (int(vehicles.min()) >= 0 and int(vehicles.max()) < 2**32)) else None
+    if fast is not None:
+        words = np.empty((n, 4), dtype=np.uint32)
+        words[:, 0], words[:, 1], words[:, 2], words[:, 3] = seed, 1, step, vehicles
+        draws = np.empty((n, s))
+        fast(words, draws)
+        if whole:
+            return draws
+        # The k-th cell inside takes the k-th draw.
+        k = np.maximum(np.cumsum(inside, axis=1) - 1, 0)
+        return np.where(inside, np.take_along_axis(draws, k, axis=1), 1.0)
+    u = np.empty(inside.shape) if whole else np.ones(inside.shape)
+    for i, v in enumerate(vehicles.tolist()):
+        rng = np.random.default_rng(_entropy(seed, step, v))
+        if whole:
+            rng.random(out=u[i])
+        else:
+            u[i, inside[i]] = rng.random(int(inside[i].sum()))
+    return u
+
+
 def observe_all(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicles: np.ndarray,
-                step: int, cells: np.ndarray, inside: np.ndarray) -> list[Observation]:
+                step: int, cells: np.ndarray, inside: np.ndarray,
+                compiled: bool = False) -> list[Observation]:
     """Readings of 1-based ``vehicles`` (n,) at step ``step``: vehicle i looks at
     ``cells[i][inside[i]]`` (``cells`` (n, s, 2), ``inside`` (n, s) bool, the form of
-    :func:`mavsearch.geo.footprints`)."""
+    :func:`mavsearch.geo.footprints`).  ``compiled``: the draws compiled (numba; the
+    same numbers, see :func:`_uniforms`)."""
     vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
     cells = np.asarray(cells, dtype=np.int64).reshape(len(vehicles), -1, 2)
     inside = np.asarray(inside, dtype=bool).reshape(cells.shape[:2])
@@ -86,13 +129,7 @@ def observe_all(truth: TargetTruth, sensor: SensorSpec, seed: int, vehicles: np.
     # vehicle or per cell; the same numbers, a few calls fewer per vehicle.
     whole = bool(inside.all())
     # Each vehicle's own stream, one uniform per cell it looks at, in order (module doc).
-    u = np.empty(inside.shape) if whole else np.ones(inside.shape)
-    for i, v in enumerate(vehicles.tolist()):
-        rng = np.random.default_rng(_entropy(int(seed), int(step), v))
-        if whole:
-            rng.random(out=u[i])
-        else:
-            u[i, inside[i]] = rng.random(int(inside[i].sum()))
+    u = _uniforms(int(seed), int(step), vehicles, inside, compiled)
     tcell, alive = truth.target_cells(step)
     ids = np.flatnonzero(alive)
     # hit[i, c, j]: live target ids[j] is in cells[i, c]; (n, s, targets), all at once.

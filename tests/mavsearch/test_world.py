@@ -175,10 +175,15 @@ def _observe_one_by_one(w: World, vehicle: int, step: int, cells: np.ndarray) ->
     return cells, detected, detected & ~occupied, ids[j_idx], c_idx
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("radius", [0, 1, 3])
-def test_every_vehicle_at_once_is_each_vehicle_alone_bit_for_bit(radius: int) -> None:
+def test_every_vehicle_at_once_is_each_vehicle_alone_bit_for_bit(radius: int,
+                                                                  compiled: bool) -> None:
     """observe_all over many vehicles (some at the edges, footprints clipped, several on one
-    cell with targets) equals the one-vehicle sensor, array for array."""
+    cell with targets), with numpy's generators or the compiled draws, equals the
+    one-vehicle sensor, array for array."""
+    if compiled:
+        pytest.importorskip("numba")
     sc = make([{"class": 1, "start": [0.5, 0.5]}, {"class": 1, "start": [20.5, 15.5]},
                {"class": 2, "start": [20.5, 15.5], "sigma0_m": 100.0, "sigma_e_m": 20.0},
                {"class": 3, "start": [39.5, 29.5], "speed_mps": 1.0}], pd=0.7, pf=0.2)
@@ -189,7 +194,7 @@ def test_every_vehicle_at_once_is_each_vehicle_alone_bit_for_bit(radius: int) ->
     vehicles = np.arange(1, len(centres) + 1)
     for step in (0, 1, 7, 49):
         cells, inside = footprints(centres, radius, 40, 30)
-        got = w.observe_all(vehicles, step, cells, inside)
+        got = w.observe_all(vehicles, step, cells, inside, compiled)
         for i, v in enumerate(vehicles):
             fp = footprint_cells(int(centres[i, 0]), int(centres[i, 1]), radius, 40, 30)
             want = _observe_one_by_one(w, int(v), step, fp)
@@ -214,3 +219,20 @@ def test_a_vehicles_stream_is_seeded_by_seed_1_step_vehicle() -> None:
         want = np.random.default_rng([seed, 1, step, vehicle]).random(9)
         got = np.random.default_rng(_entropy(seed, step, vehicle)).random(9)
         assert np.array_equal(want, got)
+
+
+def test_the_compiled_draws_are_numpys_generator() -> None:
+    """mavsearch.world._compiled.uniforms (SeedSequence and PCG64 in numba) gives
+    default_rng(words).random(n) bit for bit: random 32-bit entropies and the edges
+    (0, 2**32 - 1), 1 to 40 draws each."""
+    pytest.importorskip("numba")
+    from mavsearch.world import _compiled
+
+    rng = np.random.default_rng(3)
+    words = rng.integers(0, 2**32, (400, 4), dtype=np.uint64).astype(np.uint32)
+    words[:3] = [[0, 1, 0, 1], [0, 0, 0, 0], [2**32 - 1] * 4]
+    for n in (1, 40):
+        out = np.empty((len(words), n))
+        _compiled.uniforms(words, out)
+        want = np.array([np.random.default_rng(w).random(n) for w in words])
+        assert np.array_equal(out, want)
