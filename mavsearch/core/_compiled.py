@@ -373,12 +373,20 @@ def terminal_window(out, boxes, p, psi, owner, ids, use_tiles, sx, sy, others, p
                             keep = True
                             break
                 if keep and n_o > 0:
-                    mine = math.hypot(float(gx - sx), float(gy - sy))
-                    near = math.inf
+                    # hypot(mine) <= hypot(other) for every other, decided on the integer
+                    # sums of squares where they differ (hypot's order is theirs there:
+                    # distinct integer sums are farther apart than hypot's error; checked
+                    # over every offset up to 400 in the tests) and with hypot itself,
+                    # as numpy compares, where they are equal.
+                    dmx, dmy = gx - sx, gy - sy
+                    sm = dmx * dmx + dmy * dmy
                     for k in range(n_o):
-                        near = min(near, math.hypot(float(gx - others[k, 0]),
-                                                    float(gy - others[k, 1])))
-                    keep = mine <= near
+                        dox, doy = gx - others[k, 0], gy - others[k, 1]
+                        so = dox * dox + doy * doy
+                        if so < sm or (so == sm and math.hypot(float(dox), float(doy))
+                                       < math.hypot(float(dmx), float(dmy))):
+                            keep = False
+                            break
                 if not keep:
                     gain[r + i, j] = 0.0
     vx0, vy0 = boxes[1, 0], boxes[1, 2]

@@ -272,8 +272,8 @@ def test_the_look_ahead_passes_are_scipys_gaussian_filter1d() -> None:
 
 
 def test_numbas_hypot_is_numpys() -> None:
-    """The look-ahead's share compares distances made with math.hypot in the kernel and
-    with np.hypot in the numpy path: the same double for every cell offset up to 400."""
+    """The kernels compare distances made with math.hypot where the numpy paths use
+    np.hypot: the same double for every cell offset up to 400."""
     import math
 
     import numba
@@ -287,4 +287,13 @@ def test_numbas_hypot_is_numpys() -> None:
 
     a, b = np.meshgrid(np.arange(-400, 401), np.arange(-400, 401), indexing="ij")
     a, b = a.ravel(), b.ravel()
-    assert np.array_equal(hypots(a, b), np.hypot(a, b))
+    d = np.hypot(a, b)
+    assert np.array_equal(hypots(a, b), d)
+    # And its order is that of the integer sums of squares wherever those differ (the
+    # kernel's share decides on them there): sorted by the sum, hypot rises strictly
+    # from one sum to the next.
+    s = a * a + b * b
+    order = np.argsort(s, kind="stable")
+    s, d = s[order], d[order]
+    step = s[1:] != s[:-1]
+    assert (d[1:][step] > d[:-1][step]).all()
