@@ -153,16 +153,15 @@ class _Plan:
     """The layout of the moving targets' components for :meth:`PriorModel.
     _compiled_existence` (read-only arrays): per target its count of components, the
     rings' mirror beads along x and y (:func:`_ring_twins`), the rows and maps of
-    :func:`kernels.existence`, the (maps, W, H) stack (class-1 maps in place, the
-    rings' to fill) and each ring's (map, first row, count)."""
+    :func:`kernels.existence`, and what each of those maps is: None for a class-1
+    target's uniform map, a ring's (first row, count) for its mixture."""
 
     counts: np.ndarray
     twin_x: np.ndarray
     twin_y: np.ndarray
     rows: np.ndarray
     which: np.ndarray
-    stack: np.ndarray
-    rings: tuple[tuple[int, int, int], ...]
+    maps: tuple[tuple[int, int] | None, ...]
 
 
 class PriorModel:
@@ -307,9 +306,12 @@ class PriorModel:
             return None
         plan = self._plan(tuple(len(cen) for cen, _ in comps))
         mx, my = self._axes(comps, (plan.twin_x, plan.twin_y))
-        stack = plan.stack.copy() if plan.rings else plan.stack
-        for m, a, k in plan.rings:  # each ring's mixture (Eq. 19-20) into its map
-            stack[m] = _mixture(mx[a:a + k], my[a:a + k])
+        # Each map kernels.existence reads: a class-1 target's uniform one, a ring's mixture
+        # (Eq. 19-20).
+        maps = [self._uniform if ring is None else _mixture(mx[ring[0]:ring[0] + ring[1]],
+                                                            my[ring[0]:ring[0] + ring[1]])
+                for ring in plan.maps]
+        stack = np.stack(maps) if maps else np.zeros((1, *self.shape))
         return kernels.existence(self._leading_miss(), mx, my, plan.rows, stack, plan.which)
 
     def _plan(self, counts: tuple[int, ...]) -> _Plan:
@@ -321,26 +323,23 @@ class PriorModel:
         js = range(self._lead, len(self.targets))
         rows = np.zeros(len(js), dtype=np.int64)
         which = np.full(len(js), -1, dtype=np.int64)
-        maps: list[np.ndarray] = []
-        rings = []
+        maps: list[tuple[int, int] | None] = []
         start = dict(zip(self._moving, np.cumsum((0, *counts))[:-1].tolist(), strict=True))
         kof = dict(zip(self._moving, counts, strict=True))
         for t, j in enumerate(js):
             if j not in start:  # class 1 after the leading ones: its uniform map
                 which[t] = len(maps)
-                maps.append(self._uniform)
+                maps.append(None)
                 continue
             rows[t] = start[j]
-            if kof[j] > 1:  # a ring: its mixture's map, filled in each step
+            if kof[j] > 1:  # a ring: its mixture's map, made each step
                 which[t] = len(maps)
-                rings.append((len(maps), start[j], kof[j]))
-                maps.append(np.zeros(self.shape))
+                maps.append((start[j], kof[j]))
         # The rings' mirror beads, whose erf is computed once (kernels.axis_mass).
         twins = [_ring_twins(k) if k > 1 else (_NO_TWIN, _NO_TWIN) for k in counts]
-        stack = np.stack(maps) if maps else np.zeros((1, *self.shape))
         plan = _Plan(np.asarray(counts, dtype=np.int64), np.concatenate([t[0] for t in twins]),
-                     np.concatenate([t[1] for t in twins]), rows, which, stack, tuple(rings))
-        for a in (plan.counts, plan.twin_x, plan.twin_y, plan.rows, plan.which, plan.stack):
+                     np.concatenate([t[1] for t in twins]), rows, which, tuple(maps))
+        for a in (plan.counts, plan.twin_x, plan.twin_y, plan.rows, plan.which):
             a.setflags(write=False)
         if len(self._plans) > 64:
             self._plans.clear()
