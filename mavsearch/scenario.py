@@ -534,9 +534,11 @@ DEFAULT_ALGORITHM = "improved"
 # the best; unsearched: toward the nearest cell nobody is known to have seen,
 # then seeded among what still ties.
 TIE_BREAKS = ("order", "random", "unsearched")
-# posterior: the paper's p (Eq. 15 with the Bayesian update); undetected: the
-# probability of a target nobody has detected yet (mavsearch/core/undetected.py).
-TARGET_MAPS = ("posterior", "undetected")
+# posterior: the paper's p (Eq. 15 with the Bayesian update); misses: the same
+# with every look (this UAV's and those its neighbours shared) counted as a miss;
+# undetected: the probability of a target nobody has detected yet, carried by
+# hypotheses (mavsearch/core/undetected.py).
+TARGET_MAPS = ("posterior", "misses", "undetected")
 # How a UAV cuts its share of the area (the unsearched tie-break's and the
 # look-ahead's): voronoi, the cells nearer to it than to the neighbours heard
 # lately (all of them when nobody was heard); tiles, the same within its own tile

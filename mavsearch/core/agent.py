@@ -145,6 +145,10 @@ class Agent:
             self.solver = "de" if big else "exhaustive"
         area = scenario.area
         self.maps = BeliefMaps.for_scenario(scenario)
+        # target_map "misses": the evidence J1 and J3 read counts every look of this
+        # UAV's own as a miss, and nothing from neighbours (docs/algorithm.md).
+        self.seek = (BeliefMaps.for_scenario(scenario)
+                     if scenario.planner.target_map == "misses" else self.maps)
         self.priors = prior_model(scenario)
         self.offsets = footprint_offsets(scenario.sensor.footprint_radius)
         viable = _viable(area.width, area.height, self.m)
@@ -187,9 +191,11 @@ class Agent:
         return self.maps.p(self.priors.existence(t), t)
 
     def _target_map(self, step: int) -> np.ndarray:
-        """The map J1 and J3 sum: p (Eq. 15, 22), or the undetected targets' map."""
+        """The map J1 and J3 sum: p (Eq. 15, 22), p with every look a miss, or the
+        undetected targets' map."""
         if self.undetected is None:
-            return self.p_map(step)
+            t = self.time_of(step)
+            return self.seek.p(self.priors.existence(t), t)
         self.undetected.advance_to(self.time_of(step))
         return self.undetected.p()
 
@@ -203,6 +209,8 @@ class Agent:
         """Step 1: the Bayesian update and Eq. 23 for the footprint seen at ``step``."""
         self.step = step
         self.maps.observe(self.time_of(step), cells, detected)
+        if self.seek is not self.maps:
+            self.seek.observe(self.time_of(step), cells, np.zeros(len(cells), dtype=bool))
         if self.undetected is not None:
             self.undetected.observe(self.time_of(step), cells)
 
@@ -258,7 +266,7 @@ class Agent:
         if needs_maps:
             # The objective reads only the horizon's window.
             p, psi = (self._horizon_maps(step, extra=self._lookahead_reach()) if windowed
-                      else (self.p_map(step), self.psi_map()) if lookahead
+                      else (self._target_map(step), self.psi_map()) if lookahead
                       else self._horizon_maps(step))
             if self.undetected is not None:
                 p = self._target_map(step)
@@ -322,7 +330,7 @@ class Agent:
         widened by that many cells (the look-ahead's reach, :meth:`_terminal`).
         """
         if full:
-            return self.p_map(step), self.psi_map()
+            return self._target_map(step), self.psi_map()
         w, h = self.maps.shape
         if self._p_buf is None or self._psi_buf is None:
             self._p_buf = np.full((w, h), np.nan)
@@ -334,7 +342,7 @@ class Agent:
         if kernels.enabled():
             # The NaN of the last window and the posterior's arithmetic after its exp in
             # one compiled call; exp and power stay numpy's (their SIMD code).
-            llr = self.maps.llr_window(t, *win)
+            llr = self.seek.llr_window(t, *win)
             kernels.window_maps(p, psi, _box(self._window), _box(win), prior, llr,
                                 np.exp(llr), self.maps.psi_window(*win))
             self._window = win
@@ -343,7 +351,7 @@ class Agent:
             p[self._window] = np.nan
             psi[self._window] = np.nan
         self._window = win
-        p[win] = self.maps.p_window(prior, t, *win)
+        p[win] = self.seek.p_window(prior, t, *win)
         psi[win] = self.maps.psi_window(*win)
         return p, psi
 

@@ -6,6 +6,7 @@ import numpy as np
 from core_helpers import make_scenario
 
 from mavsearch.core.agent import Agent
+from mavsearch.core.maps import bayes_update
 from mavsearch.core.undetected import PARTICLES, UndetectedMass
 
 
@@ -71,3 +72,33 @@ def test_a_neighbours_looks_arrive_with_its_counts() -> None:
     assert np.isclose(a._target_map(0)[6, 5], 0.1 * before)
     a.fuse(b.share())  # heard twice: counted once
     assert np.isclose(a._target_map(0)[6, 5], 0.1 * before)
+
+
+def _class2(target_map: str) -> object:
+    return make_scenario(planner={"algorithm": "improved", "target_map": target_map},
+                         targets=[{"class": 2, "start": [6.5, 5.5], "sigma0_m": 150.0,
+                                   "sigma_e_m": 0.0}])
+
+
+def test_misses_counts_a_detection_as_a_miss_and_keeps_the_papers_p() -> None:
+    sc = _class2("misses")
+    a = Agent(0, sc)
+    pd, pf = sc.sensor.pd, sc.sensor.pf
+    p0 = a._target_map(0)[6, 5]
+    assert np.isclose(p0, a.p_map(0)[6, 5])  # before any look: both are the prior
+    a.observe(0, np.array([[6, 5]]), np.array([True]))
+    # J1/J3's map: the miss update (Eq. 22) whatever the sensor said ...
+    assert np.isclose(a._target_map(0)[6, 5], bayes_update(p0, False, pd, pf))
+    # ... while the Bayesian map the UAV keeps and shows took the detection.
+    assert np.isclose(a.p_map(0)[6, 5], bayes_update(p0, True, pd, pf))
+
+
+def test_misses_takes_no_evidence_from_neighbours() -> None:
+    # A neighbour's look lowers psi (its counts are fused, Eq. 25), not the map J1 reads.
+    sc = _class2("misses")
+    a, b = Agent(0, sc), Agent(1, sc)
+    before = a._target_map(0)[6, 5]
+    b.observe(0, np.array([[6, 5]]), np.array([False]))
+    a.fuse(b.share())
+    assert a.psi_map()[6, 5] == sc.planner.eta
+    assert a._target_map(0)[6, 5] == before
