@@ -526,7 +526,7 @@ PLANNER_ALGORITHMS: dict[str, dict[str, Any]] = {
               "tie_break": "order", "target_map": "posterior", "lookahead_weight": 0.0,
               "lookahead_cells": 4.0, "share_split": "voronoi"},
     "improved": {"horizon": 3, "span_floors": [0.25, 0.25, 0.05, 1.0], "j4_reach_m": 5000.0,
-                 "tie_break": "unsearched", "target_map": "posterior", "lookahead_weight": 0.5,
+                 "tie_break": "unsearched", "target_map": "misses", "lookahead_weight": 0.5,
                  "lookahead_cells": 8.0, "share_split": "tiles"},
 }
 DEFAULT_ALGORITHM = "improved"
