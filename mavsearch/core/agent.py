@@ -146,9 +146,10 @@ class Agent:
         area = scenario.area
         self.maps = BeliefMaps.for_scenario(scenario)
         # target_map "misses": the evidence J1 and J3 read counts every look of this
-        # UAV's own as a miss, and nothing from neighbours (docs/algorithm.md).
-        self.seek = (BeliefMaps.for_scenario(scenario)
-                     if scenario.planner.target_map == "misses" else self.maps)
+        # UAV's own as a miss, and nothing from neighbours (docs/algorithm.md); None:
+        # they read the maps' own evidence (_seek_maps).
+        self.seek: BeliefMaps | None = (BeliefMaps.for_scenario(scenario)
+                                        if scenario.planner.target_map == "misses" else None)
         self.priors = prior_model(scenario)
         self.offsets = footprint_offsets(scenario.sensor.footprint_radius)
         viable = _viable(area.width, area.height, self.m)
@@ -195,9 +196,13 @@ class Agent:
         undetected targets' map."""
         if self.undetected is None:
             t = self.time_of(step)
-            return self.seek.p(self.priors.existence(t), t)
+            return self._seek_maps().p(self.priors.existence(t), t)
         self.undetected.advance_to(self.time_of(step))
         return self.undetected.p()
+
+    def _seek_maps(self) -> BeliefMaps:
+        """The maps whose evidence J1 and J3 read: ``seek`` with "misses", else ``maps``."""
+        return self.maps if self.seek is None else self.seek
 
     def psi_map(self) -> np.ndarray:
         """Uncertainty map psi (Eq. 22-23), fused with what neighbours shared."""
@@ -209,7 +214,7 @@ class Agent:
         """Step 1: the Bayesian update and Eq. 23 for the footprint seen at ``step``."""
         self.step = step
         self.maps.observe(self.time_of(step), cells, detected)
-        if self.seek is not self.maps:
+        if self.seek is not None:
             self.seek.observe(self.time_of(step), cells, np.zeros(len(cells), dtype=bool))
         if self.undetected is not None:
             self.undetected.observe(self.time_of(step), cells)
@@ -342,7 +347,7 @@ class Agent:
         if kernels.enabled():
             # The NaN of the last window and the posterior's arithmetic after its exp in
             # one compiled call; exp and power stay numpy's (their SIMD code).
-            llr = self.seek.llr_window(t, *win)
+            llr = self._seek_maps().llr_window(t, *win)
             kernels.window_maps(p, psi, _box(self._window), _box(win), prior, llr,
                                 np.exp(llr), self.maps.psi_window(*win))
             self._window = win
@@ -351,7 +356,7 @@ class Agent:
             p[self._window] = np.nan
             psi[self._window] = np.nan
         self._window = win
-        p[win] = self.seek.p_window(prior, t, *win)
+        p[win] = self._seek_maps().p_window(prior, t, *win)
         psi[win] = self.maps.psi_window(*win)
         return p, psi
 

@@ -64,11 +64,13 @@ class ReferenceAgent(Agent):
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self.maps = DenseMaps.for_scenario(self.scenario)
+        if self.seek is not None:  # target_map "misses": its evidence on the dense path too
+            self.seek = DenseMaps.for_scenario(self.scenario)
         ReferenceAgent.made += 1
 
     def _horizon_maps(self, step: int, full: bool = False,
                       extra: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        return self.p_map(step), self.psi_map()
+        return self._target_map(step), self.psi_map()
 
     def _terminal(self, p: np.ndarray, psi: np.ndarray, weights: tuple[float, ...],
                   windowed: bool = False) -> np.ndarray:
@@ -113,8 +115,10 @@ def test_sparse_update_and_decay_equal_the_dense_ones(tau: float) -> None:
             _same_maps(fast, slow)
 
 
-def test_the_window_maps_are_the_full_maps_where_the_horizon_looks() -> None:
-    sc = make_scenario(sensor={"footprint_radius": 1}, planner={"algorithm": "improved"})
+@pytest.mark.parametrize("target_map", ["posterior", "misses"])
+def test_the_window_maps_are_the_full_maps_where_the_horizon_looks(target_map: str) -> None:
+    sc = make_scenario(sensor={"footprint_radius": 1},
+                       planner={"algorithm": "improved", "target_map": target_map})
     a = Agent(0, sc)
     rng = np.random.default_rng(3)
     for k in range(30):
@@ -127,7 +131,7 @@ def test_the_window_maps_are_the_full_maps_where_the_horizon_looks() -> None:
         gx, gy = np.meshgrid(np.arange(12), np.arange(10), indexing="ij")
         near = np.maximum(abs(gx - a.state.x), abs(gy - a.state.y)) <= reach
         assert np.array_equal(look, near) and np.array_equal(~np.isnan(psi), near)
-        assert np.array_equal(p[near], a.p_map(k)[near])
+        assert np.array_equal(p[near], a._target_map(k)[near])  # the map J1 and J3 read
         assert np.array_equal(psi[near], a.psi_map()[near])
 
 
@@ -168,7 +172,7 @@ def _look_ahead_in_window(shape: tuple[int, int], split: str) -> None:
         weights = tuple(sc.planner.autonomous_weights)
         p, psi = a._horizon_maps(k, extra=a._lookahead_reach())
         got = a._terminal(p, psi, weights, True)
-        want = a._terminal(a.p_map(k), a.psi_map(), weights, False)
+        want = a._terminal(a._target_map(k), a.psi_map(), weights, False)
         v = a.q + sc.sensor.footprint_radius
         gx, gy = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
         near = np.maximum(abs(gx - a.state.x), abs(gy - a.state.y)) <= v
