@@ -51,13 +51,15 @@ def decode(raw: float, ptype: int) -> float:
 def px4_params(fixed_wing: bool, cruise: float | None, altitude: float | None) -> list[Param]:
     """PX4's names, meanings and defaults (v1.15).  A scenario's cruise speed and
     altitude, when given, are the airframe's: they replace the cruise speed and
-    the take-off/return altitudes and widen the speed ceilings to admit them."""
+    the take-off/return altitudes, and the speed ceilings are widened to half again
+    the cruise (as ArduPilot's below): an airframe has headroom above its cruise, and
+    a vehicle that fell behind its schedule needs it to catch up."""
     fw_trim, mc_cruise = 15.0, 5.0
     fw_min, fw_max, mc_max = 10.0, 20.0, 12.0
     if cruise is not None and fixed_wing:
         fw_trim, fw_min, fw_max = cruise, min(fw_min, 0.5 * cruise), max(fw_max, 1.5 * cruise)
     if cruise is not None and not fixed_wing:
-        mc_cruise, mc_max = cruise, max(mc_max, cruise)
+        mc_cruise, mc_max = cruise, max(mc_max, 1.5 * cruise)
     takeoff = 2.5 if altitude is None else altitude
     rtl = 60.0 if altitude is None else altitude
     return [

@@ -445,6 +445,23 @@ def test_reposition_and_change_speed_and_rtl() -> None:
     assert math.hypot(e, n) < 250.0  # circling over home (fixed-wing RTL)
 
 
+def test_an_airframe_cruising_at_the_scenario_speed_has_half_again_above_it() -> None:
+    """A scenario's cruise is the airframe's, with a ceiling 1.5 x above it (PX4 copter
+    as plane): a late vehicle told to speed up does, up to the ceiling."""
+    v = make("multicopter", cruise_speed_mps=20.0)
+    assert v.params["MPC_XY_VEL_MAX"] == pytest.approx(30.0)
+    geo = GridGeo(HOME[0], HOME[1], 1.0)
+    cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    cmd(v, M.MAV_CMD_NAV_TAKEOFF)
+    run(v, 0.0, 60.0)
+    lat, lon = geo.metres_to_latlon(20_000.0, 0.0)
+    cmd(v, M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, lat, lon, 488.0 + 50.0, now=60.0)
+    for asked, flown, t in ((26.0, 26.0, 60.0), (45.0, 30.0, 120.0)):
+        cmd(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, asked, -1, now=t)
+        run(v, t, t + 60.0)
+        assert v.kin.speed == pytest.approx(flown, abs=0.5)
+
+
 def test_multicopter_rtl_lands_and_disarms() -> None:
     v = make("multicopter", cruise_speed_mps=6.0, altitude_m=15.0)
     cmd(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
