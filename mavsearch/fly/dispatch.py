@@ -23,7 +23,7 @@ On a lossy link (docs/reliability.md):
   supersedes it, or, if none comes, it is tried again.
 
 No waypoint is ever sent outside the search area plus ``margin_m``: the
-straight-on buffer stops at that margin, and every item is checked against
+straight-on buffer turns along the edge at that margin, and every item is checked against
 it before it goes out (:func:`outside_area`); a mission that fails the check
 is not sent and is counted (``refused_outside``), whatever produced it.
 """
@@ -71,26 +71,49 @@ class Plan:
 
 
 def plan_cells(state: UavState, rest: Sequence[int], width: int, height: int,
-               length: int = LOOKAHEAD_CELLS, margin: int = 2) -> list[tuple[int, int]]:
+               length: int = LOOKAHEAD_CELLS, margin: int = 2,
+               planned: Sequence[int] = ()) -> list[tuple[int, int]]:
     """The cell of ``state``, then the cells the moves ``rest`` reach (up to the grid edge),
-    then straight on until there are ``length``, as long as they stay within ``margin``
-    cells of the grid."""
+    then on until there are ``length``: straight on while that stays within ``margin``
+    cells of the grid, else along the edge (:func:`_edge_turn`, ``planned`` first)."""
     cells = [(state.x, state.y)]
     for u in rest:
         state = state.step(int(u))
         if not in_area(state.x, state.y, width, height):
             break
         cells.append((state.x, state.y))
+    j = len(cells) - 1  # moves made so far: where the planned sequence stands
     while len(cells) < length:
-        # A buffer straight ahead, so the vehicle never slows or loiters; it may lie
-        # outside the grid (the next decision normally comes before the vehicle does),
-        # never beyond the margin.
-        state = state.step(0)
-        if not in_area(state.x + margin, state.y + margin, width + 2 * margin,
+        # A buffer, so the vehicle never slows or loiters (the next decision normally
+        # comes before the vehicle gets there): straight on, even a little outside the
+        # grid, never beyond the margin.
+        nxt = state.step(0)
+        if not in_area(nxt.x + margin, nxt.y + margin, width + 2 * margin,
                        height + 2 * margin):
-            break
+            turned = _edge_turn(state, planned[j] if j < len(planned) else None,
+                                width, height, margin)
+            if turned is None:
+                break
+            nxt = turned
+        state = nxt
+        j += 1
         cells.append((state.x, state.y))
     return cells
+
+
+def _edge_turn(state: UavState, hint: int | None, width: int, height: int,
+               margin: int) -> UavState | None:
+    """Where a vehicle that may not go straight on turns: the planned move ``hint`` when
+    it stays within ``margin`` of the grid, else the least turn that does (left first).
+
+    At the grid's edge the planner itself must turn, so the buffer follows it there
+    instead of ending: a multicopter at the end of its mission brakes to a stand, and a
+    stand is a step behind when the next plan comes late."""
+    for u in ((hint,) if hint else ()) + (-1, 1, -2, 2, -3, 3, 4):
+        nxt = state.step(int(u))
+        if in_area(nxt.x + margin, nxt.y + margin, width + 2 * margin, height + 2 * margin):
+            return nxt
+    return None
 
 
 def outside_area(items: Sequence[MissionItem], geo: GridGeo, width: int, height: int,
@@ -247,9 +270,10 @@ class Dispatcher:
         # centre, before the next decision arrives, and the receding horizon often changes
         # that plan; straight on, it turns only once told (demo: 100 % vs ~99 % of the
         # frames on plan, and every decision equal to simulate's instead of ~65 %).
-        rest = list(getattr(dec, "sequence", ()))[1:] if self.lookahead == "plan" else []
+        planned = list(getattr(dec, "sequence", ()))[1:]
+        rest = planned if self.lookahead == "plan" else []
         cells = plan_cells(c.agent.state, rest, sc.area.width, sc.area.height,
-                           margin=int(self.margin_cells))
+                           margin=int(self.margin_cells), planned=planned)
         t0 = mission_t0 if mission_t0 is not None else 0.0
         if c.plan_ready.is_set() and isinstance(c.pending_plan, Plan):
             c.plans_superseded += 1  # never sent: a newer plan replaces it
@@ -286,7 +310,9 @@ class Dispatcher:
                 continue
             if self.mode == "mission" and self.held_continues(c, plan):
                 c.uploads_skipped += 1
-                self.log.write("upload", vehicle=c.number, step=plan.k, skipped="held")
+                speed = await self._trim_held(c, plan)
+                self.log.write("upload", vehicle=c.number, step=plan.k, skipped="held",
+                               speed=None if speed is None else round(speed, 2))
                 continue
             try:
                 if self.mode == "reposition":
@@ -324,6 +350,21 @@ class Dispatcher:
                        cells=[list(x) for x in plan.cells],
                        speeds=[round(i.param2, 2) for i in items
                                if i.command == mavlink.MAV_CMD_DO_CHANGE_SPEED])
+
+    async def _trim_held(self, c: Craft, plan: Plan) -> float | None:
+        """The held mission's current leg at the speed an upload would give it (one
+        DO_CHANGE_SPEED command instead of a whole mission): a held mission's legs are
+        nominal, so without it a vehicle a little late stays late until the next upload.
+        The speed holds until the mission's next speed item or the next step's trim.
+        Returns the speed asked, None when the vehicle's answer did not come."""
+        speed = self._leg_speeds(c, plan)[0]
+        try:
+            await commands.send_command(c.link, c.expectations,
+                                        commands.change_speed(speed, c.dialect.speed_type),
+                                        vehicle_s=COMMAND_S, retries=1)
+        except (HandshakeTimeout, commands.CommandFailed):
+            return None  # the next step trims again
+        return speed
 
     def _leg_speeds(self, c: Craft, plan: Plan) -> list[float]:
         return leg_speeds(plan, c.agent.state, c.position,

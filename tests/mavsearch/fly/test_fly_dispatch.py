@@ -8,6 +8,7 @@ uploaded, whatever the planner said.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -15,12 +16,13 @@ from typing import Any
 from mavsearch.core.agent import Agent
 from mavsearch.core.grid import UavState
 from mavsearch.fly import mission_protocol
-from mavsearch.fly.craft import SEARCHING, Craft
+from mavsearch.fly.craft import SEARCHING, Craft, Position
 from mavsearch.fly.dispatch import (
     LOOKAHEAD_CELLS,
     MIN_AHEAD,
     Dispatcher,
     Plan,
+    leg_speeds,
     mission_items,
     outside_area,
     plan_cells,
@@ -41,10 +43,24 @@ W, H = SC.area.width, SC.area.height
 def test_a_mission_holds_the_lookahead_straight_on_within_the_margin() -> None:
     cells = plan_cells(UavState(5, 5, 0), [], W, H)
     assert cells == [(5 + i, 5) for i in range(LOOKAHEAD_CELLS)]
-    # At the east edge heading east: straight on stops at the margin (2 cells here).
+    # At the east edge heading east: straight on up to the margin (2 cells here), then
+    # along it; never a mission that ends at the edge, where a multicopter would brake.
     edge = plan_cells(UavState(15, 5, 0), [], W, H, margin=2)
-    assert edge == [(15, 5), (16, 5), (17, 5)]
-    assert plan_cells(UavState(15, 5, 0), [], W, H, margin=0) == [(15, 5)]
+    assert edge == [(15, 5), (16, 5), (17, 5), (17, 4), (17, 3)]
+    assert plan_cells(UavState(15, 5, 0), [], W, H, margin=0) == \
+        [(15, 5), (15, 4), (15, 3), (15, 2), (15, 1)]
+
+
+def test_at_the_edge_the_buffer_follows_the_planned_turn() -> None:
+    # Heading east into the east edge, the planner's next move turns right (+2, south):
+    # the buffer takes that turn, not the least one that fits (-2, north).
+    planned = [2, 0]
+    cells = plan_cells(UavState(15, 5, 0), [], W, H, margin=0, planned=planned)
+    assert cells == [(15, 5), (15, 6), (15, 7), (15, 8), (15, 9)]
+    assert plan_cells(UavState(15, 5, 0), [], W, H, margin=0)[1] == (15, 4)  # no plan
+    # Straight on inside the area ignores the plan ("straight" look-ahead).
+    assert plan_cells(UavState(5, 5, 1), [], W, H, planned=planned)[:3] == \
+        [(5, 5), (6, 6), (7, 7)]
 
 
 def test_the_guard_names_every_waypoint_outside_the_area_and_its_margin() -> None:
@@ -109,6 +125,54 @@ def test_a_plan_far_outside_is_never_uploaded(emulator_factory: Any) -> None:
                 lambda _n: c.link.send(c.link.mav.mission_request_list_encode(1, 1, 0)),
                 "MISSION_COUNT", timeout_s=0.5, retries=6)
             assert count.count == 0  # nothing reached the vehicle
+        finally:
+            c.link.close()
+
+    asyncio.run(main())
+
+
+def test_a_late_vehicle_on_a_held_mission_is_told_to_speed_up(emulator_factory: Any,
+                                                               tmp_path: Path) -> None:
+    """The held mission is not uploaded again, but its current leg gets the speed an
+    upload would give it: one DO_CHANGE_SPEED, accepted by the emulator."""
+    emu = emulator_factory(vehicles=1, speed=20.0)
+    log_path = tmp_path / "flight.jsonl"
+
+    async def main() -> None:
+        c = _craft()
+        c.link = VehicleLink(parse_url(f"udpin:127.0.0.1:{emu.gcs_ports[0]}"))
+        c.attach()
+        c.link.open()
+        try:
+            assert await c.link.wait_heartbeat(10.0)
+            log = FlightLog(log_path)
+            d = Dispatcher(SC, GEO, log, "mission", "straight")
+            serving = asyncio.create_task(d.serve(c))
+            await asyncio.sleep(0.05)  # serving: it forgot any mission held before
+            d.held[c.index] = Plan(3, [(5 + i, 5) for i in range(LOOKAHEAD_CELLS)], 20.0)
+            c.frames[4] = CameraFrame(4, 20_000, 5, 5)  # on the held mission's cell
+            c.agent.state = UavState(6, 5, 0)  # decided at step 4: straight on, held
+            due = 5 * SC.step_s
+            # Half a cell short of the held cell at the frame's time: late.
+            lat, lon = GEO.cell_center_latlon(4.5, 5)
+            c.position = Position(lat, lon, 60.0, 548.0, 90.0, due - SC.step_s)
+            d.plan(c, 4, None, 0.0)
+            for _ in range(200):  # the record follows the command's answer
+                await asyncio.sleep(0.02)
+                if log.records:
+                    break
+            serving.cancel()
+            log.close()
+            assert c.uploads_skipped == 1 and c.uploads == 0
+            rec = next(json.loads(line) for line in log_path.read_text().splitlines()
+                       if json.loads(line)["kind"] == "upload")
+            plan = c.pending_plan
+            assert isinstance(plan, Plan)
+            want = leg_speeds(plan, c.agent.state, c.position, SC.vehicles[0].speed_mps, GEO,
+                              SC.step_s)[0]
+            nominal = SC.area.cell_m / SC.step_s
+            assert want > 1.2 * nominal  # so late that the trim is at its bound
+            assert rec == {**rec, "skipped": "held", "speed": round(want, 2)}  # acknowledged
         finally:
             c.link.close()
 
