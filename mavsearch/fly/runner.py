@@ -103,6 +103,11 @@ LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, 
 # command of ours is ours; any other is someone else's (another ground station, its
 # pilot, or the autopilot itself).
 MODE_OURS_S = 5.0
+# Positions: 5 a vehicle-second, at most POSITION_WALL_HZ a wall second per vehicle in the
+# search.  Every one is decoded and logged; at 200x four vehicles at 5 Hz are 4000 a wall
+# second, about half of what fly reads, and each mission upload's replies queue behind them.
+POSITION_HZ = 5.0
+POSITION_WALL_HZ = 250.0
 MODE_OURS_FLOOR_WALL_S = 2.0
 MODE_NOTES = 5  # per vehicle; further changes are events and counted, not notes
 
@@ -438,7 +443,7 @@ class Runner:
         commands.stop_streams(craft.link, craft.dialect.unread_streams)
         # Third-party autopilots may not stream positions by default; 5 Hz of vehicle time.
         how = await commands.ask_stream(
-            craft.link, craft.expectations, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0,
+            craft.link, craft.expectations, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, POSITION_HZ,
             data_stream=mavlink.MAV_DATA_STREAM_POSITION,
             stream_params=craft.dialect.stream_params, arrived=craft.got_position)
         self.log.write("link", event="position stream", vehicle=craft.number, asked=how)
@@ -511,9 +516,26 @@ class Runner:
         await run_in(self.crafts, sc, self.geo, self.swarm_now, self.log, timeout)
         await self._start_cameras()
 
+    async def _search_position_rate(self) -> None:
+        """Fewer positions in vehicle time where 5 Hz would exceed POSITION_WALL_HZ on a
+        vehicle's clock (its link's measured rate); asked once, answered or not: a
+        vehicle that keeps 5 Hz only costs more."""
+        rates = {c.index: min(POSITION_HZ, POSITION_WALL_HZ / max(c.link.rate, 1e-6))
+                 for c in self.crafts}
+        fast = [c for c in self.crafts if rates[c.index] < POSITION_HZ]
+        results = await asyncio.gather(
+            *(commands.send_command(c.link, c.expectations, commands.message_interval(
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, rates[c.index]),
+                retries=1, check=False) for c in fast), return_exceptions=True)
+        for c, res in zip(fast, results, strict=True):
+            self.log.write("link", event="position stream", vehicle=c.number,
+                           hz=round(rates[c.index], 3),
+                           accepted=res == mavlink.MAV_RESULT_ACCEPTED)
+
     async def _start_cameras(self) -> None:
         """All cameras at once, at the end of the run-in (frame 0 = step 0)."""
         step_s = self.scenario.step_s
+        await self._search_position_rate()
         for c in self.crafts:  # frames stamped before this are not of our search
             c.camera_since_s = c.link.vehicle_time_s  # its clock when last heard: <= now
             c.mission_t0_s = None

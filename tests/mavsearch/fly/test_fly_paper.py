@@ -92,6 +92,14 @@ def test_paper_5_4_two_members_die_the_survivors_go_on(emulator_factory: Any,
         assert decided[survivor] == flew[survivor]
         assert max(decided[survivor]) >= 350  # after the second death too
         print(f"survivor {survivor}: decided {len(decided[survivor])} of 400 steps")
+    # At 100x fly asks positions at 250 a wall second, 2.5 Hz of vehicle time, and gets them.
+    asked = {r["vehicle"]: r for r in records
+             if r["kind"] == "link" and r.get("event") == "position stream" and "hz" in r}
+    assert set(asked) == {1, 2, 3, 4}
+    assert all(r["accepted"] and r["hz"] == pytest.approx(2.5, rel=0.1) for r in asked.values())
+    times = [r["vehicle_s"] for r in records if r["kind"] == "telemetry" and r["vehicle"] == 2]
+    per_s = (len(times) - 1) / (times[-1] - times[0])
+    assert 2.0 < per_s < 3.0, per_s
     alive = np.array([int(x["alive"]) for x in rows])
     # A dead vehicle never flies a step again; the living fly (a starved CPU may drop
     # one from a step's row, never add one).
