@@ -30,6 +30,7 @@ is not sent and is counted (``refused_outside``), whatever produced it.
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -261,6 +262,7 @@ class Dispatcher:
         self.lookahead = lookahead  # "straight" or "plan"
         self.margin_cells = margin_m / scenario.area.cell_m
         self.held: dict[int, Plan] = {}  # per craft: the plan its confirmed mission flies
+        self.trims: dict[int, asyncio.Task[None]] = {}  # per craft: its held leg's speed
 
     def plan(self, c: Craft, k: int, dec: object, mission_t0: float | None) -> None:
         """Hand the craft its plan after its step-k decision ``dec`` (already advanced)."""
@@ -297,11 +299,20 @@ class Dispatcher:
     def forget(self, c: Craft) -> None:
         """The craft's mission is not ours any more (a relaunch uploads its own)."""
         self.held.pop(c.index, None)
+        trim = self.trims.pop(c.index, None)
+        if trim is not None:
+            trim.cancel()
 
     async def serve(self, c: Craft) -> None:
         """Forever: send the craft's newest plan while it is searching; a plan that
         failed stays pending until a newer one supersedes it."""
         self.forget(c)
+        try:
+            await self._serve(c)
+        finally:
+            self.forget(c)
+
+    async def _serve(self, c: Craft) -> None:
         while True:
             await c.plan_ready.wait()
             c.plan_ready.clear()
@@ -310,9 +321,9 @@ class Dispatcher:
                 continue
             if self.mode == "mission" and self.held_continues(c, plan):
                 c.uploads_skipped += 1
-                speed = await self._trim_held(c, plan)
+                speed = self._trim_held(c, plan)
                 self.log.write("upload", vehicle=c.number, step=plan.k, skipped="held",
-                               speed=None if speed is None else round(speed, 2))
+                               speed=round(speed, 2))
                 continue
             try:
                 if self.mode == "reposition":
@@ -351,20 +362,27 @@ class Dispatcher:
                        speeds=[round(i.param2, 2) for i in items
                                if i.command == mavlink.MAV_CMD_DO_CHANGE_SPEED])
 
-    async def _trim_held(self, c: Craft, plan: Plan) -> float | None:
+    def _trim_held(self, c: Craft, plan: Plan) -> float:
         """The held mission's current leg at the speed an upload would give it (one
         DO_CHANGE_SPEED command instead of a whole mission): a held mission's legs are
         nominal, so without it a vehicle a little late stays late until the next upload.
         The speed holds until the mission's next speed item or the next step's trim.
-        Returns the speed asked, None when the vehicle's answer did not come."""
+        Sent beside the plans, not before the next one: a lost answer must not hold a
+        newer plan back.  Returns the speed asked."""
         speed = self._leg_speeds(c, plan)[0]
+        old = self.trims.pop(c.index, None)
+        if old is not None:
+            old.cancel()  # the newer trim replaces it
+        self.trims[c.index] = asyncio.create_task(self._send_trim(c, plan.k, speed))
+        return speed
+
+    async def _send_trim(self, c: Craft, k: int, speed: float) -> None:
         try:
             await commands.send_command(c.link, c.expectations,
                                         commands.change_speed(speed, c.dialect.speed_type),
                                         vehicle_s=COMMAND_S, retries=1)
-        except (HandshakeTimeout, commands.CommandFailed):
-            return None  # the next step trims again
-        return speed
+        except (HandshakeTimeout, commands.CommandFailed) as exc:
+            self.log.write("upload", vehicle=c.number, step=k, trim_failed=str(exc))
 
     def _leg_speeds(self, c: Craft, plan: Plan) -> list[float]:
         return leg_speeds(plan, c.agent.state, c.position,

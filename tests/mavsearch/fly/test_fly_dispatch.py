@@ -153,26 +153,29 @@ def test_a_late_vehicle_on_a_held_mission_is_told_to_speed_up(emulator_factory: 
             c.frames[4] = CameraFrame(4, 20_000, 5, 5)  # on the held mission's cell
             c.agent.state = UavState(6, 5, 0)  # decided at step 4: straight on, held
             due = 5 * SC.step_s
-            # Half a cell short of the held cell at the frame's time: late.
-            lat, lon = GEO.cell_center_latlon(4.5, 5)
+            # At the frame's time half a cell short of the held cell's centre: late.
+            lat, lon = GEO.grid_to_latlon(5.0, 5.5)
             c.position = Position(lat, lon, 60.0, 548.0, 90.0, due - SC.step_s)
             d.plan(c, 4, None, 0.0)
-            for _ in range(200):  # the record follows the command's answer
+            for _ in range(200):
                 await asyncio.sleep(0.02)
                 if log.records:
                     break
+            trim = d.trims[c.index]
+            await asyncio.wait_for(trim, 10.0)  # the vehicle's answer
             serving.cancel()
             log.close()
             assert c.uploads_skipped == 1 and c.uploads == 0
-            rec = next(json.loads(line) for line in log_path.read_text().splitlines()
-                       if json.loads(line)["kind"] == "upload")
+            recs = [json.loads(line) for line in log_path.read_text().splitlines()]
             plan = c.pending_plan
             assert isinstance(plan, Plan)
             want = leg_speeds(plan, c.agent.state, c.position, SC.vehicles[0].speed_mps, GEO,
                               SC.step_s)[0]
             nominal = SC.area.cell_m / SC.step_s
             assert want > 1.2 * nominal  # so late that the trim is at its bound
-            assert rec == {**rec, "skipped": "held", "speed": round(want, 2)}  # acknowledged
+            assert [r for r in recs if r["kind"] == "upload"] == [
+                {**recs[0], "kind": "upload", "vehicle": 1, "step": 4, "skipped": "held",
+                 "speed": round(want, 2)}]  # and no trim_failed: the vehicle accepted it
         finally:
             c.link.close()
 
