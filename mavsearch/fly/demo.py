@@ -42,6 +42,7 @@ from mavsearch.fly.link import parse_url
 from mavsearch.fly.runner import FlyError
 from mavsearch.orphans import die_with_parent
 from mavsearch.scenario import load_scenario
+from mavsearch.swarm.exchange import EXCHANGES
 
 DEFAULT_SCENARIO = "demo"  # the bundled missions/demo.toml
 DEFAULT_SPEED = 30.0
@@ -123,8 +124,9 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     check_scenario(args, scenario, "demo")
     n = len(scenario.vehicles)
-    # --radio local: the planner gates sharing itself, so the emulator's radio is switched off.
-    extra = ["--radio-range", "0"] if args.radio == "local" else []
+    # An exchange the vehicles' radios do not carry (local: the planner gates sharing
+    # itself) has the emulator's radio switched off.
+    extra = [] if getattr(EXCHANGES[args.radio], "vehicle_radios", True) else ["--radio-range", "0"]
     show = not args.json and sys.stderr.isatty()
     # The emulator runs in another directory: give it the file, absolute.
     with emulator(str(Path(scenario.source).resolve()), n, args.speed, args.seed,

@@ -147,6 +147,7 @@ class Upload:
     last_seq: int | None = None  # the item asked for last
     pushed: set[int] = field(default_factory=set)  # items sent unasked (ahead, nudges)
     error: bool = False  # a MAV_MISSION_ERROR not followed by a request yet
+    first_request: int | None = None  # the seq of the message handled last, if asked first
 
     def nudge(self) -> list[Message]:
         """What to send again after a short silence (see the module docstring): the
@@ -178,6 +179,7 @@ class Upload:
         jittered latency: reordered, most copies were ignored and uploads took
         longer, docs/reliability.md.)"""
         kind = msg.get_type()
+        self.first_request = None
         if kind not in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
             return []
         if self.outcome is not None or not self._ours(msg):
@@ -190,7 +192,9 @@ class Upload:
         self.heard += 1
         self.error = False  # the vehicle is in our transfer: any error was stale
         first = seq not in self.served
-        if not first:
+        if first:
+            self.first_request = seq
+        else:
             self.repeated += 1
         self.served.add(seq)
         self.last_seq = seq
@@ -279,12 +283,10 @@ async def upload_mission(
 
     def on_message(msg: Message) -> None:
         heard, outcome = up.heard, up.outcome
-        fresh = msg.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and \
-            up.outcome is None and getattr(msg, "seq", -1) not in up.served
         for reply in up.handle(msg):
             send(reply)  # at once, from the receive path
-        if fresh and up.heard != heard:
-            prompt = sent.get(int(msg.seq) - 1)
+        if up.first_request is not None:
+            prompt = sent.get(up.first_request - 1)
             if prompt is not None and prompt[1] == 1:
                 link.round_trip.sample(time.monotonic() - prompt[0])
         if up.heard != heard or up.outcome != outcome:

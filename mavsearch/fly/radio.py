@@ -172,6 +172,7 @@ class MeshExchange:
     """
 
     name = "mesh"
+    vehicle_radios = True
     note: str | None = None  # the vehicles' own radios: nothing to explain
 
     def __init__(self, cell_m: float, n: int, shape: tuple[int, int], step_s: float,

@@ -44,6 +44,7 @@ class Delivery:
 class Exchange(Protocol):
     name: str
     note: str | None  # said once at a flight's start (fly), None: nothing to say
+    vehicle_radios: bool  # carried by the vehicles' radios (a demo's emulator keeps its own on)
 
     def post(self, k: int, snaps: dict[int, SharedState], cells: np.ndarray,
              alive: np.ndarray, range_m: float) -> None: ...
@@ -80,6 +81,7 @@ class LocalExchange:
     """Eq. 26-27 on cells: i hears j when both are alive and within R of each other."""
 
     name = "local"
+    vehicle_radios = False
     note: str | None = ("radio local: map sharing is gated inside the planner by the "
                         "vehicles' reported cells and the scenario's R(t), not by a real radio")
 
