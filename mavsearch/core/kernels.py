@@ -1,8 +1,9 @@
 """Compiled inner loops of the planner (numba), each the very arithmetic of its numpy path.
 
 The planner's cost on small grids is not arithmetic but the fixed cost of many small
-numpy calls (docs/performance.md): the prior's erf over the ring beads (Eq. 19-20) and
-the horizon objective of one UAV's 3^q sequences (Eq. 7-9).  Here each is one loop,
+numpy calls (docs/performance.md): the prior's erf over the ring beads (Eq. 19-20),
+the horizon objective of one UAV's 3^q sequences (Eq. 7-14, alone or with neighbours)
+and the look-ahead's Gaussian of the gain (docs/algorithm.md).  Here each is one loop,
 compiled with numba when it is installed (``pip install 'mavsearch[fast]'``).  The
 numpy paths stay and are what runs without numba or with ``MAVSEARCH_NUMBA=0``;
 ``tests/mavsearch/core/test_core_kernels.py`` checks that both give the same numbers,

@@ -1,7 +1,8 @@
 """The compiled kernels (numba) give the very numbers of the numpy paths they stand for.
 
-mavsearch/core/kernels.py runs the prior's erf and the objective of a UAV that hears
-nobody as compiled loops when numba is installed; the numpy paths stay.  Here both are
+mavsearch/core/kernels.py runs the prior's erf, the objective (of a UAV alone or with
+neighbours) and the look-ahead's Gaussian as compiled loops when numba is installed;
+the numpy paths stay.  Here both are
 run on the same inputs, piece by piece and as whole simulate runs over several
 missions, seeds and policies, and compared with np.array_equal (bit for bit).
 """
