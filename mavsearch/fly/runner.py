@@ -272,31 +272,36 @@ class Runner:
     def to_craft_time(self, craft: Craft, swarm_t: float) -> float:
         return self.swarm.to_vehicle(craft.index, swarm_t, time.monotonic())
 
-    def _clock_listener(self, craft: Craft) -> Callable[[object], None]:
-        def feed(msg: object) -> None:
-            if msg.get_type() == "GLOBAL_POSITION_INT":  # type: ignore[attr-defined]
-                self.swarm.feed(craft.index, time.monotonic(),
-                                msg.time_boot_ms / 1000.0)  # type: ignore[attr-defined]
-        return feed
+    def _listener(self, craft: Craft) -> Callable[[object], None]:
+        """What the runner reads of each message on a craft's link, in one listener (at
+        200x some 4000 messages a wall second pass it): a position goes to flight.jsonl,
+        to the swarm clock and to the loss rule's gaps; mission progress to flight.jsonl.
 
-    def _silence_listener(self, craft: Craft) -> Callable[[object], None]:
-        """Gaps in a searching vehicle's positions, for the loss rule to judge on its
-        return (:meth:`LossRule.gap`): every link silent at once, no other vehicle's
-        clock says time went by, and below ALL_SILENT_WALL_S nothing else does."""
+        The gaps are those in a searching vehicle's positions, for the loss rule to
+        judge on its return (:meth:`LossRule.gap`): every link silent at once, no other
+        vehicle's clock says time went by, and below ALL_SILENT_WALL_S nothing else does.
+        """
         prev: list[tuple[float, float]] = []  # (vehicle time, wall time) of the last position
 
-        def feed(msg: object) -> None:
-            if msg.get_type() != "GLOBAL_POSITION_INT":  # type: ignore[attr-defined]
-                return
-            t, wall = msg.time_boot_ms / 1000.0, time.monotonic()  # type: ignore[attr-defined]
-            last = prev[0] if prev else None
-            if last is not None and last[0] - REBOOT_BACKWARDS_S <= t <= last[0]:
-                return  # reordered or repeated: the newest stays the reference
-            prev[:] = [(t, wall)]
-            if last is None or t < last[0] or craft.status != SEARCHING or \
-                    craft.mission_t0_s is None:
-                return
-            self.loss.gap(craft, last, (t, wall))
+        def feed(msg: Any) -> None:
+            mtype = msg.get_type()
+            if mtype == "GLOBAL_POSITION_INT":
+                t, wall = msg.time_boot_ms / 1000.0, time.monotonic()
+                if self.k >= 0:
+                    gx, gy = self.geo.latlon_to_grid(msg.lat / 1e7, msg.lon / 1e7)
+                    self.log.write("telemetry", vehicle=craft.number, vehicle_s=t,
+                                   grid=[round(gx, 3), round(gy, 3)], hdg=msg.hdg / 100)
+                self.swarm.feed(craft.index, wall, t)
+                last = prev[0] if prev else None
+                if last is not None and last[0] - REBOOT_BACKWARDS_S <= t <= last[0]:
+                    return  # reordered or repeated: the newest stays the reference
+                prev[:] = [(t, wall)]
+                if last is None or t < last[0] or craft.status != SEARCHING or \
+                        craft.mission_t0_s is None:
+                    return
+                self.loss.gap(craft, last, (t, wall))
+            elif mtype in ("MISSION_ITEM_REACHED", "MISSION_CURRENT") and self.k >= 0:
+                self.log.write(mtype.lower(), vehicle=craft.number, seq=msg.seq)
         return feed
 
     def vehicle_timeout(self, vehicle_s: float, floor_wall_s: float = LINK_FLOOR_WALL_S) -> float:
@@ -386,9 +391,7 @@ class Runner:
             craft.on_radio = self.exchange.join(i, link)
             craft.on_mode = self._mode_changed
             craft.attach()
-            link.listeners.append(self._telemetry_logger(craft))
-            link.listeners.append(self._clock_listener(craft))
-            link.listeners.append(self._silence_listener(craft))
+            link.listeners.append(self._listener(craft))
             self.crafts.append(craft)
             link.open(hub)
         self._tasks.append(self._background(self._gcs_heartbeat(), "the ground-station heartbeat"))
@@ -959,20 +962,6 @@ class Runner:
                       f"{self.k}, not on a command of fly's (another ground station, "
                       "its pilot or the autopilot itself)"
                       + ("; its next plan starts its mission again" if left else ""))
-
-    def _telemetry_logger(self, craft: Craft) -> Callable[[object], None]:
-        """Every position sample and mission progress message goes to flight.jsonl."""
-
-        def log(msg: object) -> None:
-            mtype = msg.get_type()  # type: ignore[attr-defined]
-            if mtype == "GLOBAL_POSITION_INT" and self.k >= 0:
-                gx, gy = self.geo.latlon_to_grid(msg.lat / 1e7, msg.lon / 1e7)  # type: ignore[attr-defined]
-                self.log.write("telemetry", vehicle=craft.number, vehicle_s=msg.time_boot_ms / 1000,  # type: ignore[attr-defined]
-                               grid=[round(gx, 3), round(gy, 3)], hdg=msg.hdg / 100)  # type: ignore[attr-defined]
-            elif mtype in ("MISSION_ITEM_REACHED", "MISSION_CURRENT") and self.k >= 0:
-                self.log.write(mtype.lower(), vehicle=craft.number, seq=msg.seq)  # type: ignore[attr-defined]
-
-        return log
 
     def _log_telemetry(self, k: int) -> None:
         for c in self.crafts:
