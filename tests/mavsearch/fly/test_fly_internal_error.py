@@ -11,9 +11,10 @@ import asyncio
 import json
 from pathlib import Path
 
+import pytest
 from emulator_harness import free_udp_ports
 
-from mavsearch.fly.cli import EXIT_INTERNAL_ERROR, exit_status
+from mavsearch.fly.cli import EXIT_INTERNAL_ERROR, exit_status, say_internal_error
 from mavsearch.fly.flightlog import FlightLog
 from mavsearch.fly.link import parse_vehicles
 from mavsearch.fly.report import fly_summary
@@ -29,7 +30,8 @@ class BrokenHeartbeat(Runner):
         raise ZeroDivisionError("a bug")
 
 
-def test_a_failed_background_task_ends_the_search_as_an_internal_error(tmp_path: Path) -> None:
+def test_a_failed_background_task_ends_the_search_as_an_internal_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     sc = load_scenario(REPO / "missions" / "demo.toml")
     urls = ",".join(f"udpin:127.0.0.1:{p}" for p in free_udp_ports(len(sc.vehicles)))
     # No vehicle answers: without the failure fly would wait the whole connect timeout.
@@ -51,3 +53,12 @@ def test_a_failed_background_task_ends_the_search_as_an_internal_error(tmp_path:
     ends = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()
             if json.loads(line)["kind"] == "end"]
     assert [e["end_reason"] for e in ends] == [INTERNAL_ERROR]
+    # The one stderr line fly's CLI leaves (fly/cli.py run): a report is named only
+    # when --out wrote one.
+    say_internal_error(runner, "fly", str(tmp_path))
+    say_internal_error(runner, "fly", None)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 2 and all(x.startswith("mavsearch fly: internal error: ") and
+                                   "ZeroDivisionError" in x for x in lines)
+    assert lines[0].endswith(f"the search stopped (report written to {tmp_path})")
+    assert lines[1].endswith("the search stopped")
