@@ -81,6 +81,11 @@ class LossRule:
             self.base[c.index] = clock.at(wall) if clock.known else c.link.vehicle_time_s
             c.in_time_wall = wall  # how long it has been behind runs from the search's start
 
+    def back(self, c: Craft, wall: float) -> None:
+        """``c`` searches again from ``wall`` (it was lost and is back, in time): how long
+        it has been behind runs from its return."""
+        c.in_time_wall = wall
+
     def rebase(self, c: Craft, crafts: Sequence[Craft], mission_now: float) -> None:
         """A relaunched vehicle's clock restarted with its reboot: its news is taken to be
         in time now, with the swarm's (else the mission time)."""

@@ -869,7 +869,7 @@ class Runner:
         """Searching again, re-anchored on its reported cell; ``heard_s``: its clock when
         it was first heard again (default: its last message)."""
         c.status = SEARCHING
-        c.in_time_wall = time.monotonic()
+        self.loss.back(c, time.monotonic())
         c.rejoined_count += 1
         pos = c.position
         if pos is not None:
