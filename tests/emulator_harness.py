@@ -217,18 +217,27 @@ class Gcs:
         return out
 
 
+def fly_argv(emu: Any, scenario: Path, out: Path, *args: str) -> list[str]:
+    """``mavsearch fly --json --out OUT`` on every vehicle of a running emulator, as a
+    user runs it."""
+    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
+    return [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission",
+            str(scenario), "--json", "--out", str(out), *args]
+
+
+def flight_records(out: Path) -> list[dict[str, Any]]:
+    """The records of ``out``/flight.jsonl."""
+    return [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+
+
 def fly_against(emu: Any, scenario: Path, out: Path, *args: str,
                 timeout: float = 150.0) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """``mavsearch fly --json`` on every vehicle of a running emulator, as a user runs it;
-    it must exit 0.  Its summary (stdout) and flight.jsonl's records."""
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
-         "--json", "--out", str(out), *args],
-        cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    """:func:`fly_argv` run to its end; it must exit 0.  Its summary (stdout) and
+    flight.jsonl's records."""
+    proc = subprocess.run(fly_argv(emu, scenario, out, *args), cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
     assert proc.returncode == 0, proc.stderr
-    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
-    return json.loads(proc.stdout), records
+    return json.loads(proc.stdout), flight_records(out)
 
 
 def control(emu: Any, *, check: bool = True, **request: Any) -> dict[str, Any]:

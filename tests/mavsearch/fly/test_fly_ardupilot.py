@@ -9,9 +9,6 @@ it without a shim (docs/architecture.md, "Real autopilots").
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -31,16 +28,9 @@ def test_demo_flies_on_ardupilot_vehicles(emulator_factory: Any, tmp_path: Path,
     emu = emulator_factory("--autopilot", "ardupilot", "--vehicle-type", vehicle_type,
                            "--control-port", "0", "--radio-range", "0", vehicles=3,
                            speed=10.0, scenario=scen)
-    out = tmp_path / "out"
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scen),
-         "--radio", "local", "--json", "--out", str(out)],
-        cwd=REPO, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout)
+    summary, records = fly_against(emu, scen, tmp_path / "out", "--radio", "local",
+                                   timeout=240)
     assert summary["steps"] == STEPS
-    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
     connected = [r for r in records if r.get("event") == "connected"]
     assert [r["autopilot"] for r in connected] == ["ArduPilot"] * 3
     # Every vehicle decided every step, and no upload failed.

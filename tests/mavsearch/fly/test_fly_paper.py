@@ -8,14 +8,12 @@ failures) on its own mission clock; fly only sees what comes over the wire.
 from __future__ import annotations
 
 import csv
-import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from emulator_harness import fly_against
 
 from mavsearch.scenario import load_scenario
 
@@ -33,16 +31,10 @@ def fly_paper(emulator_factory: Any, scenario: Path, out: Path,
     n = len(load_scenario(scenario).vehicles)
     emu = emulator_factory("--vehicle-type", "multicopter", vehicles=n, speed=SPEED,
                            scenario=scenario)
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission", str(scenario),
-         "--steps", str(steps), "--json", "--out", str(out)],
-        cwd=REPO, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr
-    records = [json.loads(x) for x in (out / "flight.jsonl").read_text().splitlines()]
+    summary, records = fly_against(emu, scenario, out, "--steps", str(steps), timeout=240)
     with (out / "timeline.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    return json.loads(proc.stdout), records, rows
+    return summary, records, rows
 
 
 @pytest.mark.timeout(300)

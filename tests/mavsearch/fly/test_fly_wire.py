@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
+from emulator_harness import flight_records, fly_argv
 from test_fly_loss import SPEED, plans_resolved
 from test_fly_missions import REPO, decisions, variant
 
@@ -28,11 +28,8 @@ OTHER_GCS = 200  # the second ground station's system id
 
 
 def start_fly(emu: Any, scenario: Path, out: Path, *args: str) -> subprocess.Popen[str]:
-    urls = ",".join(f"udpin:127.0.0.1:{p}" for p in emu.gcs_ports)
-    return subprocess.Popen(
-        [sys.executable, "-m", "mavsearch", "fly", "--vehicles", urls, "--mission",
-         str(scenario), "--json", "--out", str(out), *args],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(fly_argv(emu, scenario, out, *args), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def finish(proc: subprocess.Popen[str], out: Path) -> tuple[dict[str, Any],
@@ -44,8 +41,7 @@ def finish(proc: subprocess.Popen[str], out: Path) -> tuple[dict[str, Any],
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, stderr
-    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
-    return json.loads(stdout), records
+    return json.loads(stdout), flight_records(out)
 
 
 def searching(out: Path, proc: subprocess.Popen[str], deadline_s: float = 300.0) -> bool:
