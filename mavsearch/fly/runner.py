@@ -87,7 +87,7 @@ from mavsearch.geo import GridGeo, distance_m, footprint_cells
 from mavsearch.protocol import CameraFrame
 from mavsearch.report.result import Capture, RunRecord, RunResult
 from mavsearch.scenario import Scenario
-from mavsearch.swarm.engine import Reading, SwarmEngine, make_agents
+from mavsearch.swarm.engine import Reading, SwarmEngine, make_agents, warm_decisions
 from mavsearch.swarm.exchange import Exchange
 
 EXIT_WAIT_S = 30.0  # wall seconds for each way of loitering/returning at the end (loaded SITL)
@@ -384,6 +384,7 @@ class Runner:
         sc = self.scenario
         hub = LinkHub(self.opt.signing_key)  # entries on one connection share its socket
         agents = make_agents(sc, self.opt.policy, self.opt.seed)
+        warm_decisions(agents)  # before any vehicle flies for us (a fast clock)
         for i, ep in enumerate(self.opt.endpoints):
             link = VehicleLink(ep, signing_key=self.opt.signing_key,
                                require_signed=self.opt.require_signed)

@@ -30,6 +30,7 @@ their own keys; and the separation between live UAVs.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -42,7 +43,8 @@ from mavsearch.report.result import Capture, RunRecord
 from mavsearch.scenario import Scenario
 from mavsearch.swarm.exchange import Exchange
 
-__all__ = ["Reading", "StepOutcome", "SwarmEngine", "fold_separation", "make_agents"]
+__all__ = ["Reading", "StepOutcome", "SwarmEngine", "fold_separation", "make_agents",
+           "warm_decisions"]
 
 
 def make_agents(scenario: Scenario, policy: str, seed: int) -> list[Agent]:
@@ -50,6 +52,24 @@ def make_agents(scenario: Scenario, policy: str, seed: int) -> list[Agent]:
     (:meth:`~mavsearch.scenario.Scenario.planner_view`); the only place agents are made."""
     view = scenario.planner_view()
     return [Agent(i, view, policy=policy, seed=seed) for i in range(len(scenario.vehicles))]
+
+
+def warm_decisions(agents: Sequence[Agent]) -> None:
+    """Throwaway decisions on copies of the first agent (alone, with a neighbour, and
+    with a neighbour that decided first), so that the planner's first real decisions
+    find its compiled kernels loaded for the arrays it really passes.  A driver on a
+    clock calls it before its first step: in fly at 200x the first step was decided
+    5 s of vehicle time late (some 35 ms of wall time loading them).  The agents
+    themselves are untouched, their random state included."""
+    if not agents:
+        return
+    a = agents[0]
+    w = a.maps.shape[0]
+    x, y = a.state.x, a.state.y
+    nb = np.array([[x + 1 if x + 1 < w else x - 1, y]], dtype=np.int64)
+    cell = (int(nb[0, 0]), int(nb[0, 1]))
+    for neighbours, plans in ((nb[:0], None), (nb, None), (nb, [(cell,)])):
+        copy.deepcopy(a).decide(0, neighbours, plans)
 
 
 @dataclass(frozen=True)

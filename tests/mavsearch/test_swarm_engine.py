@@ -8,7 +8,7 @@ import numpy as np
 
 from mavsearch.geo import footprint_cells
 from mavsearch.scenario import load_scenario
-from mavsearch.swarm.engine import Reading, SwarmEngine, make_agents
+from mavsearch.swarm.engine import Reading, SwarmEngine, make_agents, warm_decisions
 from mavsearch.swarm.exchange import EXCHANGES, LocalExchange
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,6 +35,19 @@ def test_agents_are_told_the_scenario_without_the_truth() -> None:
     agents = make_agents(sc, "horizon", 0)
     assert sc.faults and all(a.scenario.faults == () for a in agents)
     assert all(a.scenario == sc.planner_view() for a in agents)
+
+
+def test_warming_the_planner_leaves_the_agents_as_they_were() -> None:
+    """fly warms the compiled kernels with throwaway decisions on copies: the agents'
+    own decisions (random tie-breaks included) are those of agents never warmed."""
+    sc = load_scenario(REPO / "missions" / "paper-5.2-moving-targets.toml")
+    warmed, fresh = make_agents(sc, "horizon", 0), make_agents(sc, "horizon", 0)
+    warm_decisions(warmed)
+    for a, b in zip(warmed, fresh, strict=True):
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state
+        nb = np.zeros((0, 2), dtype=np.int64)
+        assert a.decide(0, nb).sequence == b.decide(0, nb).sequence
+        assert np.array_equal(a.maps.counts, b.maps.counts)
 
 
 def test_a_capture_is_the_first_detection_at_the_cell_it_was_seen_in() -> None:
