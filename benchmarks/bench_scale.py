@@ -172,6 +172,14 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         except ImportError:
             pass  # older code: no compiled draws
         load_s += time.process_time() - c0
+    if load_s:  # and the overloads the run's own arrays need (the planner's first decisions)
+        c0 = time.process_time()
+        try:
+            from mavsearch.swarm.engine import make_agents, warm_decisions
+            warm_decisions(make_agents(sc, "horizon", spec.get("seed", 0)))
+        except ImportError:
+            pass  # older code: kernels.warm alone
+        load_s += time.process_time() - c0
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     c0, w0 = time.process_time(), time.perf_counter()
     r = simulate(sc, spec.get("seed", 0))

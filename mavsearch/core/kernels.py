@@ -193,9 +193,12 @@ def existence(lead: np.ndarray, mx: np.ndarray, my: np.ndarray, rows: np.ndarray
 
 
 def warm() -> float:
-    """Import numba and load (or compile) every kernel for the argument types the planner
-    passes, so that a run's own time does not include it; returns the seconds of CPU it
-    took (0 without the kernels).  Optional: the first call of each kernel does it too."""
+    """Import numba and load (or compile) every kernel for argument types like the
+    planner's, so that a run's own time does not include most of it; returns the seconds
+    of CPU it took (0 without the kernels).  Optional: the first call of each kernel does
+    it too.  An overload for arrays laid out otherwise (a read-only table, another
+    contiguity) still loads at its first call, some milliseconds each: a driver on a
+    clock also makes throwaway decisions first (``swarm.engine.warm_decisions``)."""
     import time
 
     t0 = time.process_time()
