@@ -80,6 +80,15 @@ def _craft() -> Craft:
     return c
 
 
+def _craft_on(port: int) -> Craft:
+    """A searching craft whose link listens on the emulator's ground ``port``, open."""
+    c = _craft()
+    c.link = VehicleLink(parse_url(f"udpin:127.0.0.1:{port}"))
+    c.attach()
+    c.link.open()
+    return c
+
+
 def test_a_plan_the_held_mission_already_flies_is_not_sent_again() -> None:
     d = Dispatcher(SC, GEO, FlightLog(None), "mission", "straight")
     c = _craft()
@@ -104,10 +113,7 @@ def test_a_plan_far_outside_is_never_uploaded(emulator_factory: Any) -> None:
     emu = emulator_factory(vehicles=1, speed=20.0)
 
     async def main() -> None:
-        c = _craft()
-        c.link = VehicleLink(parse_url(f"udpin:127.0.0.1:{emu.gcs_ports[0]}"))
-        c.attach()
-        c.link.open()
+        c = _craft_on(emu.gcs_ports[0])
         try:
             assert await c.link.wait_heartbeat(10.0)
             d = Dispatcher(SC, GEO, FlightLog(None), "mission", "straight", margin_m=200.0)
@@ -139,10 +145,7 @@ def test_a_late_vehicle_on_a_held_mission_is_told_to_speed_up(emulator_factory: 
     log_path = tmp_path / "flight.jsonl"
 
     async def main() -> None:
-        c = _craft()
-        c.link = VehicleLink(parse_url(f"udpin:127.0.0.1:{emu.gcs_ports[0]}"))
-        c.attach()
-        c.link.open()
+        c = _craft_on(emu.gcs_ports[0])
         try:
             assert await c.link.wait_heartbeat(10.0)
             log = FlightLog(log_path)
