@@ -62,6 +62,15 @@ def test_the_prior_is_the_same_with_the_kernel(name: str) -> None:
     assert all(np.array_equal(a, b) for a, b in zip(fast, slow, strict=True))
 
 
+def _random_maps(rng: np.random.Generator, w: int, h: int
+                 ) -> tuple[np.ndarray, np.ndarray, UavState]:
+    """p over twelve decades, psi in powers of a half, and a start state anywhere."""
+    p = rng.random((w, h)) * 10.0 ** rng.integers(-12, 0, (w, h))
+    psi = 0.5 ** rng.integers(0, 6, (w, h)).astype(float)
+    state = UavState(int(rng.integers(0, w)), int(rng.integers(0, h)), int(rng.integers(0, 8)))
+    return p, psi, state
+
+
 @pytest.mark.parametrize("radius,q", [(0, 3), (1, 3), (2, 4), (0, 6), (3, 5)])
 def test_the_objective_of_a_uav_alone_is_the_same_with_the_kernel(radius: int, q: int) -> None:
     """Random maps, every start state near and far from the border: rows of 3^q
@@ -72,10 +81,7 @@ def test_the_objective_of_a_uav_alone_is_the_same_with_the_kernel(radius: int, q
     offsets = footprint_offsets(radius)
     table = sequence_table(1, q)
     for _ in range(40):
-        p = rng.random((w, h)) * 10.0 ** rng.integers(-12, 0, (w, h))
-        psi = 0.5 ** rng.integers(0, 6, (w, h)).astype(float)
-        state = UavState(int(rng.integers(0, w)), int(rng.integers(0, h)),
-                         int(rng.integers(0, 8)))
+        p, psi, state = _random_maps(rng, w, h)
         problem = HorizonProblem(state, p, psi, 0.5, offsets, 100.0, (0.3, 0.3, 0.4),
                                  viable=viable)
         fast, slow = _both(lambda pr=problem: pr.evaluate(table))
@@ -98,10 +104,7 @@ def test_the_objective_with_neighbours_is_the_same_with_the_kernel(radius: int, 
     offsets = footprint_offsets(radius)
     table = sequence_table(1, q)
     for trial in range(60):
-        p = rng.random((w, h)) * 10.0 ** rng.integers(-12, 0, (w, h))
-        psi = 0.5 ** rng.integers(0, 6, (w, h)).astype(float)
-        state = UavState(int(rng.integers(0, w)), int(rng.integers(0, h)),
-                         int(rng.integers(0, 8)))
+        p, psi, state = _random_maps(rng, w, h)
         m = int(rng.integers(1, 13))
         spread = int(rng.choice([2, 6, 25]))
         nb = np.clip(np.array([state.x, state.y]) + rng.integers(-spread, spread + 1, (m, 2)),
