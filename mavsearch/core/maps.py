@@ -143,6 +143,11 @@ class BeliefMaps:
         new = flat[~self._marked[flat]]
         if len(new):
             self._marked[new] = True
+            self._add_nonzero(new)
+
+    def _add_nonzero(self, new: np.ndarray) -> None:
+        """The cells ``new``, just marked, join ``_nonzero`` while it is kept."""
+        if len(new) and self._nonzero is not None:
             self._nonzero = np.concatenate([self._nonzero, new])
             if len(self._nonzero) > self._marked.size // 8:
                 self._nonzero = None  # most of the map: a plain multiply is cheaper
@@ -165,10 +170,7 @@ class BeliefMaps:
             new = kernels.observe_cells(self.counts, self.llr, self._marked, cells, det,
                                         self.log_hit, self.log_miss,
                                         self._nonzero is not None, int(COUNT_MAX), LLR_MAX)
-            if len(new) and self._nonzero is not None:
-                self._nonzero = np.concatenate([self._nonzero, new])
-                if len(self._nonzero) > self._marked.size // 8:
-                    self._nonzero = None
+            self._add_nonzero(new)
             if self._unclipped:
                 np.clip(self.llr, -LLR_MAX, LLR_MAX, out=self.llr)
                 self._unclipped = False
