@@ -126,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
     n = len(scenario.vehicles)
     # An exchange the vehicles' radios do not carry (local: the planner gates sharing
     # itself) has the emulator's radio switched off.
-    extra = [] if getattr(EXCHANGES[args.radio], "vehicle_radios", True) else ["--radio-range", "0"]
+    carried = EXCHANGES[args.radio].vehicle_radios  # type: ignore[attr-defined]  # the class
+    extra = [] if carried else ["--radio-range", "0"]
     show = not args.json and sys.stderr.isatty()
     # The emulator runs in another directory: give it the file, absolute.
     with emulator(str(Path(scenario.source).resolve()), n, args.speed, args.seed,

@@ -103,13 +103,13 @@ LOOP_LATE_S = 0.25  # the link watcher woke this late: our process was starved, 
 # command of ours is ours; any other is someone else's (another ground station, its
 # pilot, or the autopilot itself).
 MODE_OURS_S = 5.0
+MODE_OURS_FLOOR_WALL_S = 2.0
+MODE_NOTES = 5  # per vehicle; further changes are events and counted, not notes
 # Positions: 5 a vehicle-second, at most POSITION_WALL_HZ a wall second per vehicle in the
 # search.  Every one is decoded and logged; at 200x four vehicles at 5 Hz are 4000 a wall
 # second, about half of what fly reads, and each mission upload's replies queue behind them.
 POSITION_HZ = 5.0
 POSITION_WALL_HZ = 250.0
-MODE_OURS_FLOOR_WALL_S = 2.0
-MODE_NOTES = 5  # per vehicle; further changes are events and counted, not notes
 
 # Why a search ended (FlyResult.end_reason); the exit status follows from it (fly/cli.py).
 COMPLETED, INTERRUPTED, ALL_LOST = "completed", "interrupted", "all vehicles lost"
